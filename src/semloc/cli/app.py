@@ -1,0 +1,61 @@
+"""The ``semloc`` command. Each subcommand lives in its own module and registers here.
+
+Known errors (:class:`semloc.errors.SemlocError`) become one line on stderr and exit 1;
+anything else keeps its traceback.
+"""
+
+from __future__ import annotations
+
+import sys
+
+import typer
+
+from ..errors import SemlocError
+
+app = typer.Typer(
+    name="semloc",
+    help="Recognise indoor places from dense semantic labels.",
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+    context_settings={"help_option_names": ["-h", "--help"]},
+)
+
+
+def _register() -> None:
+    from . import bench, db, demo, evaluate, scan, sim
+
+    for module in (scan, sim, db, evaluate, demo, bench):
+        module.register(app)
+
+
+_register()
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Console entry point: run the app, turn SemlocError into one line and exit 1."""
+    try:
+        app(args=argv, standalone_mode=False)
+    except SemlocError as exc:
+        print(f"semloc: error: {exc}", file=sys.stderr)
+        return 1
+    except typer.Exit as exc:
+        return exc.exit_code
+    except typer.Abort:
+        print("semloc: aborted", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print("semloc: interrupted", file=sys.stderr)
+        return 130
+    except Exception as exc:
+        import click
+
+        if isinstance(exc, click.exceptions.ClickException):
+            exc.show()
+            return exc.exit_code
+        raise
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

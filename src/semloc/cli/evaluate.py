@@ -1,0 +1,71 @@
+"""``semloc evaluate DATASET``: leave-one-out accuracy table (the paper's Table I)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated, Any
+
+import typer
+
+from .common import err_console, print_json, progress
+
+
+def register(app: typer.Typer) -> None:
+    app.command("evaluate")(evaluate)
+
+
+def print_tables(summary: dict[str, Any]) -> None:
+    """Table I, by case and by condition, as rich tables on stdout."""
+    from rich.console import Console
+    from rich.table import Table
+
+    from ..evaluate.report import TABLE_HEAD, condition_rows, table_rows
+
+    console = Console()
+    t = Table(title=f"Leave-one-out over {summary['queries']} scans")
+    for h in TABLE_HEAD:
+        t.add_column(h, justify="left" if h == "method" else "right")
+    for r in table_rows(summary):
+        t.add_row(*r)
+    console.print(t)
+    for key, title in (("by_case", "Accuracy by case"), ("by_condition", "Accuracy by condition")):
+        head, rows = condition_rows(summary, key)
+        t = Table(title=title)
+        for h in head:
+            t.add_column(h, justify="left" if h == "method" else "right")
+        for r in rows:
+            t.add_row(*r)
+        console.print(t)
+
+
+def evaluate(
+    dataset: Annotated[Path, typer.Argument(help="Folder whose scan folders are evaluated.")],
+    out: Annotated[
+        Path | None,
+        typer.Option(help="Write evaluation.json, pr_curve.png and report.html here."),
+    ] = None,
+    json_out: Annotated[bool, typer.Option("--json", help="Print the summary as JSON.")] = False,
+) -> None:
+    """Leave-one-out: every scan is a query against all the others.
+
+    Reports correct / incorrect / accuracy for bosw, boswp and joint (the paper's rule)
+    and default (the decision `db query` makes), by condition and by case (revisit / new
+    place), recall@1/@3, and the false acceptance of new places.
+    """
+    from ..evaluate.run import dataset_scans, load_places, write_outputs
+    from ..evaluate.protocol import METHODS, evaluate_places, summarise
+
+    scans = dataset_scans(dataset)
+    with progress(len(scans), "describe") as (bar, task):
+        places = load_places(scans, lambda i: bar.advance(task))
+    with progress(len(scans), "queries") as (bar, task):
+        ev = evaluate_places(places, METHODS, on_query=lambda i: bar.advance(task))
+    summary = summarise(ev)
+    if out is not None:
+        summary["files"] = write_outputs(ev, summary, out, places, scans)
+    if json_out:
+        print_json(summary)
+    else:
+        print_tables(summary)
+        if out is not None:
+            err_console.print(f"report: {summary['files']['report']}")

@@ -1,0 +1,129 @@
+"""describe: labelled cloud -> objects -> BoSW, BoSWP and object graph (a :class:`Place`)."""
+
+from __future__ import annotations
+
+import logging
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .descriptors import bosw, boswp, pair_edges
+from .errors import FormatError, check_shape
+from .labels import labels_to_words
+from .objects import ObjectConfig, cluster_objects, resolve_params
+from .types import Place
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class DescribeConfig:
+    """objects: clustering parameters; bosw_points: ``objects`` counts only points that
+    belong to an object (clusters below ``min_points`` are noise and count for nothing),
+    ``all`` counts every labelled point as the paper's histogram of labels does."""
+
+    objects: ObjectConfig = field(default_factory=ObjectConfig)
+    bosw_points: str = "objects"
+
+
+def describe_cloud(
+    points: np.ndarray,
+    labels: np.ndarray,
+    label_set: str = "sunrgbd37",
+    config: DescribeConfig | None = None,
+    *,
+    scan: str = "",
+    place: str | None = None,
+    condition: str | None = None,
+) -> tuple[Place, np.ndarray]:
+    """Describe one labelled cloud.
+
+    points: (N, 3) float; labels: (N,) integer ids in ``label_set``.
+    Returns the :class:`Place` and (N,) int64 object id per point (-1: none).
+    """
+    config = config or DescribeConfig()
+    check_shape("points", points, (None, 3))
+    check_shape("labels", labels, (len(points),))
+    words = labels_to_words(labels, label_set)
+    labelled = words >= 0
+    distance, min_points, spacing = resolve_params(points, config.objects)
+    objects, point_object = cluster_objects(
+        points,
+        words,
+        distance,
+        min_points,
+        method=config.objects.method,
+    )
+    counted = words[point_object >= 0] if config.bosw_points == "objects" else words[labelled]
+    params: dict[str, Any] = {
+        "cluster_distance": round(distance, 5),
+        "min_points": min_points,
+        "point_spacing": round(spacing, 5),
+        "bosw_points": config.bosw_points,
+        "label_set": label_set,
+        "points": len(points),
+    }
+    result = Place(
+        scan=scan,
+        place=place,
+        condition=condition,
+        bosw=bosw(counted),
+        boswp=boswp(objects),
+        objects=objects,
+        edges=pair_edges(objects),
+        params=params,
+    )
+    return result, point_object
+
+
+def labelled_cloud_path(scan_dir: Path) -> Path:
+    """The cloud ``describe`` reads: fused.ply (from ``fuse``) if present, else cloud.ply."""
+    fused = scan_dir / "fused.ply"
+    return fused if fused.exists() else scan_dir / "cloud.ply"
+
+
+def describe_scan(
+    scan_dir: str | os.PathLike[str],
+    config: DescribeConfig | None = None,
+    *,
+    write: bool = True,
+) -> Place:
+    """Read a scan folder's labelled cloud, describe it, write place.json (atomically)."""
+    from .io.place import write_place
+    from .io.ply import read_ply
+    from .io.scan import read_scan_info
+
+    scan_dir = Path(scan_dir)
+    info = read_scan_info(scan_dir)
+    path = labelled_cloud_path(scan_dir)
+    label_set = "sunrgbd37" if path.name == "fused.ply" else info.label_set
+    if not path.exists():
+        raise FormatError("missing: describe needs a labelled cloud.ply or fused.ply", path)
+    cloud = read_ply(path, require=("label",))
+    labels = cloud.properties["label"]
+    if not np.issubdtype(labels.dtype, np.integer):
+        raise FormatError(f"vertex property 'label' must be integer, found {labels.dtype}", path)
+    try:
+        place, _ = describe_cloud(
+            cloud.points,
+            labels,
+            label_set,
+            config,
+            scan=info.name,
+            place=info.place,
+            condition=info.condition,
+        )
+    except FormatError:
+        raise
+    except Exception as exc:
+        from .errors import LabelSetError
+
+        if isinstance(exc, LabelSetError):
+            raise FormatError(exc.message, path) from None
+        raise
+    if write:
+        write_place(info.place_path, place)
+    return place

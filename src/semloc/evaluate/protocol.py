@@ -1,0 +1,205 @@
+"""Leave-one-out evaluation (the paper's Table I protocol) and its metrics.
+
+Every scan is a query against a database of all the other scans. A query whose place has
+another scan in the database is correct when it is accepted with that place; a query
+whose place has no other scan (a new place) is correct only when it is rejected.
+Retrieval (does the true place rank first / in the top 3?) is reported apart from the
+decision (accept or call it new), since they fail for different reasons.
+"""
+
+from __future__ import annotations
+
+from collections import Counter, defaultdict
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from ..matching.config import DEFAULT, PAPER, MatchConfig
+from ..matching.index import Decision, PlaceIndex, Scores, decide, fused_score
+from ..types import Place
+
+# The methods of Table I: each descriptor alone and jointly under the paper's rule, and
+# the default decision of `db query`.
+METHODS: dict[str, MatchConfig] = {
+    "bosw": PAPER.with_(descriptors=("bosw",)),
+    "boswp": PAPER.with_(descriptors=("boswp",)),
+    "joint": PAPER,
+    "default": DEFAULT,
+}
+
+
+@dataclass
+class QueryOutcome:
+    """One query under one method."""
+
+    scan: str
+    place: str
+    condition: str | None
+    case: str  # "revisit" (its place has other scans) or "new"
+    predicted: str | None  # accepted place, None = new place
+    best_place: str | None  # top-ranked place whether accepted or not
+    rank: int | None  # rank (1-based) of the true place among distinct places, None if absent
+    accepted: bool
+    ratio: float
+    margin: float
+    best_score: float
+
+    @property
+    def correct(self) -> bool:
+        if self.case == "new":
+            return not self.accepted
+        return self.accepted and self.predicted == self.place
+
+
+@dataclass
+class Evaluation:
+    """Outcomes per method plus the data needed for tables and curves."""
+
+    outcomes: dict[str, list[QueryOutcome]] = field(default_factory=dict)
+    configs: dict[str, MatchConfig] = field(default_factory=dict)
+
+    @property
+    def n_queries(self) -> int:
+        return len(next(iter(self.outcomes.values()), []))
+
+
+def _place_rank(score: np.ndarray, places: Sequence[str], true_place: str) -> int | None:
+    """1-based rank of ``true_place`` among distinct places ordered by best score."""
+    seen: list[str] = []
+    for i in np.argsort(-score, kind="stable"):
+        p = places[i]
+        if p not in seen:
+            seen.append(p)
+            if p == true_place:
+                return len(seen)
+    return None
+
+
+def evaluate_places(
+    places: Sequence[Place],
+    methods: dict[str, MatchConfig] | None = None,
+    *,
+    on_query: Callable[[int], None] | None = None,
+) -> Evaluation:
+    """Leave-one-out over ``places`` for each method. ``on_query(i)`` reports progress."""
+    methods = dict(methods or METHODS)
+    index = PlaceIndex.from_places(places)
+    place_ids = [p.place_id for p in places]
+    scans_per_place = Counter(place_ids)
+    result = Evaluation(outcomes={m: [] for m in methods}, configs=methods)
+    # methods sharing weighting and tf share one similarity computation
+    by_scoring: dict[tuple[str, str], list[str]] = defaultdict(list)
+    for name, cfg in methods.items():
+        by_scoring[(cfg.weighting, cfg.tf)].append(name)
+    groups_all = index.groups
+    for i, q in enumerate(places):
+        case = "revisit" if scans_per_place[q.place_id] > 1 else "new"
+        for names in by_scoring.values():
+            scores = index.scores(q, methods[names[0]], exclude=i)
+            cand_places = [place_ids[r] for r in scores.rows]
+            for name in names:
+                cfg = methods[name]
+                d = decide(scores, groups_all[scores.rows], cfg)
+                result.outcomes[name].append(
+                    _outcome(q, case, scores, d, cand_places, cfg)
+                )
+        if on_query is not None:
+            on_query(i)
+    return result
+
+
+def _outcome(
+    q: Place,
+    case: str,
+    scores: Scores,
+    d: Decision,
+    cand_places: list[str],
+    cfg: MatchConfig,
+) -> QueryOutcome:
+    if d.best is None:
+        return QueryOutcome(
+            q.scan, q.place_id, q.condition, case, None, None, None, False, 1.0, 0.0, 0.0
+        )
+    best_place = cand_places[d.best]
+    score = fused_score(scores, cfg)
+    return QueryOutcome(
+        scan=q.scan,
+        place=q.place_id,
+        condition=q.condition,
+        case=case,
+        predicted=best_place if d.accepted else None,
+        best_place=best_place,
+        rank=_place_rank(score, cand_places, q.place_id),
+        accepted=d.accepted,
+        ratio=d.ratio,
+        margin=d.margin,
+        best_score=float(score[d.best]),
+    )
+
+
+def _counts(outs: Sequence[QueryOutcome]) -> dict[str, Any]:
+    c = sum(o.correct for o in outs)
+    n = len(outs)
+    return {"correct": c, "incorrect": n - c, "accuracy": round(c / n, 4) if n else None}
+
+
+def summarise(ev: Evaluation) -> dict[str, Any]:
+    """The evaluation as DESIGN.md's JSON: per method correct / incorrect / accuracy, by
+    condition and by case, retrieval recall@1/@3 and the false acceptance on new places."""
+    out: dict[str, Any] = {"queries": ev.n_queries, "descriptors": {}}
+    for name, outs in ev.outcomes.items():
+        entry = _counts(outs)
+        by_cond: dict[str, list[QueryOutcome]] = defaultdict(list)
+        by_case: dict[str, list[QueryOutcome]] = defaultdict(list)
+        for o in outs:
+            by_cond[o.condition or "none"].append(o)
+            by_case[o.case].append(o)
+        entry["by_condition"] = {k: _counts(v) for k, v in sorted(by_cond.items())}
+        entry["by_case"] = {k: _counts(v) for k, v in sorted(by_case.items())}
+        revisits = by_case.get("revisit", [])
+        news = by_case.get("new", [])
+        if revisits:
+            entry["recall@1"] = round(np.mean([o.rank == 1 for o in revisits]), 4)
+            entry["recall@3"] = round(
+                np.mean([o.rank is not None and o.rank <= 3 for o in revisits]), 4
+            )
+            entry["true_accept"] = round(
+                np.mean([o.accepted and o.predicted == o.place for o in revisits]), 4
+            )
+            entry["wrong_accept"] = round(
+                np.mean([o.accepted and o.predicted != o.place for o in revisits]), 4
+            )
+        if news:
+            entry["false_accept_new"] = round(np.mean([o.accepted for o in news]), 4)
+        entry["config"] = ev.configs[name].to_json()
+        out["descriptors"][name] = entry
+    return out
+
+
+def pr_curve(outs: Sequence[QueryOutcome], statistic: str) -> dict[str, list[float]]:
+    """Precision and recall of acceptance as the acceptance threshold sweeps.
+
+    statistic: ``ratio`` (accept when ratio <= t; the paper's rule) or ``margin``
+    (accept when margin >= t). A query counts as a true acceptance when its top-ranked
+    place is its own; recall is over the queries whose place is in the database.
+    """
+    if statistic == "ratio":
+        key = np.array([-o.ratio for o in outs])
+        live = np.array([o.best_score > 1.0 for o in outs])
+    else:
+        key = np.array([o.margin for o in outs])
+        live = np.ones(len(outs), dtype=bool)
+    good = np.array([o.best_place == o.place for o in outs])
+    positives = sum(o.case == "revisit" for o in outs)
+    order = np.argsort(-key, kind="stable")
+    order = order[live[order]]
+    tp = np.cumsum(good[order])
+    n = np.arange(1, len(order) + 1)
+    precision = (tp / n).tolist()
+    recall = (tp / max(positives, 1)).tolist()
+    thresholds = key[order].tolist()
+    if statistic == "ratio":
+        thresholds = [-t for t in thresholds]
+    return {"threshold": thresholds, "precision": precision, "recall": recall}

@@ -1,0 +1,175 @@
+"""Tables, plots and the self-contained HTML report (matplotlib imported lazily)."""
+
+from __future__ import annotations
+
+import base64
+import html
+import io
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+
+from ..labels import N_WORDS, WORDS
+from ..types import Objects
+from .protocol import Evaluation, pr_curve
+
+
+def _mpl():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _png(fig) -> bytes:
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=110, bbox_inches="tight")
+    _mpl().close(fig)
+    return buf.getvalue()
+
+
+def pr_curve_png(ev: Evaluation) -> bytes:
+    """Precision-recall of acceptance per method, as its threshold sweeps (PNG bytes)."""
+    plt = _mpl()
+    fig, ax = plt.subplots(figsize=(5.5, 4.2))
+    for name, outs in ev.outcomes.items():
+        stat = "margin" if ev.configs[name].acceptance == "margin" else "ratio"
+        c = pr_curve(outs, stat)
+        if not c["recall"]:
+            continue
+        ax.plot(c["recall"], c["precision"], label=f"{name} ({stat})")
+        acc = [o for o in outs if o.accepted]
+        if acc:
+            tp = sum(o.predicted == o.place for o in acc)
+            pos = max(sum(o.case == "revisit" for o in outs), 1)
+            ax.plot([tp / pos], [tp / len(acc)], "o", color=ax.lines[-1].get_color())
+    ax.set_xlabel("recall (true places accepted)")
+    ax.set_ylabel("precision (accepted that are right)")
+    ax.set_xlim(0, 1.02)
+    ax.set_ylim(0, 1.02)
+    ax.grid(alpha=0.3)
+    ax.legend(loc="lower left", fontsize=8)
+    ax.set_title("Acceptance over the threshold (dot: operating point)")
+    return _png(fig)
+
+
+def topdown_png(
+    points: np.ndarray,
+    words: np.ndarray,
+    objects: Objects,
+    edges: np.ndarray,
+    title: str = "",
+    max_points: int = 60000,
+) -> bytes:
+    """Top-down view of a labelled scan: points by word, object spheres, pair links.
+
+    points: (N, 3); words: (N,) word index (-1: no word, drawn grey); edges: (E, 3).
+    """
+    plt = _mpl()
+    rng = np.random.default_rng(0)
+    sel = rng.choice(len(points), size=min(max_points, len(points)), replace=False)
+    p, w = points[sel], words[sel]
+    cmap = plt.get_cmap("tab20", N_WORDS)
+    fig, ax = plt.subplots(figsize=(6.5, 6.5))
+    none = w < 0
+    ax.scatter(p[none, 0], p[none, 1], s=0.3, c="#cccccc", linewidths=0)
+    ax.scatter(p[~none, 0], p[~none, 1], s=0.6, c=cmap(w[~none] % 20), linewidths=0)
+    for k in range(len(objects)):
+        cx, cy = objects.centers[k, :2]
+        ax.add_patch(
+            plt.Circle((cx, cy), objects.radii[k], fill=False, lw=0.6, color=cmap(objects.words[k] % 20))
+        )
+        ax.text(cx, cy, WORDS[int(objects.words[k])], fontsize=5, ha="center", va="center")
+    for a, b, _ in edges:
+        ca, cb = objects.centers[int(a)], objects.centers[int(b)]
+        ax.plot([ca[0], cb[0]], [ca[1], cb[1]], "-", color="k", lw=0.5, alpha=0.6)
+    ax.set_aspect("equal")
+    ax.set_title(title or "top-down view: objects (circles) and word pairs (lines)")
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    return _png(fig)
+
+
+def table_rows(summary: dict[str, Any]) -> list[list[str]]:
+    """Rows ``[method, correct, incorrect, accuracy, recall@1, false accept new]``."""
+    rows = []
+    for name, e in summary["descriptors"].items():
+        acc = e["accuracy"]
+        rows.append(
+            [
+                name,
+                str(e["correct"]),
+                str(e["incorrect"]),
+                "-" if acc is None else f"{100 * acc:.1f}%",
+                "-" if "recall@1" not in e else f"{100 * e['recall@1']:.1f}%",
+                "-" if "false_accept_new" not in e else f"{100 * e['false_accept_new']:.1f}%",
+            ]
+        )
+    return rows
+
+
+TABLE_HEAD = ["method", "correct", "incorrect", "accuracy", "recall@1", "false accept (new)"]
+
+
+def condition_rows(summary: dict[str, Any], key: str = "by_condition") -> tuple[list[str], list]:
+    """Accuracy per method (rows) and per condition or case (columns)."""
+    methods = list(summary["descriptors"])
+    conds: list[str] = sorted({c for e in summary["descriptors"].values() for c in e[key]})
+    rows = []
+    for m in methods:
+        e = summary["descriptors"][m][key]
+        cells = []
+        for c in conds:
+            v = e.get(c)
+            cells.append("-" if not v else f"{100 * v['accuracy']:.1f}% ({v['correct']}/"
+                         f"{v['correct'] + v['incorrect']})")
+        rows.append([m, *cells])
+    return ["method", *conds], rows
+
+
+def _html_table(head: Sequence[str], rows: Sequence[Sequence[str]]) -> str:
+    th = "".join(f"<th>{html.escape(h)}</th>" for h in head)
+    body = "".join(
+        "<tr>" + "".join(f"<td>{html.escape(str(c))}</td>" for c in r) + "</tr>" for r in rows
+    )
+    return f"<table><thead><tr>{th}</tr></thead><tbody>{body}</tbody></table>"
+
+
+def _img(png: bytes, alt: str) -> str:
+    data = base64.b64encode(png).decode("ascii")
+    return f'<img alt="{html.escape(alt)}" src="data:image/png;base64,{data}">'
+
+
+def html_report(
+    summary: dict[str, Any],
+    images: Sequence[tuple[str, bytes]],
+    title: str = "semloc evaluation",
+    notes: Sequence[str] = (),
+) -> str:
+    """A self-contained HTML page (images inlined as data URIs)."""
+    parts = [
+        "<!doctype html><html><head><meta charset='utf-8'>",
+        f"<title>{html.escape(title)}</title>",
+        "<style>body{font-family:system-ui,sans-serif;max-width:1000px;margin:2em auto;"
+        "padding:0 1em;color:#222}table{border-collapse:collapse;margin:1em 0}"
+        "td,th{border:1px solid #ccc;padding:4px 10px;text-align:right}"
+        "td:first-child,th:first-child{text-align:left}th{background:#f3f3f3}"
+        "img{max-width:100%;border:1px solid #eee;margin:0.5em 0}</style></head><body>",
+        f"<h1>{html.escape(title)}</h1>",
+        f"<p>{summary['queries']} leave-one-out queries: each scan against all the others. "
+        "A query whose place has no other scan is correct only when called a new place.</p>",
+        "<h2>Accuracy (Table I)</h2>",
+        _html_table(TABLE_HEAD, table_rows(summary)),
+        "<h2>By case</h2>",
+        _html_table(*condition_rows(summary, "by_case")),
+        "<h2>By condition</h2>",
+        _html_table(*condition_rows(summary, "by_condition")),
+    ]
+    parts += [f"<p>{html.escape(n)}</p>" for n in notes]
+    for caption, png in images:
+        parts += [f"<h2>{html.escape(caption)}</h2>", _img(png, caption)]
+    parts.append("</body></html>")
+    return "\n".join(parts)

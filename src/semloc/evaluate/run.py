@@ -1,0 +1,101 @@
+"""Evaluation of a dataset folder: describe every scan, leave-one-out, write outputs."""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..errors import InputError
+from ..io.atomic import atomic_open, write_json
+from ..io.scan import find_scans
+from ..matching.config import MatchConfig
+from ..pipeline import load_or_describe
+from ..types import Place
+from .protocol import METHODS, Evaluation, evaluate_places, summarise
+
+
+def load_places(
+    scan_dirs: Sequence[Path], on_scan: Callable[[int], None] | None = None
+) -> list[Place]:
+    """The place of every scan folder (place.json, or described now)."""
+    places = []
+    for i, s in enumerate(scan_dirs):
+        places.append(load_or_describe(s))
+        if on_scan:
+            on_scan(i)
+    return places
+
+
+def dataset_scans(dataset: str | os.PathLike[str]) -> list[Path]:
+    scans = find_scans(dataset)
+    if len(scans) < 2:
+        raise InputError(f"needs at least 2 scan folders, found {len(scans)}", dataset)
+    return scans
+
+
+def write_outputs(
+    ev: Evaluation,
+    summary: dict[str, Any],
+    out_dir: Path,
+    places: Sequence[Place],
+    scan_dirs: Sequence[Path],
+    *,
+    html_title: str = "semloc evaluation",
+    notes: Sequence[str] = (),
+) -> dict[str, str]:
+    """evaluation.json, pr_curve.png, report.html in ``out_dir``; returns their paths."""
+    from .report import html_report, pr_curve_png
+
+    out_dir.mkdir(parents=True, exist_ok=True)
+    files = {}
+    write_json(out_dir / "evaluation.json", summary)
+    files["json"] = str(out_dir / "evaluation.json")
+    pr = pr_curve_png(ev)
+    with atomic_open(out_dir / "pr_curve.png", "wb") as fh:
+        fh.write(pr)
+    files["pr_curve"] = str(out_dir / "pr_curve.png")
+    images = [("Precision-recall of acceptance", pr)]
+    top = _topdown_of(places, scan_dirs)
+    if top is not None:
+        images.append(top)
+    page = html_report(summary, images, title=html_title, notes=notes)
+    with atomic_open(out_dir / "report.html", "w") as fh:
+        fh.write(page)
+    files["report"] = str(out_dir / "report.html")
+    return files
+
+
+def _topdown_of(places: Sequence[Place], scan_dirs: Sequence[Path]) -> tuple[str, bytes] | None:
+    """Top-down plot of the scan with the most word pairs."""
+    from ..describe import labelled_cloud_path
+    from ..io.ply import read_ply
+    from ..io.scan import read_scan_info
+    from ..labels import labels_to_words
+    from .report import topdown_png
+
+    if not places:
+        return None
+    k = int(np.argmax([p.boswp.sum() for p in places]))
+    path = labelled_cloud_path(scan_dirs[k])
+    label_set = "sunrgbd37" if path.name == "fused.ply" else read_scan_info(scan_dirs[k]).label_set
+    cloud = read_ply(path, require=("label",))
+    words = labels_to_words(cloud.properties["label"], label_set)
+    p = places[k]
+    png = topdown_png(cloud.points, words, p.objects, p.edges, title=f"{p.scan}: objects and pairs")
+    return f"Top-down view of {p.scan}", png
+
+
+def evaluate_dataset(
+    dataset: str | os.PathLike[str],
+    methods: dict[str, MatchConfig] | None = None,
+    on_scan: Callable[[int], None] | None = None,
+    on_query: Callable[[int], None] | None = None,
+) -> tuple[Evaluation, dict[str, Any], list[Place], list[Path]]:
+    scans = dataset_scans(dataset)
+    places = load_places(scans, on_scan)
+    ev = evaluate_places(places, methods or METHODS, on_query=on_query)
+    return ev, summarise(ev), places, scans

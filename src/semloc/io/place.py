@@ -1,0 +1,109 @@
+"""place.json (format ``semloc-place/1``): read and write."""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..errors import FormatError
+from ..labels import N_WORDS, WORDS
+from ..types import Objects, Place
+from .atomic import write_json
+
+PLACE_FORMAT = "semloc-place/1"
+
+
+def place_to_json(place: Place) -> dict[str, Any]:
+    """The JSON document for ``place`` (DESIGN.md's place file)."""
+    i, j = np.nonzero(place.boswp)
+    obj = place.objects
+    return {
+        "format": PLACE_FORMAT,
+        "scan": place.scan,
+        "place": place.place,
+        "condition": place.condition,
+        "words": list(WORDS),
+        "bosw": [int(v) for v in place.bosw],
+        "boswp": [[int(a), int(b), int(place.boswp[a, b])] for a, b in zip(i, j)],
+        "objects": [
+            {
+                "id": k,
+                "word": WORDS[int(obj.words[k])],
+                "center": [round(float(c), 5) for c in obj.centers[k]],
+                "radius": round(float(obj.radii[k]), 5),
+                "points": int(obj.counts[k]),
+            }
+            for k in range(len(obj))
+        ],
+        "graph": {"edges": [[int(a), int(b), round(float(d), 5)] for a, b, d in place.edges]},
+        "params": place.params,
+    }
+
+
+def place_from_json(doc: Any, source: str | os.PathLike[str] | None = None) -> Place:
+    """Parse a place document; :class:`FormatError` naming ``source`` if malformed."""
+
+    def bad(msg: str) -> FormatError:
+        return FormatError(msg, source)
+
+    if not isinstance(doc, dict):
+        raise bad("place file must hold a JSON object")
+    if doc.get("format") != PLACE_FORMAT:
+        raise bad(f"format must be {PLACE_FORMAT!r}, found {doc.get('format')!r}")
+    for key in ("scan", "bosw", "boswp", "objects"):
+        if key not in doc:
+            raise bad(f"missing field {key!r}")
+    words = doc.get("words", list(WORDS))
+    if list(words) != list(WORDS):
+        raise bad("field 'words' does not match the 34-word vocabulary of this version")
+    try:
+        bosw = np.asarray(doc["bosw"], dtype=np.int64)
+        if bosw.shape != (N_WORDS,):
+            raise bad(f"'bosw' must hold {N_WORDS} counts, found shape {bosw.shape}")
+        boswp = np.zeros((N_WORDS, N_WORDS), dtype=np.int64)
+        for row in doc["boswp"]:
+            a, b, c = (int(v) for v in row)
+            boswp[a, b] = c
+        objs = doc["objects"]
+        index = {w: k for k, w in enumerate(WORDS)}
+        objects = Objects(
+            np.asarray([index[o["word"]] for o in objs], dtype=np.int16),
+            np.asarray([o["center"] for o in objs], dtype=np.float64).reshape(-1, 3),
+            np.asarray([o["radius"] for o in objs], dtype=np.float64),
+            np.asarray([o["points"] for o in objs], dtype=np.int64),
+        )
+        edges = np.asarray(doc.get("graph", {}).get("edges", []), dtype=np.float64)
+        edges = edges.reshape(-1, 3)
+    except FormatError:
+        raise
+    except (KeyError, TypeError, ValueError, IndexError) as exc:
+        raise bad(f"malformed place data ({type(exc).__name__}: {exc})") from None
+    return Place(
+        scan=str(doc["scan"]),
+        place=doc.get("place"),
+        condition=doc.get("condition"),
+        bosw=bosw,
+        boswp=boswp,
+        objects=objects,
+        edges=edges,
+        params=dict(doc.get("params", {})),
+    )
+
+
+def write_place(path: str | os.PathLike[str], place: Place) -> None:
+    write_json(path, place_to_json(place))
+
+
+def read_place(path: str | os.PathLike[str]) -> Place:
+    path = Path(path)
+    try:
+        doc = json.loads(path.read_text())
+    except FileNotFoundError:
+        raise FormatError("file not found", path) from None
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise FormatError(f"not valid JSON ({exc})", path) from None
+    return place_from_json(doc, path)

@@ -1,0 +1,57 @@
+"""TUM RGB-D trajectories: ``timestamp tx ty tz qx qy qz qw`` per line, camera-to-world."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import FormatError
+
+
+def read_tum(path: str | os.PathLike[str], *, unit_tol: float = 1e-2) -> np.ndarray:
+    """Read a TUM trajectory.
+
+    Returns (P, 8) float64 rows ``t tx ty tz qx qy qz qw``. Lines starting with ``#`` and
+    blank lines are skipped. Raises :class:`FormatError` naming the file and line for a
+    line without 8 numbers, a non-finite value, or a quaternion whose norm differs from 1
+    by more than ``unit_tol``.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise FormatError("file not found", path)
+    rows = []
+    for lineno, line in enumerate(path.read_text().splitlines(), start=1):
+        s = line.strip()
+        if not s or s.startswith("#"):
+            continue
+        parts = s.split()
+        if len(parts) != 8:
+            raise FormatError(f"line {lineno}: expected 8 numbers, found {len(parts)}", path)
+        try:
+            row = [float(p) for p in parts]
+        except ValueError:
+            raise FormatError(f"line {lineno}: not a number in {s!r}", path) from None
+        if not np.isfinite(row).all():
+            raise FormatError(f"line {lineno}: non-finite value", path)
+        qn = float(np.linalg.norm(row[4:8]))
+        if abs(qn - 1.0) > unit_tol:
+            raise FormatError(f"line {lineno}: quaternion norm is {qn:.4f}, expected 1", path)
+        rows.append(row)
+    return np.asarray(rows, dtype=np.float64).reshape(-1, 8)
+
+
+def quat_to_matrix(q: np.ndarray) -> np.ndarray:
+    """Rotation matrices from unit quaternions ``(..., 4)`` in ``qx qy qz qw`` order."""
+    q = np.asarray(q, dtype=np.float64)
+    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
+    x, y, z, w = np.moveaxis(q, -1, 0)
+    return np.stack(
+        [
+            np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)], -1),
+            np.stack([2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)], -1),
+            np.stack([2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)], -1),
+        ],
+        -2,
+    )

@@ -1,0 +1,228 @@
+"""Scan folders, format ``semloc-scan/1``: read ``scan.json`` and validate a whole folder."""
+
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..errors import FormatError, SemlocError
+from ..labels import LABEL_SETS
+from .atomic import write_json
+
+SCAN_FORMAT = "semloc-scan/1"
+INTRINSIC_KEYS = ("width", "height", "fx", "fy", "cx", "cy")
+IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg")
+
+
+@dataclass
+class ScanInfo:
+    """The contents of ``scan.json`` plus the folder it came from."""
+
+    path: Path
+    name: str
+    place: str | None = None
+    condition: str | None = None
+    label_set: str = "sunrgbd37"
+    intrinsics: dict[str, float] | None = None
+    depth_scale: float = 1000.0
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def cloud_path(self) -> Path:
+        return self.path / "cloud.ply"
+
+    @property
+    def place_path(self) -> Path:
+        return self.path / "place.json"
+
+    def to_json(self) -> dict[str, Any]:
+        doc: dict[str, Any] = {"format": SCAN_FORMAT, "name": self.name}
+        if self.place is not None:
+            doc["place"] = self.place
+        if self.condition is not None:
+            doc["condition"] = self.condition
+        doc["label_set"] = self.label_set
+        if self.intrinsics is not None:
+            doc["intrinsics"] = self.intrinsics
+        doc["depth_scale"] = self.depth_scale
+        doc.update(self.extra)
+        return doc
+
+
+def _meta_problems(doc: Any) -> list[str]:
+    """Every problem with a parsed scan.json document (empty list if none)."""
+    if not isinstance(doc, dict):
+        return ["must hold a JSON object"]
+    out = []
+    if doc.get("format") != SCAN_FORMAT:
+        out.append(f"field 'format' must be {SCAN_FORMAT!r}, found {doc.get('format')!r}")
+    if not isinstance(doc.get("name"), str) or not doc.get("name"):
+        out.append(f"field 'name' must be a non-empty string, found {doc.get('name')!r}")
+    for key in ("place", "condition"):
+        if key in doc and doc[key] is not None and not isinstance(doc[key], str):
+            out.append(f"field {key!r} must be a string, found {doc[key]!r}")
+    ls = doc.get("label_set", "sunrgbd37")
+    if ls not in LABEL_SETS:
+        out.append(f"unknown label_set {ls!r} (known: {', '.join(sorted(LABEL_SETS))})")
+    if "intrinsics" in doc:
+        intr = doc["intrinsics"]
+        if not isinstance(intr, dict):
+            out.append("field 'intrinsics' must be an object")
+        else:
+            for k in INTRINSIC_KEYS:
+                v = intr.get(k)
+                if not isinstance(v, int | float) or isinstance(v, bool) or not v > 0:
+                    out.append(f"intrinsics.{k} must be a positive number, found {v!r}")
+    ds = doc.get("depth_scale", 1000.0)
+    if not isinstance(ds, int | float) or isinstance(ds, bool) or not ds > 0:
+        out.append(f"field 'depth_scale' must be a positive number, found {ds!r}")
+    return out
+
+
+def _load_json(path: Path) -> Any:
+    try:
+        return json.loads(path.read_text())
+    except FileNotFoundError:
+        raise FormatError("scan.json not found (not a scan folder)", path) from None
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise FormatError(f"not valid JSON ({exc})", path) from None
+
+
+def read_scan_info(scan_dir: str | os.PathLike[str]) -> ScanInfo:
+    """Read and validate ``scan_dir/scan.json``; :class:`FormatError` on the first problem."""
+    scan_dir = Path(scan_dir)
+    path = scan_dir / "scan.json"
+    if not scan_dir.is_dir():
+        raise FormatError("not a folder", scan_dir)
+    doc = _load_json(path)
+    problems = _meta_problems(doc)
+    if problems:
+        raise FormatError(problems[0], path)
+    known = {"format", "name", "place", "condition", "label_set", "intrinsics", "depth_scale"}
+    return ScanInfo(
+        path=scan_dir,
+        name=doc["name"],
+        place=doc.get("place"),
+        condition=doc.get("condition"),
+        label_set=doc.get("label_set", "sunrgbd37"),
+        intrinsics=doc.get("intrinsics"),
+        depth_scale=float(doc.get("depth_scale", 1000.0)),
+        extra={k: v for k, v in doc.items() if k not in known},
+    )
+
+
+def write_scan_info(info: ScanInfo) -> None:
+    info.path.mkdir(parents=True, exist_ok=True)
+    write_json(info.path / "scan.json", info.to_json())
+
+
+def is_scan_dir(path: Path) -> bool:
+    return (path / "scan.json").is_file()
+
+
+def find_scans(root: str | os.PathLike[str]) -> list[Path]:
+    """Every scan folder at or under ``root`` (folders holding scan.json), sorted."""
+    root = Path(root)
+    if not root.is_dir():
+        raise FormatError("not a folder", root)
+    return sorted(p.parent for p in root.rglob("scan.json"))
+
+
+@dataclass
+class Problem:
+    """One problem found by :func:`check_scan`: the file and what is wrong."""
+
+    path: Path
+    message: str
+
+    def __str__(self) -> str:
+        return f"{self.path}: {self.message}"
+
+
+def _images(folder: Path) -> list[Path]:
+    return sorted(p for p in folder.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)
+
+
+def check_scan(scan_dir: str | os.PathLike[str]) -> list[Problem]:
+    """Validate a scan folder and return every problem found (empty list: valid).
+
+    Checks scan.json's fields, that cloud.ply reads with finite coordinates and (when
+    present) labels in the label set's range, that poses.txt parses, that rgb/, depth/
+    and semantics/ hold one file per pose, and that place.json (if any) parses.
+    """
+    from .place import read_place
+    from .ply import read_ply
+
+    scan_dir = Path(scan_dir)
+    if not scan_dir.is_dir():
+        return [Problem(scan_dir, "not a folder")]
+    problems: list[Problem] = []
+    meta_path = scan_dir / "scan.json"
+    label_set = "sunrgbd37"
+    try:
+        doc = _load_json(meta_path)
+        problems += [Problem(meta_path, m) for m in _meta_problems(doc)]
+        if isinstance(doc, dict) and doc.get("label_set", "sunrgbd37") in LABEL_SETS:
+            label_set = doc.get("label_set", "sunrgbd37")
+    except SemlocError as exc:
+        problems.append(Problem(meta_path, exc.message))
+    cloud_path = scan_dir / "cloud.ply"
+    has_frames = (scan_dir / "rgb").is_dir()
+    if cloud_path.exists():
+        try:
+            cloud = read_ply(cloud_path)
+            if "label" in cloud.properties:
+                lab = cloud.properties["label"]
+                n_cls = LABEL_SETS[label_set].n_classes
+                if not np.issubdtype(lab.dtype, np.integer):
+                    problems.append(Problem(cloud_path, f"'label' must be integer, is {lab.dtype}"))
+                elif lab.min() < 0 or lab.max() > n_cls:
+                    problems.append(
+                        Problem(
+                            cloud_path,
+                            f"labels must lie in 0..{n_cls} for {label_set}, "
+                            f"found {int(lab.min())}..{int(lab.max())}",
+                        )
+                    )
+            elif not has_frames:
+                problems.append(
+                    Problem(cloud_path, "no 'label' vertex property and no rgb/ frames to label")
+                )
+        except SemlocError as exc:
+            problems.append(Problem(cloud_path, exc.message))
+    elif not has_frames:
+        problems.append(Problem(cloud_path, "missing (and no rgb/ frames either)"))
+    n_poses = None
+    poses_path = scan_dir / "poses.txt"
+    if poses_path.exists():
+        from .poses import read_tum
+
+        try:
+            n_poses = len(read_tum(poses_path))
+        except SemlocError as exc:
+            problems.append(Problem(poses_path, exc.message))
+    for sub, pattern in (("rgb", None), ("depth", None), ("semantics", ".npz")):
+        folder = scan_dir / sub
+        if not folder.is_dir():
+            continue
+        files = (
+            sorted(folder.glob("*" + pattern)) if pattern else _images(folder)
+        )
+        if n_poses is None and not poses_path.exists():
+            problems.append(Problem(poses_path, f"missing, but {sub}/ holds frames"))
+        elif n_poses is not None and len(files) != n_poses:
+            problems.append(
+                Problem(folder, f"{len(files)} files for {n_poses} poses in poses.txt")
+            )
+    place_path = scan_dir / "place.json"
+    if place_path.exists():
+        try:
+            read_place(place_path)
+        except SemlocError as exc:
+            problems.append(Problem(place_path, exc.message))
+    return problems

@@ -1,0 +1,62 @@
+"""The data that flows between stages: objects and places (no I/O, no stage logic)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from .labels import N_WORDS
+
+
+@dataclass
+class Objects:
+    """Objects found in one scan (M objects).
+
+    words: (M,) int16 word index in 0..33; centers: (M, 3) float64 geometric centre
+    (midpoint of the axis-aligned bounding box); radii: (M,) float64, half of the
+    object's largest dimension (its bounding sphere); counts: (M,) int64 point count.
+    """
+
+    words: np.ndarray
+    centers: np.ndarray
+    radii: np.ndarray
+    counts: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.words)
+
+    @classmethod
+    def empty(cls) -> Objects:
+        return cls(
+            np.empty(0, np.int16), np.empty((0, 3)), np.empty(0), np.empty(0, np.int64)
+        )
+
+
+@dataclass
+class Place:
+    """The description of one scan: what `describe` writes to place.json.
+
+    bosw: (34,) int64 point counts per word; boswp: (34, 34) int64 directed pair counts
+    (``boswp[i, j]``: ordered object pairs A of word i, B of word j, B's centre inside
+    A's bounding sphere); edges: (E, 3) float64 rows ``[a, b, distance]``.
+    """
+
+    scan: str
+    place: str | None
+    bosw: np.ndarray
+    boswp: np.ndarray
+    objects: Objects
+    edges: np.ndarray = field(default_factory=lambda: np.empty((0, 3)))
+    condition: str | None = None
+    params: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        self.bosw = np.asarray(self.bosw, dtype=np.int64).reshape(N_WORDS)
+        self.boswp = np.asarray(self.boswp, dtype=np.int64).reshape(N_WORDS, N_WORDS)
+
+    @property
+    def place_id(self) -> str:
+        """The place this scan belongs to (its own name when ``place`` is unset)."""
+        return self.place if self.place else self.scan

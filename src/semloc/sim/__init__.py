@@ -1,0 +1,34 @@
+"""Simulated labelled indoor rooms, each rescanned several times, as scan folders.
+
+Pure core (arrays in, arrays out): :mod:`~semloc.sim.catalog` (what rooms hold),
+:mod:`~semloc.sim.scene` (placing objects: :func:`make_room`, :func:`make_twin`,
+:func:`perturb_room`), :mod:`~semloc.sim.scan` (points on surfaces with a real scan's
+flaws: :func:`scan_room`). :mod:`~semloc.sim.dataset` ties them together
+(:func:`simulate` in memory, :func:`generate_dataset` to disk) from one
+:class:`SimConfig`.
+"""
+
+from .config import SimConfig
+from .dataset import RoomPlan, SimScan, generate_dataset, plan_dataset, simulate
+from .scan import ScanArrays, ScanParams, draw_scan_params, render_scan, scan_room
+from .scene import Room, RoomChanges, SceneObject, make_room, make_twin, perturb_room
+
+__all__ = [
+    "Room",
+    "RoomChanges",
+    "RoomPlan",
+    "ScanArrays",
+    "ScanParams",
+    "SceneObject",
+    "SimConfig",
+    "SimScan",
+    "draw_scan_params",
+    "generate_dataset",
+    "make_room",
+    "make_twin",
+    "perturb_room",
+    "plan_dataset",
+    "render_scan",
+    "scan_room",
+    "simulate",
+]

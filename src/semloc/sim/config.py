@@ -1,0 +1,157 @@
+"""The simulator's one config object (:class:`SimConfig`) with its documented defaults."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, fields
+from typing import Any
+
+from ..errors import InputError
+from .catalog import KINDS
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    """Everything that shapes a simulated dataset. Same config (and seed) => same bytes.
+
+    Dataset
+        ``rooms`` (12): number of rooms, i.e. places, twins included. ``scans`` (3): scans
+        per room (rooms scanned once get one). ``seed`` (0): the only source of
+        randomness; room ``i`` draws from ``default_rng([seed, i, 0])`` and its scan ``s``
+        from ``default_rng([seed, i, s + 1])``, so adding rooms or scans leaves the others
+        unchanged. ``kinds``: room kinds cycled through (in an order shuffled by
+        ``seed``). ``twins`` (0.2): share of rooms that belong to a twin pair (room
+        ``i`` holds the same furniture as room ``i - 1``, arranged differently).
+        ``once`` (0.15): share of rooms scanned exactly once ("new places").
+
+    Geometry
+        ``density`` (1000): points per square metre of surface (walls, floor, ceiling,
+        object faces) before the per-scan ``density_range`` factor (0.6, 1.0).
+        ``occlude_floor`` (True): drop floor points under furniture.
+
+    Per scan
+        ``coverage_range`` (0.6, 0.95): share of the room's points a scan keeps (the
+        rest is cut off by a random half-space or view wedge). ``full_coverage`` (0.85):
+        condition is ``"full"`` at or above it, else ``"partial"``. ``noise_range``
+        (0.005, 0.01): std of the gaussian point noise, metres. ``moved_max`` (2),
+        ``added_max`` (1), ``removed_max`` (1): most objects moved / added / removed
+        between scans of a room (the first scan sees the room as generated).
+        ``mislabel_range`` (0, 3): objects whose points all get a confused class.
+        ``label_noise`` (0.03): share of points given a random or confusable label.
+        ``unknown_rate`` (0.01): share of points labelled 0 (unknown).
+        ``rotate`` (True): rotate each scan by a uniform random angle about z.
+        ``translation`` (5.0) / ``translation_z`` (0.5): bound of the uniform random
+        translation in x, y and in z, metres.
+
+    Placement
+        ``clearance`` (0.06): gap kept between objects of the same class (more than the
+        usual 5 cm clustering distance, so neighbours stay separate objects).
+        ``overlap_tolerance`` (0.05): allowed overlap between two objects' boxes, as a
+        share of the smaller volume. ``placement_tries`` (40): attempts per object before
+        the least overlapping one is taken.
+    """
+
+    rooms: int = 12
+    scans: int = 3
+    seed: int = 0
+    kinds: tuple[str, ...] = KINDS
+    twins: float = 0.2
+    once: float = 0.15
+    density: float = 1000.0
+    density_range: tuple[float, float] = (0.6, 1.0)
+    occlude_floor: bool = True
+    coverage_range: tuple[float, float] = (0.6, 0.95)
+    full_coverage: float = 0.85
+    noise_range: tuple[float, float] = (0.005, 0.01)
+    moved_max: int = 2
+    added_max: int = 1
+    removed_max: int = 1
+    mislabel_range: tuple[int, int] = (0, 3)
+    label_noise: float = 0.03
+    unknown_rate: float = 0.01
+    rotate: bool = True
+    translation: float = 5.0
+    translation_z: float = 0.5
+    clearance: float = 0.06
+    overlap_tolerance: float = 0.05
+    placement_tries: int = 40
+
+    def __post_init__(self) -> None:
+        # Accept lists (e.g. from JSON) for the tuple fields; keep the object hashable.
+        for f in fields(self):
+            v = getattr(self, f.name)
+            if isinstance(v, list):
+                object.__setattr__(self, f.name, tuple(v))
+
+    def validate(self) -> SimConfig:
+        """Return ``self`` if every value is usable, else raise :class:`InputError`."""
+        problems = []
+
+        def whole(name: str, lo: int) -> None:
+            v = getattr(self, name)
+            if not isinstance(v, int) or isinstance(v, bool) or v < lo:
+                problems.append(f"{name} must be an integer >= {lo}, found {v!r}")
+
+        def share(name: str) -> None:
+            v = getattr(self, name)
+            if not isinstance(v, int | float) or not 0.0 <= v <= 1.0:
+                problems.append(f"{name} must be a fraction in [0, 1], found {v!r}")
+
+        def span(name: str, lo: float, hi: float) -> None:
+            v = getattr(self, name)
+            ok = (
+                isinstance(v, tuple)
+                and len(v) == 2
+                and all(isinstance(x, int | float) and math.isfinite(x) for x in v)
+                and lo <= v[0] <= v[1] <= hi
+            )
+            if not ok:
+                problems.append(
+                    f"{name} must be a range (lo, hi) with {lo} <= lo <= hi <= {hi}, found {v!r}"
+                )
+
+        whole("rooms", 1)
+        whole("scans", 1)
+        whole("seed", 0)
+        whole("moved_max", 0)
+        whole("added_max", 0)
+        whole("removed_max", 0)
+        whole("placement_tries", 1)
+        for name in (
+            "twins",
+            "once",
+            "full_coverage",
+            "label_noise",
+            "unknown_rate",
+            "overlap_tolerance",
+        ):
+            share(name)
+        if self.label_noise + self.unknown_rate > 1.0:
+            problems.append("label_noise + unknown_rate must not exceed 1")
+        d = self.density
+        if not isinstance(d, int | float) or not math.isfinite(d) or not d > 0:
+            problems.append(f"density must be a positive number (points per m²), found {d!r}")
+        span("density_range", 1e-6, 1.0)
+        span("coverage_range", 1e-6, 1.0)
+        span("noise_range", 0.0, 1.0)
+        span("mislabel_range", 0, 1000)
+        for name in ("translation", "translation_z", "clearance"):
+            v = getattr(self, name)
+            if not isinstance(v, int | float) or not math.isfinite(v) or v < 0:
+                problems.append(f"{name} must be a number >= 0, found {v!r}")
+        if not isinstance(self.kinds, tuple) or not self.kinds:
+            problems.append("kinds must name at least one room kind")
+        else:
+            unknown = [k for k in self.kinds if k not in KINDS]
+            if unknown:
+                problems.append(
+                    f"unknown room kind(s) {', '.join(map(repr, unknown))} "
+                    f"(known: {', '.join(KINDS)})"
+                )
+        if problems:
+            raise InputError("; ".join(problems))
+        return self
+
+    def to_json(self) -> dict[str, Any]:
+        """The config as a JSON-ready dict (tuples become lists)."""
+        return {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(self).items()}

@@ -119,7 +119,7 @@ def _components(points: np.ndarray, distance: float) -> np.ndarray:
 
 # the 13 voxel offsets of a 26-neighbourhood that are lexicographically positive
 _OFFSETS = np.array(
-    [(i, j, k) for i in (-1, 0, 1) for j in (-1, 0, 1) for k in (-1, 0, 1) if (i, j, k) > (0, 0, 0)],
+    [np.subtract(o, 1) for o in np.ndindex(3, 3, 3) if tuple(np.subtract(o, 1)) > (0, 0, 0)],
     dtype=np.int64,
 )
 
@@ -183,7 +183,9 @@ def cluster_objects(
         sub = points[idx]
         comp = _voxel_components(sub, distance) if method == "voxel" else _components(sub, distance)
         sizes = np.bincount(comp)
-        for c in np.flatnonzero(sizes >= min_points):
+        keep = np.flatnonzero(sizes >= min_points)
+        first = np.unique(comp, return_index=True)[1]  # first point of each component
+        for c in keep[np.argsort(first[keep], kind="stable")]:
             members.append(idx[comp == c])
             obj_words.append(int(w))
     if not members:

@@ -12,6 +12,7 @@ from .common import err_console, print_json, progress
 
 def register(app: typer.Typer) -> None:
     app.command("evaluate")(evaluate)
+    app.command("compare")(compare_cmd)
 
 
 def print_tables(summary: dict[str, Any]) -> None:
@@ -52,8 +53,8 @@ def evaluate(
     and default (the decision `db query` makes), by condition and by case (revisit / new
     place), recall@1/@3, and the false acceptance of new places.
     """
-    from ..evaluate.run import dataset_scans, load_places, write_outputs
     from ..evaluate.protocol import METHODS, evaluate_places, summarise
+    from ..evaluate.run import dataset_scans, load_places, write_outputs
 
     scans = dataset_scans(dataset)
     with progress(len(scans), "describe") as (bar, task):
@@ -69,3 +70,41 @@ def evaluate(
         print_tables(summary)
         if out is not None:
             err_console.print(f"report: {summary['files']['report']}")
+
+
+def compare_cmd(
+    dataset: Annotated[Path, typer.Argument(help="Folder whose scan folders are evaluated.")],
+    json_out: Annotated[bool, typer.Option("--json", help="Print the rows as JSON.")] = False,
+) -> None:
+    """Measure matching variants (weighting x tf x fusion) by leave-one-out on DATASET.
+
+    For each variant: recall@1, accuracy at its configured thresholds, and the thresholds
+    that would maximise accuracy on DATASET (calibrate on one dataset, test on another).
+    """
+    from rich.console import Console
+    from rich.table import Table
+
+    from ..evaluate.compare import compare
+    from ..evaluate.run import dataset_scans, load_places
+
+    scans = dataset_scans(dataset)
+    with progress(len(scans), "describe") as (bar, task):
+        places = load_places(scans, lambda i: bar.advance(task))
+    rows = compare(places)
+    if json_out:
+        print_json({"queries": len(places), "variants": rows})
+        return
+    t = Table(title=f"Matching variants, leave-one-out over {len(places)} scans")
+    for h in ("variant", "recall@1", "accuracy", "best accuracy", "best thresholds"):
+        t.add_column(h, justify="left" if h in ("variant", "best thresholds") else "right")
+    for r in rows:
+        cal = dict(r["calibrated"])
+        best = cal.pop("accuracy")
+        t.add_row(
+            r["variant"],
+            f"{100 * r['recall@1']:.1f}%" if r["recall@1"] is not None else "-",
+            f"{100 * r['accuracy_at_config']:.1f}%",
+            f"{100 * best:.1f}%",
+            ", ".join(f"{k}={v}" for k, v in cal.items()),
+        )
+    Console().print(t)

@@ -79,9 +79,8 @@ def topdown_png(
     ax.scatter(p[~none, 0], p[~none, 1], s=0.6, c=cmap(w[~none] % 20), linewidths=0)
     for k in range(len(objects)):
         cx, cy = objects.centers[k, :2]
-        ax.add_patch(
-            plt.Circle((cx, cy), objects.radii[k], fill=False, lw=0.6, color=cmap(objects.words[k] % 20))
-        )
+        color = cmap(objects.words[k] % 20)
+        ax.add_patch(plt.Circle((cx, cy), objects.radii[k], fill=False, lw=0.6, color=color))
         ax.text(cx, cy, WORDS[int(objects.words[k])], fontsize=5, ha="center", va="center")
     for a, b, _ in edges:
         ca, cb = objects.centers[int(a)], objects.centers[int(b)]

@@ -67,6 +67,8 @@ def place_from_json(doc: Any, source: str | os.PathLike[str] | None = None) -> P
         boswp = np.zeros((N_WORDS, N_WORDS), dtype=np.int64)
         for row in doc["boswp"]:
             a, b, c = (int(v) for v in row)
+            if not (0 <= a < N_WORDS and 0 <= b < N_WORDS):
+                raise bad(f"'boswp' entry {row!r}: word indices must lie in 0..{N_WORDS - 1}")
             boswp[a, b] = c
         objs = doc["objects"]
         index = {w: k for k, w in enumerate(WORDS)}

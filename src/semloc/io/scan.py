@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 from dataclasses import dataclass, field
@@ -206,6 +207,10 @@ def check_scan(scan_dir: str | os.PathLike[str]) -> list[Problem]:
             n_poses = len(read_tum(poses_path))
         except SemlocError as exc:
             problems.append(Problem(poses_path, exc.message))
+            # still check the frame counts against the pose lines (bad ones included)
+            with contextlib.suppress(OSError, UnicodeDecodeError):
+                lines = poses_path.read_text().splitlines()
+                n_poses = sum(1 for s in lines if s.strip() and not s.strip().startswith("#"))
     for sub, pattern in (("rgb", None), ("depth", None), ("semantics", ".npz")):
         folder = scan_dir / sub
         if not folder.is_dir():

@@ -26,12 +26,10 @@ def likelihood(z: np.ndarray, mu: float | None = None, sigma: float | None = Non
         return np.ones(0)
     mu = float(z.mean()) if mu is None else float(mu)
     sigma = float(z.std()) if sigma is None else float(sigma)
-    out = np.ones_like(z)
     if mu <= 0:
-        return out
-    hit = z >= mu + sigma
-    out[hit] = (z[hit] - sigma) / mu
-    return out
+        return np.ones_like(z)
+    # one vectorised pass (boolean-mask gathers / scatters cost more at M ~ 1e5)
+    return np.where(z >= mu + sigma, (z - sigma) / mu, 1.0)
 
 
 def zscore(z: np.ndarray, mu: float | None = None, sigma: float | None = None) -> np.ndarray:
@@ -62,10 +60,15 @@ def best_two_by_group(score: np.ndarray, groups: np.ndarray) -> tuple[int, int |
     score = np.asarray(score)
     if score.size == 0:
         raise ValueError("no candidates")
-    order = np.argsort(-score, kind="stable")
-    best = int(order[0])
-    other = order[np.asarray(groups)[order] != groups[best]]
-    return best, (int(other[0]) if other.size else None)
+    groups = np.asarray(groups)
+    best = int(np.argmax(score))  # O(M); argmax returns the first maximum: ties by index
+    other = groups != groups[best]
+    second = int(np.argmax(np.where(other, score, -np.inf)))
+    if other[second]:
+        return best, second
+    # no other group, or its scores are all -inf: decide on the other group's rows alone
+    rows = np.flatnonzero(other)
+    return best, (int(rows[np.argmax(score[rows])]) if rows.size else None)
 
 
 def ratio_test(best: float, second: float, max_ratio: float) -> tuple[bool, float]:

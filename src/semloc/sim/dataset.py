@@ -351,3 +351,26 @@ def generate_dataset(
             progress(k + 1, len(names))
     write_json(out / MANIFEST, manifest(config, plans))
     return written
+
+
+def bench_room_cloud(n_points: int, seed: int = 0, kind: str = "classroom") -> tuple[
+    np.ndarray, np.ndarray
+]:
+    """A densely sampled room of about ``n_points`` points, for benchmarks.
+
+    Samples the surfaces of one room of ``kind`` at the density that yields ``n_points``
+    points, with 5 mm noise and 3% label noise. Returns points (N, 3) float64 and labels
+    (N,) uint8 sunrgbd37 ids.
+    """
+    from .scan import sample_surfaces
+
+    rng = np.random.default_rng([seed, 9999])
+    room = make_room(rng, kind)
+    probe = sample_surfaces(room, np.random.default_rng([seed, 1]), 100.0)
+    density = 100.0 * n_points / max(len(probe.points), 1)
+    arr = sample_surfaces(room, np.random.default_rng([seed, 2]), density)
+    points = arr.points.astype(np.float64) + rng.normal(0, 0.005, arr.points.shape)
+    labels = arr.labels.copy()
+    flip = rng.random(len(labels)) < 0.03
+    labels[flip] = rng.integers(1, 38, int(flip.sum()))
+    return points, labels

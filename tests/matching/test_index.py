@@ -1,0 +1,343 @@
+"""PlaceIndex against a direct dense computation; leave-one-out; incremental adds; decide()."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import scipy.sparse as sp
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from semloc.errors import InputError
+from semloc.labels import N_WORDS
+from semloc.matching.config import DEFAULT, PAPER, MatchConfig, get_preset
+from semloc.matching.index import PlaceIndex, Scores, decide, fused_score, place_vectors
+from semloc.matching.likelihood import likelihood
+from semloc.matching.tfidf import cosine, idf_weights, tfidf
+from semloc.types import Objects, Place
+
+CONFIGS = [
+    MatchConfig(weighting=w, tf=t) for w in ("paper", "idf", "none") for t in ("linear", "sqrt")
+]
+
+
+def _place(bosw, boswp, scan, place=None):
+    return Place(scan, place, bosw, boswp, Objects.empty())
+
+
+@st.composite
+def place_sets(draw, min_size=1, max_size=7):
+    m = draw(st.integers(min_size, max_size))
+    out = []
+    for k in range(m):
+        # few words, small counts: shared words, absent words and empty places all occur
+        bosw = np.zeros(N_WORDS, np.int64)
+        words = draw(st.lists(st.integers(0, 5), max_size=5))
+        for w in words:
+            bosw[w] += draw(st.integers(1, 20))
+        boswp = np.zeros((N_WORDS, N_WORDS), np.int64)
+        for a, b in draw(st.lists(st.tuples(st.integers(0, 3), st.integers(0, 3)), max_size=4)):
+            boswp[a, b] += 1
+        out.append(_place(bosw, boswp, f"scan{k}", f"p{draw(st.integers(0, 3))}"))
+    return out
+
+
+def _dense_z(db: list[Place], query: Place, cfg: MatchConfig) -> dict[str, np.ndarray]:
+    """tf-idf + cosine from tfidf.py on dense matrices: the reference."""
+    out = {}
+    for d in ("bosw", "boswp"):
+        counts = np.stack([place_vectors(p)[d] for p in db]) if db else np.zeros((0, 1))
+        q = place_vectors(query)[d]
+        if not db:
+            out[d] = np.zeros(0)
+            continue
+        idf = idf_weights(counts.sum(0), (counts > 0).sum(0), len(db), cfg.weighting)
+        out[d] = cosine(tfidf(q, idf, cfg.tf), tfidf(counts, idf, cfg.tf))
+    return out
+
+
+def _assert_scores_equal(a: Scores, b: Scores):
+    for d in ("bosw", "boswp"):
+        np.testing.assert_allclose(a.z[d], b.z[d], atol=1e-12)
+        np.testing.assert_allclose(a.L[d], b.L[d], rtol=1e-9)
+        np.testing.assert_allclose(a.zs[d], b.zs[d], atol=1e-6)
+    np.testing.assert_allclose(a.L_joint, b.L_joint, rtol=1e-9)
+
+
+@settings(max_examples=60, deadline=None)
+@given(db=place_sets(), query=place_sets(1, 1), cfg=st.sampled_from(CONFIGS))
+def test_similarities_equal_dense_computation(db, query, cfg):
+    (q,) = query
+    index = PlaceIndex.from_places(db)
+    s = index.scores(q, cfg)
+    ref = _dense_z(db, q, cfg)
+    np.testing.assert_array_equal(s.rows, np.arange(len(db)))
+    for d in ("bosw", "boswp"):
+        np.testing.assert_allclose(s.z[d], ref[d], atol=1e-12)
+        np.testing.assert_allclose(s.L[d], likelihood(ref[d]), rtol=1e-9)
+    np.testing.assert_allclose(s.L_joint, s.L["bosw"] * s.L["boswp"])
+    # a second call (cached statistics) gives the same result
+    _assert_scores_equal(index.scores(q, cfg), s)
+
+
+def test_hand_case_paper_weighting():
+    bosw_a = np.zeros(N_WORDS)
+    bosw_a[[0, 2]] = [2, 2]
+    bosw_b = np.zeros(N_WORDS)
+    bosw_b[[0, 1]] = [1, 1]
+    zero = np.zeros((N_WORDS, N_WORDS))
+    index = PlaceIndex.from_places([_place(bosw_a, zero, "a"), _place(bosw_b, zero, "b")])
+    s = index.scores(_place(bosw_a, zero, "q"), PAPER)
+    l2, l3, l6 = np.log(2), np.log(3), np.log(6)
+    expected_b = 0.25 * l2**2 / (0.5 * np.hypot(l2, l3) * 0.5 * np.hypot(l2, l6))
+    np.testing.assert_allclose(s.z["bosw"], [1.0, expected_b])
+    np.testing.assert_array_equal(s.z["boswp"], [0.0, 0.0])  # empty descriptors
+    np.testing.assert_array_equal(s.L["boswp"], [1.0, 1.0])
+
+
+@settings(max_examples=60, deadline=None)
+@given(db=place_sets(2, 7), query=place_sets(1, 1), cfg=st.sampled_from(CONFIGS), data=st.data())
+def test_leave_one_out_equals_index_without_row(db, query, cfg, data):
+    (q,) = query
+    i = data.draw(st.integers(0, len(db) - 1))
+    full = PlaceIndex.from_places(db)
+    full.scores(q, cfg)  # fill the cache first: exclude must not use stale statistics
+    loo = full.scores(q, cfg, exclude=i)
+    without = PlaceIndex.from_places(db[:i] + db[i + 1 :])
+    ref = without.scores(q, cfg)
+    np.testing.assert_array_equal(loo.rows, np.delete(np.arange(len(db)), i))
+    _assert_scores_equal(loo, ref)
+    # and the decision is the same, up to the row numbering
+    d_loo, d_ref = full.decide(loo, cfg), without.decide(ref, cfg)
+    assert d_loo.accepted == d_ref.accepted
+    assert d_loo.ratio == pytest.approx(d_ref.ratio)
+    assert d_loo.best == d_ref.best and d_loo.second == d_ref.second
+    # excluding did not disturb the full index
+    _assert_scores_equal(full.scores(q, cfg), PlaceIndex.from_places(db).scores(q, cfg))
+
+
+@settings(max_examples=40, deadline=None)
+@given(db=place_sets(2, 7), query=place_sets(1, 1), cfg=st.sampled_from(CONFIGS), data=st.data())
+def test_two_batches_equal_one(db, query, cfg, data):
+    (q,) = query
+    k = data.draw(st.integers(1, len(db) - 1))
+    one = PlaceIndex.from_places(db)
+    two = PlaceIndex()
+    two.add_many(db[:k])
+    two.scores(q, cfg)  # a query between the batches must not leave stale caches
+    for p in db[k:]:
+        two.add(p)
+    assert two.scans == one.scans and two.places == one.places
+    np.testing.assert_array_equal(two.groups, one.groups)
+    for d in ("bosw", "boswp"):
+        assert (two.counts(d) != one.counts(d)).nnz == 0
+    _assert_scores_equal(two.scores(q, cfg), one.scores(q, cfg))
+
+
+def test_groups_and_metadata():
+    z = np.zeros(N_WORDS)
+    zp = np.zeros((N_WORDS, N_WORDS))
+    index = PlaceIndex()
+    index.add_many([])
+    assert len(index) == 0
+    index.add_many([_place(z, zp, "a1", "A"), _place(z, zp, "b1", "B"), _place(z, zp, "a2", "A")])
+    index.add(Place("c", None, z, zp, Objects.empty(), condition="dim"))
+    assert len(index) == 4
+    np.testing.assert_array_equal(index.groups, [0, 1, 0, 2])
+    assert index.places == ["A", "B", "A", "c"]  # a scan without place is its own place
+    assert index.conditions == [None, None, None, "dim"]
+    with pytest.raises(ValueError):
+        index.add_matrices(
+            ["x"],
+            ["X"],
+            [None],
+            {"bosw": sp.csr_matrix((2, N_WORDS)), "boswp": sp.csr_matrix((1, N_WORDS**2))},
+        )
+
+
+def test_empty_index_and_empty_query():
+    index = PlaceIndex()
+    q = _place(np.ones(N_WORDS), np.zeros((N_WORDS, N_WORDS)), "q")
+    s = index.scores(q, PAPER)
+    assert s.rows.shape == (0,) and s.z["bosw"].shape == (0,)
+    d = index.decide(s, PAPER)
+    assert d.best is None and not d.accepted and d.order.shape == (0,)
+    index.add(q)
+    empty = _place(np.zeros(N_WORDS), np.zeros((N_WORDS, N_WORDS)), "e")
+    np.testing.assert_array_equal(index.scores(empty, PAPER).z["bosw"], [0.0])
+
+
+# ---------------------------------------------------------------- decide() on hand-made Scores
+
+
+def _scores(l_sw, l_swp, zs_sw=None, zs_swp=None):
+    l_sw, l_swp = np.asarray(l_sw, float), np.asarray(l_swp, float)
+    zs = {}
+    if zs_sw is not None:
+        zs = {"bosw": np.asarray(zs_sw, float), "boswp": np.asarray(zs_swp, float)}
+    return Scores(
+        np.arange(len(l_sw)),
+        {"bosw": l_sw * 0, "boswp": l_swp * 0},
+        {"bosw": l_sw, "boswp": l_swp},
+        l_sw * l_swp,
+        zs,
+    )
+
+
+def test_ratio_rule_accepts():
+    s = _scores([2.0, 1.0, 1.5], [2.0, 1.0, 1.0])  # joint [4, 1, 1.5]
+    d = decide(s, np.array([0, 1, 2]), PAPER)
+    assert d.best == 0 and d.second == 2
+    assert d.accepted and d.ratio == pytest.approx(1.5 / 4)
+    assert d.margin == pytest.approx(2.5)
+    np.testing.assert_array_equal(d.order, [0, 2, 1])
+    np.testing.assert_allclose(d.score, [4, 1, 1.5])
+
+
+def test_ratio_rule_runner_up_from_other_place():
+    s = _scores([2.0, 1.0, 1.9], [2.0, 1.0, 2.0])  # joint [4, 1, 3.8]
+    assert not decide(s, np.array([0, 1, 2]), PAPER).accepted  # 3.8 / 4 > 0.8
+    d = decide(s, np.array([0, 1, 0]), PAPER)  # row 2 is the same place as row 0
+    assert d.second == 1 and d.accepted and d.ratio == pytest.approx(0.25)
+
+
+def test_ratio_rule_threshold_and_nothing_remarkable():
+    s = _scores([5.0, 4.0], [1.0, 1.0])
+    d = decide(s, np.array([0, 1]), PAPER)
+    assert d.accepted and d.ratio == pytest.approx(0.8)  # inclusive
+    d = decide(s, np.array([0, 1]), PAPER.with_(max_ratio=0.79))
+    assert not d.accepted
+    d = decide(_scores([1.0, 1.0], [1.0, 1.0]), np.array([0, 1]), PAPER)
+    assert not d.accepted and d.ratio == 1.0
+    d = decide(_scores([3.0, 1.0], [1.0, 1.0]), np.array([5, 5]), PAPER)  # one place only
+    assert d.second is None and d.accepted and d.ratio == pytest.approx(1 / 3)
+
+
+def test_ratio_rule_single_descriptor():
+    s = _scores([1.0, 1.0], [4.0, 1.0])  # boswp alone is decisive, bosw is not
+    cfg = PAPER.with_(descriptors=("bosw",))
+    np.testing.assert_array_equal(fused_score(s, cfg), [1.0, 1.0])
+    assert not decide(s, np.array([0, 1]), cfg).accepted
+    assert decide(s, np.array([0, 1]), PAPER.with_(descriptors=("boswp",))).accepted
+
+
+def test_margin_rule():
+    cfg = DEFAULT  # zsum fusion, margin rule: min_score 4.0, min_margin 1.5
+    s = _scores([3.0, 1.0, 1.0], [2.0, 1.0, 1.0], [3.0, 1.0, 0.0], [2.0, 0.5, 0.0])
+    d = decide(s, np.array([0, 1, 2]), cfg)  # zsum [5, 1.5, 0]
+    assert d.best == 0 and d.second == 1
+    assert d.accepted and d.margin == pytest.approx(3.5)
+    assert d.ratio == pytest.approx(1.0 / 6.0)  # the joint-likelihood ratio, reported
+    np.testing.assert_array_equal(d.order, [0, 1, 2])
+
+
+@pytest.mark.parametrize(
+    "best,second,accepted",
+    [(4.0, 2.5, True), (3.75, 2.0, False), (6.0, 4.75, False), (6.0, 4.5, True)],
+)
+def test_margin_rule_boundaries(best, second, accepted):
+    s = _scores([1.0, 1.0], [1.0, 1.0], [best / 2, second / 2], [best / 2, second / 2])
+    d = decide(s, np.array([0, 1]), DEFAULT)
+    assert d.accepted is accepted
+    assert d.margin == pytest.approx(best - second)
+
+
+def test_margin_rule_without_runner_up():
+    s = _scores([1.0], [1.0], [2.5], [2.0])
+    d = decide(s, np.array([3]), DEFAULT)
+    assert d.second is None and d.margin == pytest.approx(4.5) and d.accepted
+    d = decide(s, np.array([3]), DEFAULT.with_(min_score=5.0))
+    assert not d.accepted
+
+
+def test_top_k():
+    s = _scores([2.0, 3.0, 1.5, 1.2], [1.0, 1.0, 1.0, 1.0])
+    d = decide(s, np.arange(4), PAPER, top_k=2)
+    np.testing.assert_array_equal(d.order, [1, 0])
+    assert decide(s, np.arange(4), PAPER, top_k=10).order.shape == (4,)
+
+
+def test_index_query_end_to_end():
+    rng = np.random.default_rng(3)
+    db = []
+    for k in range(6):
+        bosw = np.zeros(N_WORDS, np.int64)
+        bosw[rng.choice(N_WORDS, 6, replace=False)] = rng.integers(50, 500, 6)
+        boswp = np.zeros((N_WORDS, N_WORDS), np.int64)
+        boswp[rng.integers(0, N_WORDS, 5), rng.integers(0, N_WORDS, 5)] = 1
+        db.append(_place(bosw, boswp, f"s{k}", f"room{k}"))
+    index = PlaceIndex.from_places(db)
+    q = _place(db[4].bosw, db[4].boswp, "q", "room4")
+    scores, d = index.query(q, PAPER)
+    assert d.best == 4 and d.accepted
+    assert scores.z["bosw"][4] == pytest.approx(1.0)
+    scores, d = index.query(q, PAPER, exclude=4)
+    assert 4 not in scores.rows and len(scores.rows) == 5
+
+
+def test_explicit_zeros_in_csr_do_not_count_as_places():
+    w = N_WORDS
+    # row 0 stores an explicit 0 for word 3; only row 1 really holds word 3
+    stored = sp.csr_matrix(
+        (np.array([0.0, 2.0, 1.0, 4.0]), np.array([3, 5, 3, 5]), np.array([0, 2, 4])),
+        shape=(2, w),
+    )
+    assert stored.nnz == 4
+    boswp = sp.csr_matrix((2, w * w))
+    a, b = PlaceIndex(), PlaceIndex()
+    a.add_matrices(["x", "y"], ["X", "Y"], [None, None], {"bosw": stored, "boswp": boswp})
+    b.add_matrices(["x", "y"], ["X", "Y"], [None, None], {"bosw": stored.toarray(), "boswp": boswp})
+    q = {"bosw": np.eye(w)[3] + np.eye(w)[5], "boswp": np.zeros(w * w)}
+    cfg = MatchConfig(weighting="idf")  # df = [1, 2] for words 3, 5: idf = [log 2, 0]
+    za, zb = a.scores(q, cfg).z["bosw"], b.scores(q, cfg).z["bosw"]
+    np.testing.assert_allclose(za, zb)
+    np.testing.assert_allclose(za, [0.0, 1.0])
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="index.py bug: _Descriptor.add_matrix counts df_w from stored CSR entries, so a "
+    "non-canonical CSR (a column stored twice in one row) counts that place twice",
+)
+def test_doc_freq_counts_places_not_stored_entries():
+    w = N_WORDS
+    # row 0 holds word 3 twice as two stored entries of 1 (a valid, non-canonical CSR)
+    dup = sp.csr_matrix(
+        (np.array([1.0, 1.0, 4.0]), np.array([3, 3, 5]), np.array([0, 2, 3])), shape=(2, w)
+    )
+    canon = sp.csr_matrix(dup.toarray())
+    boswp = sp.csr_matrix((2, w * w))
+    a, b = PlaceIndex(), PlaceIndex()
+    a.add_matrices(["x", "y"], ["X", "Y"], [None, None], {"bosw": dup, "boswp": boswp})
+    b.add_matrices(["x", "y"], ["X", "Y"], [None, None], {"bosw": canon, "boswp": boswp})
+    q = {"bosw": np.eye(w)[3] + np.eye(w)[5], "boswp": np.zeros(w * w)}
+    cfg = MatchConfig(weighting="idf")
+    np.testing.assert_allclose(a.scores(q, cfg).z["bosw"], b.scores(q, cfg).z["bosw"])
+
+
+def test_match_config_validation_and_presets():
+    with pytest.raises(InputError, match="weighting"):
+        MatchConfig(weighting="bm25")
+    with pytest.raises(InputError, match="tf"):
+        MatchConfig(tf="log")
+    with pytest.raises(InputError, match="descriptors"):
+        MatchConfig(descriptors=())
+    with pytest.raises(InputError, match="descriptors"):
+        MatchConfig(descriptors=("graph",))
+    with pytest.raises(InputError, match="paper"):
+        get_preset("nope")
+    assert get_preset("paper") == PAPER == MatchConfig()
+    assert get_preset("default") is DEFAULT
+    assert PAPER.to_json()["descriptors"] == ["bosw", "boswp"]
+    assert PAPER.with_(max_ratio=0.5).max_ratio == 0.5 and PAPER.max_ratio == 0.8
+
+
+@pytest.mark.parametrize("k", [1, 3, 7, 40, 100])
+def test_top_k_order_matches_stable_argsort_with_ties(k):
+    rng = np.random.default_rng(k)
+    score = rng.integers(0, 6, 60).astype(float)  # many ties
+    n = 60
+    s = _scores(score, np.ones(n))
+    d = decide(s, np.arange(n) % 7, PAPER, top_k=k)
+    np.testing.assert_array_equal(d.order, np.argsort(-score, kind="stable")[:k])
+    assert d.best == d.order[0] == int(np.argmax(score))

@@ -15,7 +15,7 @@ class Objects:
     """Objects found in one scan (M objects).
 
     words: (M,) int16 word index in 0..33; centers: (M, 3) float64 geometric centre
-    (midpoint of the axis-aligned bounding box); radii: (M,) float64, half of the
+    (middle of the object's extent along its principal axes); radii: (M,) float64, half of the
     object's largest dimension (its bounding sphere); counts: (M,) int64 point count.
     """
 
@@ -40,7 +40,9 @@ class Place:
 
     bosw: (34,) int64 point counts per word; boswp: (34, 34) int64 directed pair counts
     (``boswp[i, j]``: ordered object pairs A of word i, B of word j, B's centre inside
-    A's bounding sphere); edges: (E, 3) float64 rows ``[a, b, distance]``.
+    A's bounding sphere); edges: (E, 3) float64 rows ``[a, b, distance]``; boswd:
+    (3570,) int64 word pairs by distance (:mod:`semloc.descriptors.pairs`), derived from
+    the objects when None.
     """
 
     scan: str
@@ -51,10 +53,21 @@ class Place:
     edges: np.ndarray = field(default_factory=lambda: np.empty((0, 3)))
     condition: str | None = None
     params: dict[str, Any] = field(default_factory=dict)
+    boswd: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         self.bosw = np.asarray(self.bosw, dtype=np.int64).reshape(N_WORDS)
         self.boswp = np.asarray(self.boswp, dtype=np.int64).reshape(N_WORDS, N_WORDS)
+        if self.boswd is not None:
+            self.boswd = np.asarray(self.boswd, dtype=np.int64).ravel()
+
+    def get_boswd(self) -> np.ndarray:
+        """BoSWD counts (3570,), computed from the objects when not stored."""
+        if self.boswd is None:
+            from .descriptors.pairs import boswd
+
+            self.boswd = boswd(self.objects)
+        return self.boswd
 
     @property
     def place_id(self) -> str:

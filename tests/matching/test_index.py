@@ -10,6 +10,7 @@ from hypothesis import strategies as st
 
 from semloc.errors import InputError
 from semloc.labels import N_WORDS
+from semloc.labels.vocab import BOSWD_DIM
 from semloc.matching.config import DEFAULT, PAPER, MatchConfig, get_preset
 from semloc.matching.index import PlaceIndex, Scores, decide, fused_score, place_vectors
 from semloc.matching.likelihood import likelihood
@@ -221,8 +222,13 @@ def test_ratio_rule_single_descriptor():
     assert decide(s, np.array([0, 1]), PAPER.with_(descriptors=("boswp",))).accepted
 
 
+ZSUM = MatchConfig(
+    weighting="idf", tf="sqrt", fusion="zsum", acceptance="margin", min_score=4.0, min_margin=1.5
+)
+
+
 def test_margin_rule():
-    cfg = DEFAULT  # zsum fusion, margin rule: min_score 4.0, min_margin 1.5
+    cfg = ZSUM  # zsum fusion, margin rule: min_score 4.0, min_margin 1.5
     s = _scores([3.0, 1.0, 1.0], [2.0, 1.0, 1.0], [3.0, 1.0, 0.0], [2.0, 0.5, 0.0])
     d = decide(s, np.array([0, 1, 2]), cfg)  # zsum [5, 1.5, 0]
     assert d.best == 0 and d.second == 1
@@ -237,16 +243,16 @@ def test_margin_rule():
 )
 def test_margin_rule_boundaries(best, second, accepted):
     s = _scores([1.0, 1.0], [1.0, 1.0], [best / 2, second / 2], [best / 2, second / 2])
-    d = decide(s, np.array([0, 1]), DEFAULT)
+    d = decide(s, np.array([0, 1]), ZSUM)
     assert d.accepted is accepted
     assert d.margin == pytest.approx(best - second)
 
 
 def test_margin_rule_without_runner_up():
     s = _scores([1.0], [1.0], [2.5], [2.0])
-    d = decide(s, np.array([3]), DEFAULT)
+    d = decide(s, np.array([3]), ZSUM)
     assert d.second is None and d.margin == pytest.approx(4.5) and d.accepted
-    d = decide(s, np.array([3]), DEFAULT.with_(min_score=5.0))
+    d = decide(s, np.array([3]), ZSUM.with_(min_score=5.0))
     assert not d.accepted
 
 
@@ -284,21 +290,28 @@ def test_explicit_zeros_in_csr_do_not_count_as_places():
     )
     assert stored.nnz == 4
     boswp = sp.csr_matrix((2, w * w))
+    boswd = sp.csr_matrix((2, BOSWD_DIM))
     a, b = PlaceIndex(), PlaceIndex()
-    a.add_matrices(["x", "y"], ["X", "Y"], [None, None], {"bosw": stored, "boswp": boswp})
-    b.add_matrices(["x", "y"], ["X", "Y"], [None, None], {"bosw": stored.toarray(), "boswp": boswp})
-    q = {"bosw": np.eye(w)[3] + np.eye(w)[5], "boswp": np.zeros(w * w)}
+    a.add_matrices(
+        ["x", "y"], ["X", "Y"], [None, None], {"bosw": stored, "boswp": boswp, "boswd": boswd}
+    )
+    b.add_matrices(
+        ["x", "y"],
+        ["X", "Y"],
+        [None, None],
+        {"bosw": stored.toarray(), "boswp": boswp, "boswd": boswd},
+    )
+    q = {
+        "bosw": np.eye(w)[3] + np.eye(w)[5],
+        "boswp": np.zeros(w * w),
+        "boswd": np.zeros(BOSWD_DIM),
+    }
     cfg = MatchConfig(weighting="idf")  # df = [1, 2] for words 3, 5: idf = [log 2, 0]
     za, zb = a.scores(q, cfg).z["bosw"], b.scores(q, cfg).z["bosw"]
     np.testing.assert_allclose(za, zb)
     np.testing.assert_allclose(za, [0.0, 1.0])
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="index.py bug: _Descriptor.add_matrix counts df_w from stored CSR entries, so a "
-    "non-canonical CSR (a column stored twice in one row) counts that place twice",
-)
 def test_doc_freq_counts_places_not_stored_entries():
     w = N_WORDS
     # row 0 holds word 3 twice as two stored entries of 1 (a valid, non-canonical CSR)
@@ -307,10 +320,19 @@ def test_doc_freq_counts_places_not_stored_entries():
     )
     canon = sp.csr_matrix(dup.toarray())
     boswp = sp.csr_matrix((2, w * w))
+    boswd = sp.csr_matrix((2, BOSWD_DIM))
     a, b = PlaceIndex(), PlaceIndex()
-    a.add_matrices(["x", "y"], ["X", "Y"], [None, None], {"bosw": dup, "boswp": boswp})
-    b.add_matrices(["x", "y"], ["X", "Y"], [None, None], {"bosw": canon, "boswp": boswp})
-    q = {"bosw": np.eye(w)[3] + np.eye(w)[5], "boswp": np.zeros(w * w)}
+    a.add_matrices(
+        ["x", "y"], ["X", "Y"], [None, None], {"bosw": dup, "boswp": boswp, "boswd": boswd}
+    )
+    b.add_matrices(
+        ["x", "y"], ["X", "Y"], [None, None], {"bosw": canon, "boswp": boswp, "boswd": boswd}
+    )
+    q = {
+        "bosw": np.eye(w)[3] + np.eye(w)[5],
+        "boswp": np.zeros(w * w),
+        "boswd": np.zeros(BOSWD_DIM),
+    }
     cfg = MatchConfig(weighting="idf")
     np.testing.assert_allclose(a.scores(q, cfg).z["bosw"], b.scores(q, cfg).z["bosw"])
 

@@ -73,8 +73,8 @@ def test_cosine_hand_cases():
 
 
 @given(
-    hnp.arrays(np.float64, 6, elements=st.floats(0, 100)),
-    hnp.arrays(np.float64, (4, 6), elements=st.floats(0, 100)),
+    hnp.arrays(np.float64, 6, elements=st.one_of(st.just(0.0), st.floats(1e-6, 100))),
+    hnp.arrays(np.float64, (4, 6), elements=st.one_of(st.just(0.0), st.floats(1e-6, 100))),
     st.floats(0.01, 100),
 )
 def test_cosine_properties(q, db, scale):

@@ -13,6 +13,7 @@ from .common import err_console, print_json, progress
 def register(app: typer.Typer) -> None:
     app.command("evaluate")(evaluate)
     app.command("compare")(compare_cmd)
+    app.command("calibrate")(calibrate_cmd)
 
 
 def print_tables(summary: dict[str, Any]) -> None:
@@ -108,3 +109,49 @@ def compare_cmd(
             ", ".join(f"{k}={v}" for k, v in cal.items()),
         )
     Console().print(t)
+
+
+def calibrate_cmd(
+    dataset: Annotated[Path, typer.Argument(help="Calibration dataset (scan folders).")],
+    max_false_accept: Annotated[
+        float, typer.Option(help="Largest share of new places the thresholds may accept.")
+    ] = 0.01,
+    verify_top: Annotated[
+        int, typer.Option(help="Places verified geometrically per query (0: no verification).")
+    ] = 3,
+    verify_tol: Annotated[
+        float, typer.Option(help="Inlier distance of the verification, metres.")
+    ] = 0.1,
+    out: Annotated[
+        Path | None, typer.Option(help="Write the calibrated match config to this JSON file.")
+    ] = None,
+    json_out: Annotated[bool, typer.Option("--json", help="Print the report as JSON.")] = False,
+) -> None:
+    """Fit the default decision on DATASET: logistic weights of the candidate features and
+    the acceptance thresholds (most accurate with at most --max-false-accept of the new
+    places accepted). This is how the defaults in semloc.matching.config were made."""
+    from ..evaluate.calibration import calibrate_places
+    from ..evaluate.run import dataset_scans, load_places
+    from ..io.atomic import write_json
+    from ..matching.config import DEFAULT
+
+    scans = dataset_scans(dataset)
+    with progress(len(scans), "describe") as (bar, task):
+        places = load_places(scans, lambda i: bar.advance(task))
+    with progress(len(scans), "calibrate") as (bar, task):
+        cfg, report = calibrate_places(
+            places,
+            DEFAULT.with_(verify_top=verify_top, verify_tol=verify_tol),
+            max_false_accept=max_false_accept,
+            on_query=lambda i: bar.advance(task),
+        )
+    report["config"] = cfg.to_json()
+    if out is not None:
+        write_json(out, cfg.to_json())
+    if json_out:
+        print_json(report)
+    else:
+        for k, v in report.items():
+            if k != "config":
+                print(f"{k}: {v}")
+        print(f"config: {cfg.to_json()}")

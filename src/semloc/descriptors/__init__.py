@@ -1,5 +1,6 @@
-"""Place descriptors: Bag of Semantic Words (BoSW) and Bag of Semantic Word Pairs (BoSWP)."""
+"""Place descriptors: BoSW, BoSWP (the paper's) and BoSWD (word pairs by distance)."""
 
 from .bosw import bosw, boswp, pair_edges
+from .pairs import BOSWD_DIM, boswd
 
-__all__ = ["bosw", "boswp", "pair_edges"]
+__all__ = ["BOSWD_DIM", "bosw", "boswd", "boswp", "pair_edges"]

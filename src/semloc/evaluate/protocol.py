@@ -17,7 +17,8 @@ from typing import Any
 import numpy as np
 
 from ..matching.config import DEFAULT, PAPER, MatchConfig
-from ..matching.index import Decision, PlaceIndex, Scores, decide, fused_score
+from ..matching.index import Decision, PlaceIndex, Scores, fused_score
+from ..matching.match import verified_decision
 from ..types import Place
 
 # The methods of Table I: each descriptor alone and jointly under the paper's rule, and
@@ -101,7 +102,9 @@ def evaluate_places(
             cand_places = [place_ids[r] for r in scores.rows]
             for name in names:
                 cfg = methods[name]
-                d = decide(scores, groups_all[scores.rows], cfg)
+                d = verified_decision(
+                    q, scores, groups_all[scores.rows], cfg, lambda c: places[scores.rows[c]]
+                )
                 result.outcomes[name].append(
                     _outcome(q, case, scores, d, cand_places, cfg)
                 )

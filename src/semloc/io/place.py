@@ -29,6 +29,7 @@ def place_to_json(place: Place) -> dict[str, Any]:
         "words": list(WORDS),
         "bosw": [int(v) for v in place.bosw],
         "boswp": [[int(a), int(b), int(place.boswp[a, b])] for a, b in zip(i, j)],
+        "boswd": _boswd_rows(place.get_boswd()),
         "objects": [
             {
                 "id": k,
@@ -42,6 +43,28 @@ def place_to_json(place: Place) -> dict[str, Any]:
         "graph": {"edges": [[int(a), int(b), round(float(d), 5)] for a, b, d in place.edges]},
         "params": place.params,
     }
+
+
+def _boswd_rows(counts: np.ndarray) -> list[list[int]]:
+    """Sparse rows ``[i, j, bin, count]`` (word i <= word j) of a BoSWD vector."""
+    from ..labels.vocab import N_BINS
+
+    iu, ju = np.triu_indices(N_WORDS)
+    nz = np.flatnonzero(counts)
+    pair, k = np.divmod(nz, N_BINS)
+    return [[int(iu[p]), int(ju[p]), int(b), int(counts[n])] for p, b, n in zip(pair, k, nz)]
+
+
+def _boswd_from_rows(rows: Any) -> np.ndarray:
+    from ..labels.vocab import BOSWD_DIM, N_BINS, pair_index
+
+    out = np.zeros(BOSWD_DIM, dtype=np.int64)
+    for row in rows:
+        i, j, k, c = (int(v) for v in row)
+        if not (0 <= i <= j < N_WORDS and 0 <= k < N_BINS) or c < 0:
+            raise ValueError(f"'boswd' entry {row!r} out of range")
+        out[int(pair_index(np.array(i), np.array(j))) * N_BINS + k] = c
+    return out
 
 
 def place_from_json(doc: Any, source: str | os.PathLike[str] | None = None) -> Place:
@@ -80,6 +103,7 @@ def place_from_json(doc: Any, source: str | os.PathLike[str] | None = None) -> P
         )
         edges = np.asarray(doc.get("graph", {}).get("edges", []), dtype=np.float64)
         edges = edges.reshape(-1, 3)
+        boswd = _boswd_from_rows(doc["boswd"]) if "boswd" in doc else None
     except FormatError:
         raise
     except (KeyError, TypeError, ValueError, IndexError) as exc:
@@ -90,6 +114,7 @@ def place_from_json(doc: Any, source: str | os.PathLike[str] | None = None) -> P
         condition=doc.get("condition"),
         bosw=bosw,
         boswp=boswp,
+        boswd=boswd,
         objects=objects,
         edges=edges,
         params=dict(doc.get("params", {})),

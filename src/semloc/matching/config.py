@@ -7,7 +7,8 @@ from typing import Any
 
 from ..errors import InputError
 
-DESCRIPTORS = ("bosw", "boswp")
+DESCRIPTORS = ("bosw", "boswp")  # the paper's; BoSWD (word pairs by distance) is ours
+ALL_DESCRIPTORS = ("bosw", "boswp", "boswd")
 
 
 @dataclass(frozen=True)
@@ -16,12 +17,17 @@ class MatchConfig:
 
     weighting: ``paper`` (Eq. 3: log(N / n_w)), ``idf`` (log(M / df_w)) or ``none``.
     tf: ``linear`` (n_wi / n_i, the paper) or ``sqrt`` (Hellinger-style).
-    fusion: ``product`` of the per-descriptor likelihoods (Eq. 6) or ``zsum``, the sum
-      of the similarities' standard scores over the database.
-    descriptors: which descriptors enter the fused score.
+    fusion: ``product`` of the per-descriptor likelihoods (Eq. 6), ``zsum``, the sum
+      of the similarities' standard scores over the database, or ``logistic``, the
+      calibrated logit ``weights . features + bias`` (:mod:`semloc.matching.calibrate`).
+    descriptors: which descriptors enter a product or zsum fusion.
     acceptance: ``ratio`` (paper: accept iff the runner-up place's score / best score
-      <= ``max_ratio``, and best > 1) or ``margin`` (accept iff best score >=
-      ``min_score`` and best - runner-up >= ``min_margin``).
+      <= ``max_ratio``, and best > 1), ``margin`` (accept iff best score >=
+      ``min_score`` and best - runner-up >= ``min_margin``) or ``probability`` (accept
+      iff sigmoid(best logit) >= ``min_prob`` and best - runner-up >= ``min_margin``).
+    verify_top: when > 0, the best ``verify_top`` places are verified geometrically
+      (:mod:`semloc.matching.verify`, inlier distance ``verify_tol`` metres) and a match
+      needs an inlier fraction >= ``min_fraction`` and >= ``min_inliers`` inliers.
     """
 
     weighting: str = "paper"
@@ -32,21 +38,33 @@ class MatchConfig:
     max_ratio: float = 0.8
     min_score: float = 0.0
     min_margin: float = 0.0
+    min_prob: float = 0.5
+    weights: tuple[float, ...] = ()
+    bias: float = 0.0
+    verify_top: int = 0
+    verify_tol: float = 0.25
+    min_fraction: float = 0.0
+    min_inliers: int = 0
 
     def __post_init__(self) -> None:
         choices = {
             "weighting": ("paper", "idf", "none"),
             "tf": ("linear", "sqrt"),
-            "fusion": ("product", "zsum"),
-            "acceptance": ("ratio", "margin"),
+            "fusion": ("product", "zsum", "logistic"),
+            "acceptance": ("ratio", "margin", "probability"),
         }
         for key, allowed in choices.items():
             if getattr(self, key) not in allowed:
                 raise InputError(
                     f"match option {key}={getattr(self, key)!r} not one of {', '.join(allowed)}"
                 )
-        if not self.descriptors or any(d not in DESCRIPTORS for d in self.descriptors):
-            raise InputError(f"descriptors must be a non-empty subset of {DESCRIPTORS}")
+        if not self.descriptors or any(d not in ALL_DESCRIPTORS for d in self.descriptors):
+            raise InputError(f"descriptors must be a non-empty subset of {ALL_DESCRIPTORS}")
+        if self.fusion == "logistic" and len(self.weights) != 2 * len(ALL_DESCRIPTORS):
+            raise InputError(
+                f"logistic fusion needs {2 * len(ALL_DESCRIPTORS)} weights, "
+                f"found {len(self.weights)}"
+            )
 
     def with_(self, **changes: Any) -> MatchConfig:
         return replace(self, **changes)
@@ -54,6 +72,7 @@ class MatchConfig:
     def to_json(self) -> dict[str, Any]:
         d = asdict(self)
         d["descriptors"] = list(self.descriptors)
+        d["weights"] = list(self.weights)
         return d
 
 
@@ -62,14 +81,26 @@ class MatchConfig:
 PAPER = MatchConfig()
 
 # The default decision, chosen by evidence (docs/matching.md has the measurements):
-# standard idf, cosine on sqrt term frequencies, z-score sum fusion and a margin rule.
+# standard idf on sqrt term frequencies; candidates ranked by a logistic model over the
+# cosine and standard score of BoSW, BoSWP and BoSWD; the 3 best places verified by
+# 4-DoF RANSAC over object centres (10 cm inliers); a match needs >= 35% of the objects
+# (and >= 2) to agree. Weights and thresholds come from
+# `semloc sim cal --rooms 80 --scans 3 --seed 100 --once 0.4` then
+# `semloc calibrate cal --verify-tol 0.1 --max-false-accept 0.01`, and are tested on
+# other seeds.
 DEFAULT = MatchConfig(
     weighting="idf",
     tf="sqrt",
-    fusion="zsum",
-    acceptance="margin",
-    min_score=4.0,
-    min_margin=1.5,
+    fusion="logistic",
+    acceptance="probability",
+    weights=(-0.2702, 0.1811, 0.6010, -1.2298, 0.1470, 1.6620),
+    bias=-3.4454,
+    min_prob=0.0,
+    min_margin=0.0,
+    verify_top=3,
+    verify_tol=0.1,
+    min_fraction=0.45,
+    min_inliers=2,
 )
 
 PRESETS: dict[str, MatchConfig] = {"paper": PAPER, "default": DEFAULT}

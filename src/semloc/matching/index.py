@@ -11,22 +11,32 @@ from __future__ import annotations
 
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 import scipy.sparse as sp
 
 from ..labels import N_WORDS
+from ..labels.vocab import BOSWD_DIM
 from ..types import Place
-from .config import DESCRIPTORS, MatchConfig
+from .config import ALL_DESCRIPTORS, MatchConfig
 from .likelihood import best_two_by_group, joint_likelihood, likelihood, ratio_test, zscore
 from .tfidf import idf_weights
 
-DIMS = {"bosw": N_WORDS, "boswp": N_WORDS * N_WORDS}
+DIMS = {"bosw": N_WORDS, "boswp": N_WORDS * N_WORDS, "boswd": BOSWD_DIM}
+# vocabularies up to this size are scored with one dense (M, W) product instead of the
+# inverted index: every bosw word is common, so the per-word gather would touch most rows
+DENSE_MAX_DIM = 64
 
 
 def place_vectors(place: Place) -> dict[str, np.ndarray]:
-    """The count vectors of a place per descriptor: bosw (34,), boswp (1156,) row-major."""
-    return {"bosw": place.bosw.astype(np.float64), "boswp": place.boswp.ravel().astype(np.float64)}
+    """The count vectors of a place per descriptor: bosw (34,), boswp (1156,) row-major,
+    boswd (3570,)."""
+    return {
+        "bosw": place.bosw.astype(np.float64),
+        "boswp": place.boswp.ravel().astype(np.float64),
+        "boswd": place.get_boswd().astype(np.float64),
+    }
 
 
 class _Descriptor:
@@ -38,11 +48,13 @@ class _Descriptor:
         self.doc_freq = np.zeros(dim, dtype=np.int64)
         self._rows: list[sp.csr_matrix] = []
         self._csr = sp.csr_matrix((0, dim))
-        self._cache: dict[tuple[str, str], tuple[sp.csc_matrix, np.ndarray]] = {}
+        self._cache: dict[tuple[str, str], tuple[sp.csc_matrix, np.ndarray, np.ndarray]] = {}
         self._tf: dict[str, sp.csr_matrix] = {}
+        self._dense: dict[str, np.ndarray] = {}
 
     def add_matrix(self, counts: sp.spmatrix) -> None:
-        counts = sp.csr_matrix(counts, dtype=np.float64)
+        counts = sp.csr_matrix(counts, dtype=np.float64, copy=True)
+        counts.sum_duplicates()  # one stored entry per (place, word): df counts places
         if counts.shape[1] != self.dim:
             raise ValueError(f"expected {self.dim} columns, found {counts.shape[1]}")
         self.col_total += np.asarray(counts.sum(axis=0)).ravel()
@@ -50,6 +62,7 @@ class _Descriptor:
         self._rows.append(counts)
         self._cache.clear()
         self._tf.clear()
+        self._dense.clear()
 
     @property
     def counts(self) -> sp.csr_matrix:
@@ -86,15 +99,16 @@ class _Descriptor:
         idf = idf_weights(col_total, doc_freq, m, weighting)
         key = (weighting, transform)
         if exclude is None and key in self._cache:
-            csc, norms = self._cache[key]
+            csc, norms, inv_norms = self._cache[key]
         else:
             tf = self.tf(transform)
             csc = tf.tocsc() if key not in self._cache else self._cache[key][0]
             sq = tf.copy()
             sq.data **= 2
             norms = np.sqrt(sq @ (idf * idf))
+            inv_norms = np.divide(1.0, norms, out=np.zeros_like(norms), where=norms > 0)
             if exclude is None:
-                self._cache[key] = (csc, norms)
+                self._cache[key] = (csc, norms, inv_norms)
         total = q.sum()
         n_rows = csc.shape[0]
         if total <= 0 or n_rows == 0:
@@ -107,6 +121,13 @@ class _Descriptor:
         nz = np.flatnonzero(qw)
         if qn == 0 or nz.size == 0:
             return np.zeros(n_rows)
+        if self.dim <= DENSE_MAX_DIM:
+            if transform not in self._dense:
+                self._dense[transform] = np.asfortranarray(self.tf(transform).toarray())
+            dots = self._dense[transform] @ (qw * idf)
+            dots *= inv_norms  # in place, no masks: rows with norm 0 get 0
+            dots *= 1.0 / qn
+            return dots
         coef = qw[nz] * idf[nz]
         rows_parts, vals_parts = [], []
         for w, c in zip(nz, coef):
@@ -116,8 +137,9 @@ class _Descriptor:
         dots = np.bincount(
             np.concatenate(rows_parts), np.concatenate(vals_parts), minlength=n_rows
         )
-        denom = norms * qn
-        return np.divide(dots, denom, out=np.zeros(n_rows), where=denom > 0)
+        dots *= inv_norms
+        dots *= 1.0 / qn
+        return dots
 
 
 @dataclass
@@ -127,7 +149,8 @@ class Decision:
     order: (K,) candidate row indices, best first (by ``score``); best / second: row of
     the best candidate and of the best candidate of another place (None if none);
     accepted: whether ``best`` is taken as a match (else: a new place); ratio: the paper's
-    joint-likelihood ratio runner-up / best; margin: best - runner-up score.
+    joint-likelihood ratio runner-up / best; margin: best - runner-up score;
+    verification / verified: set by :func:`semloc.matching.match.verified_decision`.
     """
 
     best: int | None
@@ -137,6 +160,8 @@ class Decision:
     margin: float
     score: np.ndarray
     order: np.ndarray
+    verification: Any = None  # Verification of ``best`` when verified
+    verified: dict[int, Any] = field(default_factory=dict)  # candidate -> Verification
 
 
 @dataclass
@@ -164,6 +189,7 @@ class PlaceIndex:
         self._desc = {name: _Descriptor(dim) for name, dim in DIMS.items()}
         self._place_codes: dict[str, int] = {}
         self._groups: list[int] = []
+        self._groups_array = np.empty(0, dtype=np.int64)
 
     def __len__(self) -> int:
         return len(self.scans)
@@ -178,7 +204,7 @@ class PlaceIndex:
         if not places:
             return
         vecs = [place_vectors(p) for p in places]
-        mats = {d: sp.csr_matrix(np.stack([v[d] for v in vecs])) for d in DESCRIPTORS}
+        mats = {d: sp.csr_matrix(np.stack([v[d] for v in vecs])) for d in ALL_DESCRIPTORS}
         self.add_matrices(
             [p.scan for p in places], [p.place_id for p in places],
             [p.condition for p in places], mats,
@@ -195,7 +221,7 @@ class PlaceIndex:
         counts: dict[str, sp.spmatrix],
     ) -> None:
         """Append places given as sparse count matrices, one row per scan, per descriptor."""
-        for d in DESCRIPTORS:
+        for d in ALL_DESCRIPTORS:
             if counts[d].shape[0] != len(scans):
                 raise ValueError(f"{d}: {counts[d].shape[0]} rows for {len(scans)} scans")
             self._desc[d].add_matrix(counts[d])
@@ -208,7 +234,9 @@ class PlaceIndex:
     @property
     def groups(self) -> np.ndarray:
         """(M,) integer place code per row (rows of one place share a code)."""
-        return np.asarray(self._groups, dtype=np.int64)
+        if self._groups_array.size != len(self._groups):  # rows are only ever appended
+            self._groups_array = np.asarray(self._groups, dtype=np.int64)
+        return self._groups_array
 
     def counts(self, descriptor: str) -> sp.csr_matrix:
         return self._desc[descriptor].counts
@@ -226,15 +254,16 @@ class PlaceIndex:
         m = len(self)
         rows = np.arange(m) if exclude is None else np.delete(np.arange(m), exclude)
         z, L, zs = {}, {}, {}
-        for d in DESCRIPTORS:
+        for d in ALL_DESCRIPTORS:
             sim = self._desc[d].similarity(
                 np.asarray(vecs[d], dtype=np.float64), config.weighting, config.tf, exclude
             )
             if exclude is not None:
                 sim = sim[rows]
             z[d] = sim
-            L[d] = likelihood(sim)
-            zs[d] = zscore(sim)
+            mu, sigma = (float(sim.mean()), float(sim.std())) if sim.size else (None, None)
+            L[d] = likelihood(sim, mu, sigma)
+            zs[d] = zscore(sim, mu, sigma)
         return Scores(rows, z, L, joint_likelihood(L["bosw"], L["boswp"]), zs)
 
     def decide(self, scores: Scores, config: MatchConfig, top_k: int = 5) -> Decision:
@@ -250,13 +279,24 @@ class PlaceIndex:
 
 
 def fused_score(scores: Scores, config: MatchConfig) -> np.ndarray:
-    """The score candidates are ranked by: product of likelihoods or sum of z-scores."""
+    """The score candidates are ranked by (M,): product of likelihoods, sum of standard
+    scores, or the calibrated logit."""
     if config.fusion == "product":
         out = np.ones_like(scores.L_joint)
         for d in config.descriptors:
             out = out * scores.L[d]
         return out
+    if config.fusion == "logistic":
+        from .calibrate import candidate_features, logit
+
+        return logit(candidate_features(scores.z, scores.zs), config.weights, config.bias)
     return sum(scores.zs[d] for d in config.descriptors)
+
+
+def _missing_runner_up(config: MatchConfig) -> float:
+    """The score a missing runner-up place counts as: likelihood 1, standard score 0, or
+    the logit of a candidate with all-zero features."""
+    return {"product": 1.0, "zsum": 0.0, "logistic": config.bias}[config.fusion]
 
 
 def decide(scores: Scores, groups: np.ndarray, config: MatchConfig, top_k: int = 5) -> Decision:
@@ -264,7 +304,9 @@ def decide(scores: Scores, groups: np.ndarray, config: MatchConfig, top_k: int =
 
     groups: (M,) place code per candidate row. The paper's ``ratio`` rule accepts iff the
     best fused likelihood exceeds 1 and runner-up / best <= ``max_ratio``; the ``margin``
-    rule accepts iff best >= ``min_score`` and best - runner-up >= ``min_margin``.
+    rule accepts iff best >= ``min_score`` and best - runner-up >= ``min_margin``; the
+    ``probability`` rule iff sigmoid(best logit) >= ``min_prob`` and best - runner-up >=
+    ``min_margin``.
     """
     score = fused_score(scores, config)
     if score.size == 0:
@@ -273,18 +315,30 @@ def decide(scores: Scores, groups: np.ndarray, config: MatchConfig, top_k: int =
     l_best = scores.L_joint[best]
     l_second = scores.L_joint[second] if second is not None else 1.0
     joint_ratio = float(l_second / l_best) if l_best > 0 else 1.0
-    if config.fusion == "product":
-        s2 = score[second] if second is not None else 1.0
-        margin = float(score[best] - s2)
-    else:
-        s2 = score[second] if second is not None else 0.0
-        margin = float(score[best] - s2)
+    s2 = float(score[second]) if second is not None else _missing_runner_up(config)
+    margin = float(score[best] - s2)
     if config.acceptance == "ratio":
-        s_best = float(score[best])
-        accepted, ratio = ratio_test(s_best, float(s2), config.max_ratio)
+        accepted, ratio = ratio_test(float(score[best]), s2, config.max_ratio)
+    elif config.acceptance == "probability":
+        from .calibrate import sigmoid
+
+        prob = float(sigmoid(score[best]))
+        accepted = bool(prob >= config.min_prob and margin >= config.min_margin)
+        ratio = joint_ratio
     else:
         accepted = bool(score[best] >= config.min_score and margin >= config.min_margin)
         ratio = joint_ratio
-    k = min(top_k, score.size)
-    order = np.argsort(-score, kind="stable")[:k]
+    order = top_k_order(score, top_k)
     return Decision(best, second, accepted, ratio, margin, score, order)
+
+
+def top_k_order(score: np.ndarray, k: int) -> np.ndarray:
+    """``np.argsort(-score, kind="stable")[:k]`` in O(M) for small k. score: (M,) -> (<=k,)."""
+    k = min(k, score.size)
+    if k <= 0:
+        return np.empty(0, np.int64)
+    if 4 * k >= score.size:
+        return np.argsort(-score, kind="stable")[:k]
+    kth = np.partition(score, score.size - k)[score.size - k]  # the k-th largest score
+    cand = np.flatnonzero(score >= kth)  # every tie of it too, so ties break by index
+    return cand[np.argsort(-score[cand], kind="stable")[:k]]

@@ -28,8 +28,15 @@ def likelihood(z: np.ndarray, mu: float | None = None, sigma: float | None = Non
     sigma = float(z.std()) if sigma is None else float(sigma)
     if mu <= 0:
         return np.ones_like(z)
-    # one vectorised pass (boolean-mask gathers / scatters cost more at M ~ 1e5)
-    return np.where(z >= mu + sigma, (z - sigma) / mu, 1.0)
+    # branch-free: (z - sigma) / mu >= 1 exactly when z >= mu + sigma, up to rounding at
+    # the boundary, which the check below settles (masked selects cost ~5x more at 1e5)
+    hit = z >= mu + sigma
+    x = (z - sigma) / mu
+    out = np.maximum(x, 1.0)
+    wrong = hit != (x >= 1.0)
+    if wrong.any():
+        out[wrong] = np.where(hit[wrong], x[wrong], 1.0)
+    return out
 
 
 def zscore(z: np.ndarray, mu: float | None = None, sigma: float | None = None) -> np.ndarray:

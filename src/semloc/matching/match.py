@@ -1,0 +1,84 @@
+"""The full decision: rank by score, verify the top places geometrically, accept or not."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import replace
+
+import numpy as np
+
+from ..types import Place
+from .config import MatchConfig
+from .index import Decision, Scores, decide, top_k_order
+from .verify import Verification, VerifyConfig, verify
+
+
+def top_places(score: np.ndarray, groups: np.ndarray, k: int, per_place: int = 3) -> list[int]:
+    """Candidate indices of the ``k`` best places, best first, with up to ``per_place``
+    scans of each (a place scanned several times is verified against each scan).
+    score, groups: (M,)."""
+    order = top_k_order(score, min(len(score), 4 * k * per_place + 8))
+    if len(order) < len(score) and len({int(g) for g in groups[order]}) < k:
+        order = np.argsort(-score, kind="stable")
+    places: list[int] = []
+    taken: dict[int, int] = {}
+    out: list[int] = []
+    for i in order:
+        g = int(groups[i])
+        if g not in taken:
+            if len(places) == k:
+                continue
+            places.append(g)
+            taken[g] = 0
+        if taken[g] < per_place:
+            taken[g] += 1
+            out.append(int(i))
+    return out
+
+
+def verified_decision(
+    query: Place,
+    scores: Scores,
+    groups: np.ndarray,
+    config: MatchConfig,
+    get_place: Callable[[int], Place],
+    top_k: int = 5,
+) -> Decision:
+    """``decide``, then (when ``config.verify_top > 0``) geometric verification.
+
+    The ``verify_top`` best places are verified against the query
+    (:func:`semloc.matching.verify.verify`); the one with the highest inlier fraction
+    (ties: higher score) becomes the best candidate, and the query is accepted iff its
+    fraction >= ``min_fraction``, its inliers >= ``min_inliers`` and sigmoid(logit) >=
+    ``min_prob`` (probability acceptance) or score >= ``min_score`` (otherwise).
+    get_place(i): the Place of candidate i (an index into ``scores.rows``).
+    """
+    d = decide(scores, groups, config, top_k)
+    if config.verify_top <= 0 or d.best is None:
+        return d
+    vcfg = VerifyConfig(tol=config.verify_tol)
+    cands = top_places(d.score, groups, config.verify_top)
+    checks: list[tuple[int, Verification]] = [
+        (i, verify(query.objects, get_place(i).objects, vcfg)) for i in cands
+    ]
+    best_i, best_v = max(checks, key=lambda iv: (iv[1].fraction, d.score[iv[0]]))
+    if config.fusion == "logistic":
+        from .calibrate import sigmoid
+
+        plausible = float(sigmoid(d.score[best_i])) >= config.min_prob
+    else:
+        plausible = float(d.score[best_i]) >= config.min_score
+    accepted = (
+        plausible and best_v.fraction >= config.min_fraction and best_v.inliers >= config.min_inliers
+    )
+    others = [i for i in cands if groups[i] != groups[best_i]]
+    order = [best_i] + [int(i) for i in d.order if i != best_i]
+    return replace(
+        d,
+        best=best_i,
+        second=others[0] if others else None,
+        accepted=bool(accepted),
+        order=np.asarray(order[: max(top_k, 1)], dtype=np.int64),
+        verification=best_v,
+        verified={int(i): v for i, v in checks},
+    )

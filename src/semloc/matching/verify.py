@@ -1,0 +1,153 @@
+"""Geometric verification of a candidate match from object centres (4-DoF RANSAC).
+
+Two scans of one place hold most of the same objects in the same layout; two different
+rooms of the same kind hold similar objects in another layout. Verification searches
+for the rigid motion about gravity (rotation about z plus translation, 4 DoF) that
+brings the most query objects onto candidate objects of the same word:
+
+1. correspondences: every (query object, candidate object) pair of one word and of
+   similar size (radii within ``size_ratio``);
+2. hypotheses: two correspondences whose horizontal distances agree within ``tol``
+   fix the yaw and the translation;
+3. inliers: query objects that land within ``tol + tol_radius * r`` of a candidate
+   object of their word (``r`` the smaller radius of the two);
+4. the best hypothesis is refined by least squares on its inliers.
+
+The inlier fraction ``inliers / min(M_query, M_candidate)`` decides: a true revisit keeps
+most objects, a look-alike room matches a few by chance. The pose maps query
+coordinates into the candidate's: ``p_candidate = pose @ p_query``. The cloud's z axis
+is taken as gravity (the paper's SLAM output and ScanNet are gravity-aligned).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..errors import check_shape
+from ..types import Objects
+
+
+@dataclass(frozen=True)
+class VerifyConfig:
+    """tol: inlier distance in metres; hypotheses: RANSAC draws (all pairs if fewer);
+    min_span: smallest horizontal distance between the two objects of a hypothesis;
+    size_ratio: two objects may correspond only when their radii differ by at most this
+    factor (0: any sizes); tol_radius: the inlier distance grows by this share of the
+    smaller radius (a partly scanned object's centre moves with the part seen)."""
+
+    tol: float = 0.25
+    hypotheses: int = 400
+    min_span: float = 0.3
+    size_ratio: float = 1.5
+    tol_radius: float = 0.2
+    seed: int = 0
+
+
+@dataclass
+class Verification:
+    """inliers: query objects matched; fraction: inliers / min(M_query, M_candidate);
+    pose: (4, 4) query -> candidate, None when no hypothesis was possible; pairs: (K, 2)
+    matched (query, candidate) object indices; rmse: metres over the inliers."""
+
+    inliers: int
+    fraction: float
+    pose: np.ndarray | None
+    pairs: np.ndarray
+    rmse: float
+
+
+def _yaw_matrices(theta: np.ndarray) -> np.ndarray:
+    c, s = np.cos(theta), np.sin(theta)
+    r = np.zeros((len(theta), 3, 3))
+    r[:, 0, 0], r[:, 0, 1], r[:, 1, 0], r[:, 1, 1], r[:, 2, 2] = c, -s, s, c, 1.0
+    return r
+
+
+def fit_yaw(p: np.ndarray, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Least-squares rotation about z and translation with ``q ~ R p + t``.
+
+    p, q: (K, 3) corresponding points, K >= 1. Returns R (3, 3) and t (3,).
+    """
+    mp, mq = p.mean(axis=0), q.mean(axis=0)
+    a, b = p[:, :2] - mp[:2], q[:, :2] - mq[:2]
+    theta = np.arctan2((a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]).sum(), (a * b).sum())
+    r = _yaw_matrices(np.array([theta]))[0]
+    return r, mq - r @ mp
+
+
+def _inliers(
+    x: np.ndarray, cand: np.ndarray, same: np.ndarray, tol: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """x: (H, M, 3) moved query centres; cand: (N, 3); same: (M, N) may correspond;
+    tol: (M, N) inlier distances. Returns (H, M) inlier mask and (H, M) index of the
+    nearest admissible candidate, distances measured in units of ``tol``."""
+    d = np.linalg.norm(x[:, :, None, :] - cand[None, None, :, :], axis=-1) / tol
+    d[:, ~same] = np.inf
+    nearest = d.argmin(axis=2)
+    return np.take_along_axis(d, nearest[..., None], 2)[..., 0] < 1.0, nearest
+
+
+def verify(query: Objects, candidate: Objects, config: VerifyConfig | None = None) -> Verification:
+    """Verify that ``candidate`` shows the place ``query`` shows (see module doc)."""
+    config = config or VerifyConfig()
+    qc = np.asarray(query.centers, dtype=np.float64)
+    cc = np.asarray(candidate.centers, dtype=np.float64)
+    check_shape("query.centers", qc, (len(query), 3))
+    check_shape("candidate.centers", cc, (len(candidate), 3))
+    m, n = len(query), len(candidate)
+    none = Verification(0, 0.0, None, np.empty((0, 2), np.int64), float("nan"))
+    if m < 2 or n < 2:
+        return none
+    same = np.asarray(query.words)[:, None] == np.asarray(candidate.words)[None, :]
+    if config.size_ratio > 0:
+        rq = np.maximum(np.asarray(query.radii, dtype=np.float64), 1e-3)[:, None]
+        rc = np.maximum(np.asarray(candidate.radii, dtype=np.float64), 1e-3)[None, :]
+        same &= np.abs(np.log(rq / rc)) <= np.log(config.size_ratio)
+    rmin = np.minimum(
+        np.asarray(query.radii, dtype=np.float64)[:, None],
+        np.asarray(candidate.radii, dtype=np.float64)[None, :],
+    )
+    tol = config.tol + config.tol_radius * rmin  # (M, N): a cut object's centre moves
+    corr = np.argwhere(same)
+    k = len(corr)
+    if k < 2:
+        return none
+    if k * (k - 1) // 2 <= config.hypotheses:
+        a, b = np.triu_indices(k, 1)
+    else:
+        rng = np.random.default_rng(config.seed)
+        a = rng.integers(0, k, config.hypotheses)
+        b = rng.integers(0, k, config.hypotheses)
+    (i1, j1), (i2, j2) = corr[a].T, corr[b].T
+    vq = (qc[i2] - qc[i1])[:, :2]
+    vc = (cc[j2] - cc[j1])[:, :2]
+    lq, lc = np.linalg.norm(vq, axis=1), np.linalg.norm(vc, axis=1)
+    ok = (i1 != i2) & (j1 != j2) & (lq >= config.min_span) & (np.abs(lq - lc) < config.tol)
+    if not ok.any():
+        return none
+    i1, j1, i2, j2, vq, vc = i1[ok], j1[ok], i2[ok], j2[ok], vq[ok], vc[ok]
+    theta = np.arctan2(vc[:, 1], vc[:, 0]) - np.arctan2(vq[:, 1], vq[:, 0])
+    r = _yaw_matrices(theta)
+    t = (cc[j1] + cc[j2]) / 2 - np.einsum("hij,hj->hi", r, (qc[i1] + qc[i2]) / 2)
+    x = np.einsum("hij,mj->hmi", r, qc) + t[:, None, :]
+    inl, nearest = _inliers(x, cc, same, tol)
+    h = int(inl.sum(axis=1).argmax())
+    mask, near = inl[h], nearest[h]
+    for _ in range(2):  # refine on the inliers, then re-collect them
+        if mask.sum() < 2:
+            break
+        rr, tt = fit_yaw(qc[mask], cc[near[mask]])
+        x1 = (qc @ rr.T + tt)[None]
+        new_mask, new_near = _inliers(x1, cc, same, tol)
+        if new_mask[0].sum() < mask.sum():
+            break
+        mask, near, r[h], t[h] = new_mask[0], new_near[0], rr, tt
+    pose = np.eye(4)
+    pose[:3, :3], pose[:3, 3] = r[h], t[h]
+    pairs = np.column_stack([np.flatnonzero(mask), near[mask]])
+    moved = qc[mask] @ r[h].T + t[h]
+    rmse = float(np.sqrt(((moved - cc[near[mask]]) ** 2).sum(axis=1).mean())) if len(pairs) else 0.0
+    count = int(mask.sum())
+    return Verification(count, count / min(m, n), pose, pairs, rmse)

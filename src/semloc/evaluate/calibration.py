@@ -63,7 +63,7 @@ def calibrate_places(
     )  # fmt: skip
     groups = index.groups
     best_logit, margin, top_right, revisit = [], [], [], []
-    for i, (q, s) in enumerate(zip(places, all_scores)):
+    for q, s in zip(places, all_scores):
         d = decide(s, groups[s.rows], cfg)
         best_logit.append(float(d.score[d.best]))
         margin.append(d.margin)

@@ -102,8 +102,9 @@ def evaluate_places(
             cand_places = [place_ids[r] for r in scores.rows]
             for name in names:
                 cfg = methods[name]
+                rows = scores.rows
                 d = verified_decision(
-                    q, scores, groups_all[scores.rows], cfg, lambda c: places[scores.rows[c]]
+                    q, scores, groups_all[rows], cfg, lambda c, rows=rows: places[rows[c]]
                 )
                 result.outcomes[name].append(
                     _outcome(q, case, scores, d, cand_places, cfg)

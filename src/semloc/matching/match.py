@@ -69,7 +69,9 @@ def verified_decision(
     else:
         plausible = float(d.score[best_i]) >= config.min_score
     accepted = (
-        plausible and best_v.fraction >= config.min_fraction and best_v.inliers >= config.min_inliers
+        plausible
+        and best_v.fraction >= config.min_fraction
+        and best_v.inliers >= config.min_inliers
     )
     others = [i for i in cands if groups[i] != groups[best_i]]
     order = [best_i] + [int(i) for i in d.order if i != best_i]

@@ -100,12 +100,12 @@ def compare_cmd(
         t.add_column(h, justify="left" if h in ("variant", "best thresholds") else "right")
     for r in rows:
         cal = dict(r["calibrated"])
-        best = cal.pop("accuracy")
+        best = cal.pop("accuracy", None)
         t.add_row(
             r["variant"],
             f"{100 * r['recall@1']:.1f}%" if r["recall@1"] is not None else "-",
             f"{100 * r['accuracy_at_config']:.1f}%",
-            f"{100 * best:.1f}%",
+            "-" if best is None else f"{100 * best:.1f}%",
             ", ".join(f"{k}={v}" for k, v in cal.items()),
         )
     Console().print(t)

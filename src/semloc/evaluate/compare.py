@@ -101,7 +101,10 @@ def variants() -> dict[str, MatchConfig]:
 
 
 def compare(places: Sequence[Place], configs: dict[str, MatchConfig] | None = None) -> list[dict]:
-    """For each variant: retrieval recall@1, accuracy at its thresholds, best thresholds."""
+    """For each variant: retrieval recall@1, accuracy at its thresholds, best thresholds;
+    last, the paper's rule and the default decision as `evaluate` runs them."""
+    from .protocol import METHODS, evaluate_places, summarise
+
     rows = []
     for name, cfg in (configs or variants()).items():
         sw = collect(places, cfg)
@@ -113,6 +116,19 @@ def compare(places: Sequence[Place], configs: dict[str, MatchConfig] | None = No
                 "recall@1": round(float(sw.top_right[rev].mean()), 4) if rev.any() else None,
                 "accuracy_at_config": round(at_config(sw, cfg), 4),
                 "calibrated": {k: round(v, 4) for k, v in sweep(sw, cfg).items()},
+            }
+        )
+    fixed = {"paper (joint)": METHODS["joint"], "default": METHODS["default"]}
+    summary = summarise(evaluate_places(places, fixed))["descriptors"]
+    for name, e in summary.items():
+        rows.append(
+            {
+                "variant": name,
+                "config": e["config"],
+                "recall@1": e.get("recall@1"),
+                "accuracy_at_config": e["accuracy"],
+                "false_accept_new": e.get("false_accept_new"),
+                "calibrated": {},
             }
         )
     return rows

@@ -51,7 +51,8 @@ def pr_curve_png(ev: Evaluation) -> bytes:
     ax.set_xlim(0, 1.02)
     ax.set_ylim(0, 1.02)
     ax.grid(alpha=0.3)
-    ax.legend(loc="lower left", fontsize=8)
+    if ax.lines:
+        ax.legend(loc="lower left", fontsize=8)
     ax.set_title("Acceptance over the threshold (dot: operating point)")
     return _png(fig)
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import scipy.sparse as sp
-from hypothesis import given, settings
+from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
 from semloc.errors import InputError
@@ -110,6 +110,9 @@ def test_leave_one_out_equals_index_without_row(db, query, cfg, data):
     _assert_scores_equal(loo, ref)
     # and the decision is the same, up to the row numbering
     d_loo, d_ref = full.decide(loo, cfg), without.decide(ref, cfg)
+    top2 = np.sort(d_ref.score)[-2:]
+    # the two ways of computing the statistics differ in the last bits: skip near ties
+    assume(top2.size < 2 or abs(top2[1] - top2[0]) > 1e-9 * max(1.0, abs(top2[1])))
     assert d_loo.accepted == d_ref.accepted
     assert d_loo.ratio == pytest.approx(d_ref.ratio)
     assert d_loo.best == d_ref.best and d_loo.second == d_ref.second

@@ -48,9 +48,11 @@ def main(argv: list[str] | None = None) -> int:
         print("semloc: interrupted", file=sys.stderr)
         return 130
     except Exception as exc:
-        import click
-
-        if isinstance(exc, click.exceptions.ClickException):
+        try:  # typer bundles click in recent versions
+            from typer._click.exceptions import ClickException
+        except ImportError:  # pragma: no cover - older typer with click as a dependency
+            from click.exceptions import ClickException
+        if isinstance(exc, ClickException):
             exc.show()
             return exc.exit_code
         raise

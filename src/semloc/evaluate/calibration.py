@@ -16,7 +16,7 @@ from ..matching.calibrate import (
     sigmoid,
     training_pairs,
 )
-from ..matching.config import DEFAULT, MatchConfig
+from ..matching.config import ALL_DESCRIPTORS, DEFAULT, MatchConfig
 from ..matching.index import PlaceIndex, decide
 from ..matching.match import verified_decision
 from ..types import Place
@@ -48,8 +48,9 @@ def calibrate_places(
     ids = np.array([p.place_id for p in places])
     per_place = Counter(ids.tolist())
     feats, same, all_scores = [], [], []
+    scoring = base.with_(descriptors=ALL_DESCRIPTORS)  # the features need every descriptor
     for i, q in enumerate(places):
-        s = index.scores(q, base, exclude=i)
+        s = index.scores(q, scoring, exclude=i)
         feats.append(candidate_features(s.z, s.zs))
         same.append(ids[s.rows] == q.place_id)
         all_scores.append(s)

@@ -91,9 +91,9 @@ def evaluate_places(
     scans_per_place = Counter(place_ids)
     result = Evaluation(outcomes={m: [] for m in methods}, configs=methods)
     # methods sharing weighting and tf share one similarity computation
-    by_scoring: dict[tuple[str, str], list[str]] = defaultdict(list)
+    by_scoring: dict[tuple, list[str]] = defaultdict(list)
     for name, cfg in methods.items():
-        by_scoring[(cfg.weighting, cfg.tf)].append(name)
+        by_scoring[(cfg.weighting, cfg.tf, cfg.needed)].append(name)
     groups_all = index.groups
     for i, q in enumerate(places):
         case = "revisit" if scans_per_place[q.place_id] > 1 else "new"
@@ -190,12 +190,12 @@ def pr_curve(outs: Sequence[QueryOutcome], statistic: str) -> dict[str, list[flo
     place is its own; recall is over the queries whose place is in the database.
     """
     if statistic == "ratio":
-        key = np.array([-o.ratio for o in outs])
-        live = np.array([o.best_score > 1.0 for o in outs])
+        key = np.array([-o.ratio for o in outs], dtype=np.float64)
+        live = np.array([o.best_score > 1.0 for o in outs], dtype=bool)
     else:
-        key = np.array([o.margin for o in outs])
+        key = np.array([o.margin for o in outs], dtype=np.float64)
         live = np.ones(len(outs), dtype=bool)
-    good = np.array([o.best_place == o.place for o in outs])
+    good = np.array([o.best_place == o.place for o in outs], dtype=bool)
     positives = sum(o.case == "revisit" for o in outs)
     order = np.argsort(-key, kind="stable")
     order = order[live[order]]

@@ -66,6 +66,13 @@ class MatchConfig:
                 f"found {len(self.weights)}"
             )
 
+    @property
+    def needed(self) -> tuple[str, ...]:
+        """The descriptors this config scores: BoSW and BoSWP always (the paper's joint
+        likelihood is reported), BoSWD when the fusion uses it."""
+        extra = self.fusion == "logistic" or "boswd" in self.descriptors
+        return ALL_DESCRIPTORS if extra else DESCRIPTORS
+
     def with_(self, **changes: Any) -> MatchConfig:
         return replace(self, **changes)
 

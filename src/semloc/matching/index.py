@@ -29,14 +29,17 @@ DIMS = {"bosw": N_WORDS, "boswp": N_WORDS * N_WORDS, "boswd": BOSWD_DIM}
 DENSE_MAX_DIM = 64
 
 
-def place_vectors(place: Place) -> dict[str, np.ndarray]:
+def place_vectors(
+    place: Place, descriptors: Sequence[str] = ALL_DESCRIPTORS
+) -> dict[str, np.ndarray]:
     """The count vectors of a place per descriptor: bosw (34,), boswp (1156,) row-major,
     boswd (3570,)."""
-    return {
-        "bosw": place.bosw.astype(np.float64),
-        "boswp": place.boswp.ravel().astype(np.float64),
-        "boswd": place.get_boswd().astype(np.float64),
+    get = {
+        "bosw": lambda: place.bosw,
+        "boswp": lambda: place.boswp.ravel(),
+        "boswd": place.get_boswd,
     }
+    return {d: np.asarray(get[d](), dtype=np.float64) for d in descriptors}
 
 
 class _Descriptor:
@@ -250,11 +253,11 @@ class PlaceIndex:
         that row, so a leave-one-out evaluation equals querying a database built without
         it.
         """
-        vecs = place_vectors(query) if isinstance(query, Place) else query
+        vecs = place_vectors(query, config.needed) if isinstance(query, Place) else query
         m = len(self)
         rows = np.arange(m) if exclude is None else np.delete(np.arange(m), exclude)
         z, L, zs = {}, {}, {}
-        for d in ALL_DESCRIPTORS:
+        for d in config.needed:
             sim = self._desc[d].similarity(
                 np.asarray(vecs[d], dtype=np.float64), config.weighting, config.tf, exclude
             )
@@ -268,7 +271,8 @@ class PlaceIndex:
 
     def decide(self, scores: Scores, config: MatchConfig, top_k: int = 5) -> Decision:
         """Apply ``config``'s fusion and acceptance rule to ``scores``."""
-        groups = self.groups[scores.rows]
+        # all rows (no exclude): skip the (M,) gather
+        groups = self.groups if scores.rows.size == len(self) else self.groups[scores.rows]
         return decide(scores, groups, config, top_k)
 
     def query(

@@ -14,26 +14,26 @@ from .verify import Verification, VerifyConfig, verify
 
 
 def top_places(score: np.ndarray, groups: np.ndarray, k: int, per_place: int = 3) -> list[int]:
-    """Candidate indices of the ``k`` best places, best first, with up to ``per_place``
-    scans of each (a place scanned several times is verified against each scan).
-    score, groups: (M,)."""
-    order = top_k_order(score, min(len(score), 4 * k * per_place + 8))
+    """Candidate indices of the ``k`` best places with up to ``per_place`` best scans of
+    each (a place scanned several times is verified against each), best score first
+    (ties by index). score, groups: (M,)."""
+    if score.size == 0 or k <= 0:
+        return []
+    order = top_k_order(score, min(len(score), 4 * k + 8))
     if len(order) < len(score) and len({int(g) for g in groups[order]}) < k:
         order = np.argsort(-score, kind="stable")
-    places: list[int] = []
-    taken: dict[int, int] = {}
-    out: list[int] = []
+    chosen: list[int] = []
     for i in order:
         g = int(groups[i])
-        if g not in taken:
-            if len(places) == k:
-                continue
-            places.append(g)
-            taken[g] = 0
-        if taken[g] < per_place:
-            taken[g] += 1
-            out.append(int(i))
-    return out
+        if g not in chosen:
+            chosen.append(g)
+            if len(chosen) == k:
+                break
+    out: list[int] = []
+    for g in chosen:
+        rows = np.flatnonzero(groups == g)
+        out.extend(rows[np.argsort(-score[rows], kind="stable")][:per_place].tolist())
+    return sorted(out, key=lambda i: (-score[i], i))
 
 
 def verified_decision(

@@ -1,0 +1,136 @@
+"""``semloc bench ...``: benchmarks. Commands attach to :data:`bench_app`."""
+
+from __future__ import annotations
+
+from typing import Annotated, Any
+
+import typer
+
+from ..errors import InputError
+from .common import err_console, print_json
+
+bench_app = typer.Typer(
+    name="bench",
+    help="Benchmarks on synthetic data: timings and sizes, as a table or --json.",
+    no_args_is_help=True,
+)
+
+
+def register(app: typer.Typer) -> None:
+    """Add ``semloc bench`` to ``app``."""
+    app.add_typer(bench_app, name="bench")
+
+
+def _sizes(text: str) -> list[int]:
+    try:
+        sizes = [int(s.replace("_", "")) for s in text.split(",") if s.strip()]
+    except ValueError:
+        raise InputError(f"--sizes must be comma-separated integers, found {text!r}") from None
+    if not sizes or any(s < 1 for s in sizes):
+        raise InputError(f"--sizes must be positive integers, found {text!r}")
+    return sizes
+
+
+@bench_app.command("query")
+def query(
+    sizes: Annotated[
+        str, typer.Option("--sizes", help="Database sizes (places), comma-separated.")
+    ] = "10000,100000",
+    queries: Annotated[
+        int, typer.Option("--queries", min=1, help="Queries per size (revisits of rooms).")
+    ] = 200,
+    reference_queries: Annotated[
+        int,
+        typer.Option(
+            "--reference-queries",
+            min=0,
+            help="Queries also run through the row-by-row reference (slow: it reads every "
+            "row per query).",
+        ),
+    ] = 1,
+    seed: Annotated[int, typer.Option("--seed", help="Seed of the synthetic places.")] = 0,
+    json_out: Annotated[
+        bool, typer.Option("--json", help="Print one JSON document on stdout (off by default).")
+    ] = False,
+) -> None:
+    """Database build time, bytes per place, index load and query latency p50/p99.
+
+    Builds databases of synthetic places in a temporary folder and times queries
+    (default and paper preset) against a straightforward row-by-row reference.
+    """
+    from ..bench.query import run_query_bench
+
+    doc = run_query_bench(
+        _sizes(sizes),
+        queries,
+        seed,
+        reference_queries=reference_queries,
+        report=lambda line: err_console.print(f"[dim]{line}[/dim]"),
+    )
+    if json_out:
+        print_json(doc)
+    else:
+        print_query_table(doc)
+
+
+def print_query_table(doc: dict[str, Any]) -> None:
+    from rich.console import Console
+    from rich.table import Table
+
+    cols = [
+        ("places", "places", "{}"),
+        ("build (s)", "build_s", "{:.2f}"),
+        ("bytes per place on disk", "bytes_per_place", "{:.0f}"),
+        ("index load (s)", "index_load_s", "{:.3f}"),
+        ("query p50 (ms), default", "p50_ms", "{:.2f}"),
+        ("query p99 (ms), default", "p99_ms", "{:.2f}"),
+        ("query p50 (ms), paper", "p50_ms_paper", "{:.2f}"),
+        ("query p99 (ms), paper", "p99_ms_paper", "{:.2f}"),
+        ("top-1 accuracy, default", "top1_accuracy", "{:.3f}"),
+        ("top-1 accuracy, paper", "top1_accuracy_paper", "{:.3f}"),
+        ("reference p50 (ms)", "reference_p50_ms", "{:.1f}"),
+        ("speedup vs reference", "speedup_vs_reference", "{:.0f}x"),
+    ]
+    table = Table(title="bench query (synthetic places)")
+    table.add_column("")
+    for row in doc["results"]:
+        table.add_column(f"{row['places']} places", justify="right")
+    for head, key, fmt in cols[1:]:
+        table.add_row(head, *(fmt.format(r[key]) if key in r else "-" for r in doc["results"]))
+    Console(highlight=False).print(table)
+
+
+@bench_app.command("describe")
+def describe(
+    points: Annotated[
+        int, typer.Option("--points", min=1000, help="Points in the labelled cloud.")
+    ] = 1_000_000,
+    repeats: Annotated[int, typer.Option("--repeats", min=1, help="Timed runs (best kept).")] = 3,
+    seed: Annotated[int, typer.Option("--seed", help="Seed of the simulated room.")] = 0,
+    json_out: Annotated[
+        bool, typer.Option("--json", help="Print one JSON document on stdout (off by default).")
+    ] = False,
+) -> None:
+    """Describe a densely simulated room (objects, BoSW, BoSWP, BoSWD) against a
+    straightforward reference (exact KD-tree linking, per-object loops)."""
+    from ..bench.describe import run
+
+    result = run(points, repeats=repeats, seed=seed)
+    if json_out:
+        print_json(result)
+        return
+    from rich.console import Console
+    from rich.table import Table
+
+    t = Table(title=f"describe: {result['points']:,} labelled points")
+    for h in ("", "seconds", "objects", "pairs"):
+        t.add_column(h, justify="left" if not h else "right")
+    t.add_row("semloc", f"{result['seconds']:.3f}", str(result["objects"]), str(result["pairs"]))
+    t.add_row(
+        "reference",
+        f"{result['reference_seconds']:.3f}",
+        str(result["reference_objects"]),
+        str(result["reference_pairs"]),
+    )
+    Console().print(t)
+    err_console.print(f"speedup_vs_reference: {result['speedup_vs_reference']}x")

@@ -1,0 +1,183 @@
+"""``semloc db add|query|info``: the place database (one SQLite file)."""
+
+from __future__ import annotations
+
+from enum import StrEnum
+from pathlib import Path
+from typing import Annotated, Any
+
+import typer
+
+from .common import err_console, print_json, progress
+
+db_app = typer.Typer(
+    name="db",
+    help="The place database: add scans, query a scan against it, show what it holds.",
+    no_args_is_help=True,
+)
+
+
+class Preset(StrEnum):
+    default = "default"
+    paper = "paper"
+
+
+def register(app: typer.Typer) -> None:
+    """Add ``semloc db`` to ``app``."""
+    app.add_typer(db_app, name="db")
+
+
+DbArg = Annotated[Path, typer.Argument(help="The database file (SQLite, format semloc-db/1).")]
+JsonOpt = Annotated[
+    bool, typer.Option("--json", help="Print one JSON document on stdout (off by default).")
+]
+
+
+@db_app.command("add")
+def add(
+    db: Annotated[
+        Path, typer.Argument(help="The database file (SQLite); created on the first add.")
+    ],
+    scans: Annotated[list[Path], typer.Argument(help="Scan folder(s) to add.")],
+    replace: Annotated[
+        bool,
+        typer.Option(
+            "--replace",
+            help="Replace scans already in the database (off by default: such a scan is "
+            "an error and nothing is added).",
+        ),
+    ] = False,
+    json_out: JsonOpt = False,
+) -> None:
+    """Describe scans (or read their place.json) and add them in one transaction."""
+    from ..database import PlaceDatabase
+    from ..errors import DatabaseError
+    from ..io.scan import read_scan_info
+    from ..pipeline import load_or_describe
+
+    if db.exists():  # a bad database file fails before any scan is described
+        with PlaceDatabase.open(db) as database:
+            if not replace:
+                for s in scans:
+                    name = read_scan_info(s).name
+                    if name in database:
+                        raise DatabaseError(
+                            f"scan {name!r} already in the database (use --replace)", db
+                        )
+    places = []
+    with progress(len(scans), "describe") as (bar, task):
+        for s in scans:
+            places.append(load_or_describe(s))
+            bar.advance(task)
+    with PlaceDatabase.open(db, create=True) as database:
+        added = database.add(places, replace=replace)
+        total = len(database)
+    doc = {"db": str(db), "added": added, "places": total}
+    if json_out:
+        print_json(doc)
+    else:
+        print(f"{db}: added {added} place{'s' * (added != 1)}, {total} in total")
+
+
+@db_app.command("query")
+def query(
+    db: DbArg,
+    scan: Annotated[Path, typer.Argument(help="The scan folder to recognise.")],
+    top_k: Annotated[
+        int, typer.Option("--top-k", min=1, help="Candidates to list, best first.")
+    ] = 5,
+    preset: Annotated[
+        Preset,
+        typer.Option(
+            "--preset",
+            help="Matching rule: 'default' (idf, sqrt tf, z-score sum, margin test) or "
+            "'paper' (the paper's Eq. 3-6 and ratio test).",
+        ),
+    ] = Preset.default,
+    exclude_self: Annotated[
+        bool,
+        typer.Option(
+            "--exclude-self",
+            help="Leave the query's own scan out of the database, as evaluate does "
+            "(off by default).",
+        ),
+    ] = False,
+    json_out: JsonOpt = False,
+) -> None:
+    """Which known place is this scan? Rank the database's places, accept one or say new.
+
+    Prints a table of the best candidates and the verdict, or with --json the document
+    {"query", "match", "accepted", "ratio", "candidates": [...], "pose", ...}.
+    """
+    from ..database import PlaceDatabase
+    from ..matching.config import get_preset
+    from ..pipeline import load_or_describe
+
+    with PlaceDatabase.open(db) as database:
+        place = load_or_describe(scan)
+        doc = database.query(
+            place, get_preset(preset.value), top_k=top_k, exclude_self=exclude_self
+        )
+    if json_out:
+        print_json(doc)
+    else:
+        print_query(doc)
+
+
+def print_query(doc: dict[str, Any]) -> None:
+    """The candidates as a rich table on stdout, then the verdict line."""
+    from rich.console import Console
+    from rich.table import Table
+
+    table = Table(title=f"{doc['query']} against {doc['places']} places ({doc['preset']})")
+    numeric = ("z_sw", "z_swp", "L_sw", "L_swp", "L", "score")
+    table.add_column("#", justify="right")
+    table.add_column("scan", overflow="fold")
+    table.add_column("place", overflow="fold")
+    for col in numeric:
+        table.add_column(col, justify="right")
+    for k, c in enumerate(doc["candidates"], start=1):
+        table.add_row(str(k), c["scan"], c["place"], *(f"{c[key]:.3f}" for key in numeric))
+    console = Console(highlight=False)
+    console.print(table)
+    if not doc["candidates"]:
+        console.print("new place: the database is empty")
+        return
+    best = doc["candidates"][0]
+    v = doc.get("verification")
+    checked = f", verified {v['inliers']} objects ({v['fraction']:.0%})" if v else ""
+    numbers = f"score {best['score']:.3f}, margin {doc['margin']:.3f}{checked}"
+    if doc["accepted"]:
+        console.print(f"match: {doc['match']} (scan {doc['match_scan']}); {numbers}")
+    else:
+        console.print(f"new place: best candidate {best['place']} not accepted; {numbers}")
+
+
+@db_app.command("info")
+def info(db: DbArg, json_out: JsonOpt = False) -> None:
+    """What a database holds: format, places, distinct places, conditions, bytes, scans."""
+    from ..database import PlaceDatabase
+
+    with PlaceDatabase.open(db) as database:
+        doc = database.info()
+    if json_out:
+        print_json(doc)
+        return
+    from rich.console import Console
+
+    console = Console(highlight=False)
+    per = doc["bytes_per_place"]
+    console.print(
+        f"{doc['db']}: {doc['format']}, created {doc['created']}\n"
+        f"places: {doc['places']} scans of {doc['distinct_places']} distinct places\n"
+        f"bytes: {doc['bytes']}" + (f" ({per:.0f} per place)" if per else "")
+    )
+    if doc["conditions"]:
+        conds = ", ".join(f"{c or '(none)'}: {n}" for c, n in doc["conditions"].items())
+        console.print(f"conditions: {conds}")
+    scans = doc["scans"]
+    shown = ", ".join(scans[:20]) + (f", ... ({len(scans) - 20} more)" if len(scans) > 20 else "")
+    if scans:
+        console.print(f"scans: {shown}")
+    if len(scans) > 20:
+        err_console.print("(--json lists every scan)")

@@ -1,0 +1,246 @@
+"""Geometric verification: 4-DoF RANSAC over object centres, fit_yaw, size gating."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from semloc.labels import WORDS
+from semloc.matching.verify import Verification, VerifyConfig, fit_yaw, verify
+from semloc.types import Objects
+
+W = {w: k for k, w in enumerate(WORDS)}
+
+# a hand-made room: 8 objects, three chairs, distinct radii per word
+LAYOUT_WORDS = ["chair", "chair", "table", "sofa", "lamp", "bed", "cabinet", "chair"]
+LAYOUT_CENTERS = [
+    [0.5, 0.5, 0.45], [1.6, 0.4, 0.45], [1.0, 1.2, 0.4], [3.5, 0.8, 0.4],
+    [4.2, 2.5, 0.8], [2.0, 3.2, 0.3], [0.3, 3.8, 0.9], [3.0, 2.0, 0.45],
+]  # fmt: skip
+LAYOUT_RADII = [0.35, 0.35, 0.6, 0.9, 0.2, 1.0, 0.5, 0.35]
+
+
+def _objects(words, centers, radii) -> Objects:
+    n = len(words)
+    return Objects(
+        np.asarray([W[w] if isinstance(w, str) else w for w in words], np.int16).reshape(n),
+        np.asarray(centers, np.float64).reshape(n, 3),
+        np.asarray(radii, np.float64).reshape(n),
+        np.full(n, 100, np.int64),
+    )
+
+
+def _layout() -> Objects:
+    return _objects(LAYOUT_WORDS, LAYOUT_CENTERS, LAYOUT_RADII)
+
+
+def _motion(yaw: float, t) -> np.ndarray:
+    c, s = np.cos(yaw), np.sin(yaw)
+    m = np.eye(4)
+    m[:2, :2] = [[c, -s], [s, c]]
+    m[:3, 3] = t
+    return m
+
+
+def _moved(objs: Objects, m: np.ndarray, noise: float = 0.0, seed: int = 0) -> Objects:
+    rng = np.random.default_rng(seed)
+    c = objs.centers @ m[:3, :3].T + m[:3, 3] + rng.normal(0, noise, objs.centers.shape)
+    return Objects(objs.words.copy(), c, objs.radii.copy(), objs.counts.copy())
+
+
+def _concat(*parts: Objects) -> Objects:
+    return Objects(
+        np.concatenate([p.words for p in parts]),
+        np.concatenate([p.centers for p in parts]),
+        np.concatenate([p.radii for p in parts]),
+        np.concatenate([p.counts for p in parts]),
+    )
+
+
+def _take(objs: Objects, idx) -> Objects:
+    idx = np.asarray(idx)
+    return Objects(objs.words[idx], objs.centers[idx], objs.radii[idx], objs.counts[idx])
+
+
+def _assert_yaw_pose(pose: np.ndarray) -> None:
+    """A rotation about z plus a translation."""
+    np.testing.assert_allclose(pose[3], [0, 0, 0, 1], atol=1e-12)
+    np.testing.assert_allclose(pose[:3, 2], [0, 0, 1], atol=1e-12)
+    np.testing.assert_allclose(pose[2, :2], [0, 0], atol=1e-12)
+    r = pose[:2, :2]
+    np.testing.assert_allclose(r @ r.T, np.eye(2), atol=1e-12)
+    assert np.linalg.det(r) == pytest.approx(1.0)
+
+
+MOTION = _motion(0.7, [2.0, -1.0, 0.3])
+
+
+def test_copy_under_known_motion_recovers_it():
+    q = _layout()
+    perm = np.array([5, 2, 7, 0, 3, 6, 1, 4])  # candidate objects in another order
+    cand = _take(_moved(q, MOTION, noise=0.01, seed=1), perm)
+    v = verify(q, cand)
+    assert isinstance(v, Verification)
+    assert v.inliers == 8 and v.fraction == 1.0
+    _assert_yaw_pose(v.pose)
+    np.testing.assert_allclose(v.pose[:3, :3], MOTION[:3, :3], atol=0.01)
+    np.testing.assert_allclose(v.pose[:3, 3], MOTION[:3, 3], atol=0.03)
+    assert 0 < v.rmse < 0.03
+    # pairs: (query k, candidate index where k went)
+    inv = np.argsort(perm)
+    assert sorted(map(tuple, v.pairs.tolist())) == [(k, int(inv[k])) for k in range(8)]
+    # p_candidate = pose @ p_query
+    moved = q.centers @ v.pose[:3, :3].T + v.pose[:3, 3]
+    np.testing.assert_allclose(moved, cand.centers[inv], atol=0.05)
+
+
+def test_noise_free_copy_is_exact():
+    q = _layout()
+    v = verify(q, _moved(q, MOTION))
+    assert v.inliers == 8
+    np.testing.assert_allclose(v.pose, MOTION, atol=1e-9)
+    assert v.rmse == pytest.approx(0.0, abs=1e-9)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_pose_recovered_with_40_percent_outliers_in_the_candidate(seed):
+    q = _layout()
+    rng = np.random.default_rng(seed)
+    src = rng.integers(0, 8, 6)  # 6 outliers of 14 candidate objects (43%), same words
+    room = np.column_stack([rng.uniform(-1, 6, 6), rng.uniform(-1, 5, 6), rng.uniform(0.3, 0.9, 6)])
+    outliers = Objects(
+        q.words[src].copy(),
+        room @ MOTION[:3, :3].T + MOTION[:3, 3],
+        q.radii[src].copy(),
+        q.counts[src].copy(),
+    )
+    cand = _concat(_moved(q, MOTION, noise=0.01, seed=seed), outliers)
+    order = rng.permutation(len(cand))
+    v = verify(q, _take(cand, order))
+    assert v.inliers == 8 and v.fraction == 1.0  # 8 / min(8, 14)
+    np.testing.assert_allclose(v.pose[:3, :3], MOTION[:3, :3], atol=0.01)
+    np.testing.assert_allclose(v.pose[:3, 3], MOTION[:3, 3], atol=0.03)
+
+
+def test_fraction_is_inliers_over_the_smaller_object_count():
+    q = _layout()
+    cand_true = _take(_moved(q, MOTION), [0, 2, 3, 5, 6])
+    far = _moved(_take(q, [1, 4, 7]), _motion(0.0, [20.0, 20.0, 0.0]))  # same words, elsewhere
+    v = verify(q, _concat(cand_true, far))  # 8 query, 8 candidate, 5 shared
+    assert v.inliers == 5 and v.fraction == pytest.approx(5 / 8)
+    v = verify(q, cand_true)  # 8 query, 5 candidate, all 5 found
+    assert v.inliers == 5 and v.fraction == 1.0
+    v = verify(cand_true, q)
+    assert v.inliers == 5 and v.fraction == 1.0
+
+
+def _random_room(rng: np.random.Generator, words: np.ndarray) -> Objects:
+    n = len(words)
+    xy = rng.uniform(0, 6, (n, 2))
+    return _objects(words, np.column_stack([xy, rng.uniform(0, 1, n)]), np.full(n, 0.3))
+
+
+def test_unrelated_layouts_of_the_same_words_agree_little():
+    fractions = []
+    for seed in range(10):
+        rng = np.random.default_rng(seed)
+        words = rng.integers(0, 5, 10)
+        a = _random_room(rng, words)
+        b = _random_room(rng, rng.permutation(words))
+        fractions.append(verify(a, b).fraction)
+        # the same room moved is found: the gap is the layout, not the words
+        assert verify(a, _moved(a, MOTION, 0.01, seed)).fraction == 1.0
+    assert max(fractions) < 0.45  # DEFAULT.min_fraction
+    assert np.mean(fractions) <= 0.3
+
+
+@pytest.mark.parametrize("m, n", [(0, 0), (1, 8), (8, 1), (0, 8), (1, 1)])
+def test_fewer_than_two_objects_gives_no_pose(m, n):
+    q = _layout()
+    a, b = _take(q, np.arange(m)), _take(_moved(q, MOTION), np.arange(n))
+    v = verify(a, b)
+    assert v.inliers == 0 and v.fraction == 0.0 and v.pose is None
+    assert v.pairs.shape == (0, 2)
+
+
+def test_no_correspondence_of_one_word_gives_no_pose():
+    q = _layout()
+    other = _objects(["bathtub"] * 8, q.centers, q.radii)
+    v = verify(q, other)
+    assert v.inliers == 0 and v.pose is None
+
+
+def test_size_ratio_blocks_objects_of_very_different_radii():
+    q = _layout()
+    cand = _moved(q, MOTION)
+    cand.radii[3] = 2.0 * q.radii[3]  # the sofa looks twice as large
+    v = verify(q, cand)
+    assert v.inliers == 7 and (3, 3) not in map(tuple, v.pairs.tolist())
+    np.testing.assert_allclose(v.pose, MOTION, atol=1e-9)
+    v = verify(q, cand, VerifyConfig(size_ratio=0))  # 0: any sizes
+    assert v.inliers == 8
+    cand.radii[3] = 1.4 * q.radii[3]  # within the factor 1.5
+    assert verify(q, cand).inliers == 8
+    # every object 3x larger: nothing may correspond
+    big = Objects(cand.words, cand.centers, q.radii * 3.0, cand.counts)
+    v = verify(q, big)
+    assert v.inliers == 0 and v.pose is None
+    assert verify(q, big, VerifyConfig(size_ratio=4.0)).inliers == 8
+
+
+def test_fit_yaw_hand_case():
+    p = np.array([[1.0, 0, 0], [-1.0, 0, 0]])
+    q = np.array([[0.0, 1, 5], [0.0, -1, 5]])
+    r, t = fit_yaw(p, q)
+    np.testing.assert_allclose(r, [[0, -1, 0], [1, 0, 0], [0, 0, 1]], atol=1e-15)
+    np.testing.assert_allclose(t, [0, 0, 5], atol=1e-15)
+    r, t = fit_yaw(np.array([[1.0, 2, 3]]), np.array([[4.0, 4, 4]]))  # one point: translation
+    np.testing.assert_allclose(r, np.eye(3))
+    np.testing.assert_allclose(t, [3, 2, 1])
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    yaw=st.floats(-np.pi, np.pi),
+    t=st.tuples(*[st.floats(-10, 10)] * 3),
+    n=st.integers(2, 12),
+    seed=st.integers(0, 2**32 - 1),
+)
+def test_fit_yaw_exact_on_noise_free_points(yaw, t, n, seed):
+    p = np.random.default_rng(seed).uniform(-3, 3, (n, 3))
+    p[1, :2] = p[0, :2] + [1.0, 0.5]  # two points apart horizontally: yaw is defined
+    m = _motion(yaw, t)
+    r, tt = fit_yaw(p, p @ m[:3, :3].T + m[:3, 3])
+    np.testing.assert_allclose(r, m[:3, :3], atol=1e-9)
+    np.testing.assert_allclose(tt, m[:3, 3], atol=1e-9)
+
+
+def _grid_room(rng: np.random.Generator, n: int) -> Objects:
+    """n objects on a jittered 1.2 m grid (well apart), 4 words, radii by word."""
+    cells = rng.choice(30, size=n, replace=False)
+    xy = np.column_stack([cells % 6, cells // 6]) * 1.2 + rng.uniform(-0.2, 0.2, (n, 2))
+    words = rng.integers(0, 4, n)
+    radii = np.array([0.3, 0.5, 0.8, 0.4])[words]
+    return _objects(words, np.column_stack([xy, rng.uniform(0, 1, n)]), radii)
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    n=st.integers(3, 12),
+    yaw=st.floats(-np.pi, np.pi),
+    t=st.tuples(*[st.floats(-8, 8)] * 3),
+    seed=st.integers(0, 2**32 - 1),
+)
+def test_pose_is_inverse_consistent(n, yaw, t, seed):
+    rng = np.random.default_rng(seed)
+    a = _grid_room(rng, n)
+    m = _motion(yaw, t)
+    b = _take(_moved(a, m, noise=0.005, seed=seed), rng.permutation(n))
+    ab, ba = verify(a, b), verify(b, a)
+    assert ab.inliers == ba.inliers == n
+    _assert_yaw_pose(ab.pose)
+    np.testing.assert_allclose(ab.pose @ ba.pose, np.eye(4), atol=1e-6)
+    np.testing.assert_allclose(ab.pose, m, atol=0.05)
+    assert ab.rmse == pytest.approx(ba.rmse, rel=1e-6)

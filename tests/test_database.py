@@ -1,0 +1,609 @@
+"""PlaceDatabase: storage round trip, statistics, queries, replace, crash safety, locking,
+files that are not (this kind of) database."""
+
+from __future__ import annotations
+
+import os
+import signal
+import sqlite3
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import scipy.sparse as sp
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from semloc.bench.synth import synthetic_places
+from semloc.database import (
+    FORMAT,
+    PlaceArrays,
+    PlaceDatabase,
+    boswd_rows,
+    decode_objects,
+    decode_sparse,
+    encode_objects,
+    encode_sparse,
+)
+from semloc.errors import DatabaseError, InputError
+from semloc.labels import N_WORDS
+from semloc.matching.config import DEFAULT, PAPER, MatchConfig
+from semloc.matching.index import DIMS, PlaceIndex
+from semloc.matching.match import verified_decision
+from semloc.types import Objects, Place
+
+DESIGN_KEYS = {"query", "match", "accepted", "ratio", "candidates", "pose"}
+CANDIDATE_KEYS = {"scan", "place", "z_sw", "z_swp", "L_sw", "L_swp", "L", "score"}
+
+
+def _place(scan, bosw=None, pairs=(), objects=None, place=None, condition=None):
+    b = np.zeros(N_WORDS, np.int64)
+    for w, c in (bosw or {}).items():
+        b[w] = c
+    p = np.zeros((N_WORDS, N_WORDS), np.int64)
+    for i, j, c in pairs:
+        p[i, j] = c
+    return Place(scan, place, b, p, objects or Objects.empty(), condition=condition)
+
+
+def _objects(rng, m):
+    return Objects(
+        rng.integers(0, N_WORDS, m).astype(np.int16),
+        rng.normal(0, 3, (m, 3)),
+        rng.uniform(0.05, 1.5, m),
+        rng.integers(1, 100_000, m),
+    )
+
+
+def _random_places(n, seed=0, prefix="p"):
+    rng = np.random.default_rng(seed)
+    out = []
+    for k in range(n):
+        bosw = {int(w): int(rng.integers(1, 50_000)) for w in rng.choice(N_WORDS, 8, False)}
+        pairs = [(int(i), int(j), int(rng.integers(1, 9))) for i, j in rng.integers(0, 34, (6, 2))]
+        out.append(
+            _place(f"{prefix}{k}", bosw, pairs, _objects(rng, int(rng.integers(0, 40))),
+                   place=f"room{k // 2}", condition=("day", None)[k % 2])
+        )  # fmt: skip
+    return out
+
+
+@pytest.fixture
+def db_path(tmp_path):
+    return tmp_path / "places.db"
+
+
+# ---------------------------------------------------------------------------- the codec
+
+
+@st.composite
+def sparse_rows(draw, dim):
+    n = draw(st.integers(0, 6))
+    rows, cols, vals = [], [], []
+    for r in range(n):
+        for c in draw(st.sets(st.integers(0, dim - 1), max_size=12)):
+            rows.append(r)
+            cols.append(c)
+            vals.append(draw(st.integers(1, 2**32 - 1)))
+    return sp.csr_matrix((vals, (rows, cols)), shape=(n, dim), dtype=np.int64)
+
+
+@settings(max_examples=60, deadline=None)
+@given(sparse_rows(N_WORDS * N_WORDS))
+def test_sparse_codec_round_trips(m):
+    blobs = encode_sparse(m)
+    assert len(blobs) == m.shape[0]
+    back = decode_sparse(blobs, m.shape[1])
+    assert back.shape == m.shape
+    np.testing.assert_array_equal(back.toarray(), m.toarray())
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.lists(st.integers(0, 30), max_size=6), st.integers(0, 2**31))
+def test_objects_codec_round_trips(sizes, seed):
+    rng = np.random.default_rng(seed)
+    places = [_place(f"s{k}", objects=_objects(rng, m)) for k, m in enumerate(sizes)]
+    batch = PlaceArrays.from_places(places)
+    indptr, (words, centers, radii, points) = decode_objects(encode_objects(batch))
+    np.testing.assert_array_equal(indptr, batch.obj_indptr)
+    np.testing.assert_array_equal(words, batch.obj_words)
+    np.testing.assert_array_equal(centers, batch.obj_centers.astype(np.float32))
+    np.testing.assert_array_equal(radii, batch.obj_radii.astype(np.float32))
+    np.testing.assert_array_equal(points, batch.obj_points)
+
+
+@pytest.mark.parametrize("blob", [b"\x00\xff", b"", encode_sparse(sp.csr_matrix([[1]]))[0][:-1]])
+def test_damaged_record_is_a_database_error(db_path, blob):
+    with PlaceDatabase.open(db_path, create=True) as db:
+        db.add(_random_places(3))
+    conn = sqlite3.connect(db_path)
+    conn.execute("UPDATE places SET bosw = ? WHERE scan = 'p1'", (blob,))
+    conn.commit()
+    conn.close()
+    with PlaceDatabase.open(db_path) as db:
+        with pytest.raises(DatabaseError, match="damaged place record") as err:
+            db.index()
+        assert str(err.value).startswith(str(db_path))
+        with pytest.raises(DatabaseError, match="damaged place record"):
+            db.get("p1")
+
+
+def test_boswd_rows_equal_boswd_of_each_place():
+    from semloc.descriptors import boswd
+
+    rng = np.random.default_rng(11)
+    places = [_place(f"s{k}", objects=_objects(rng, m)) for k, m in enumerate([0, 1, 2, 7, 40])]
+    edge = Objects(  # centres exactly on the bin edges 0.5, 1.0 and the 3.0 cut
+        np.array([0, 1, 2, 3], np.int16),
+        np.array([[0, 0, 0], [0.5, 0, 0], [1.0, 0, 0], [3.0, 0, 0]], float),
+        np.ones(4),
+        np.ones(4, np.int64),
+    )
+    places.append(_place("edge", objects=edge))
+    batch = PlaceArrays.from_places(places)
+    m = boswd_rows(batch.obj_indptr, batch.obj_words, batch.obj_centers)
+    for i, p in enumerate(places):
+        np.testing.assert_array_equal(m[i].toarray().ravel(), boswd(p.objects))
+
+
+@pytest.mark.skipif("boswd" not in DIMS, reason="the index has no boswd")
+def test_index_derives_boswd_from_the_stored_objects(db_path):
+    from semloc.descriptors import boswd
+
+    with PlaceDatabase.open(db_path, create=True) as db:
+        db.add(_random_places(5))
+        cached = db.index().counts("boswd").toarray()
+        db.add(_random_places(3, seed=1, prefix="n"))  # the cached index grows
+        grown = db.index().counts("boswd").toarray()
+    with PlaceDatabase.open(db_path) as db:
+        fresh = db.index().counts("boswd").toarray()
+        expect = np.stack([boswd(db.get(s).objects) for s in db.scans()])
+    np.testing.assert_array_equal(fresh, expect)
+    np.testing.assert_array_equal(grown, expect)
+    np.testing.assert_array_equal(cached, expect[:5])
+
+
+# ---------------------------------------------------------------------------- round trip
+
+
+def test_places_round_trip(db_path):
+    places = _random_places(7)
+    with PlaceDatabase.open(db_path, create=True) as db:
+        assert db.add(places) == 7
+    with PlaceDatabase.open(db_path) as db:
+        assert len(db) == 7
+        assert db.scans() == [p.scan for p in places]
+        assert "p3" in db and "nope" not in db
+        for p in places:
+            got = db.get(p.scan)
+            assert (got.scan, got.place, got.condition) == (p.scan, p.place, p.condition)
+            np.testing.assert_array_equal(got.bosw, p.bosw)
+            np.testing.assert_array_equal(got.boswp, p.boswp)
+            np.testing.assert_array_equal(got.objects.words, p.objects.words)
+            np.testing.assert_array_equal(got.objects.counts, p.objects.counts)
+            np.testing.assert_array_equal(
+                got.objects.centers, p.objects.centers.astype(np.float32).astype(np.float64)
+            )
+            np.testing.assert_array_equal(
+                got.objects.radii, p.objects.radii.astype(np.float32).astype(np.float64)
+            )
+            assert got.objects.centers.shape == (len(p.objects), 3)
+        with pytest.raises(DatabaseError, match="no scan 'nope'"):
+            db.get("nope")
+        assert [p.scan for p in db.places()] == db.scans()
+        assert db.check() == []
+
+
+def test_place_without_place_id_uses_scan_name(db_path):
+    with PlaceDatabase.open(db_path, create=True) as db:
+        db.add([_place("lonely", {0: 5}), _place("other", {1: 5})])
+        assert db.get("lonely").place is None
+        assert db.index().places == ["lonely", "other"]
+
+
+def test_invalid_counts_are_rejected(db_path):
+    bad = _place("x", {0: 5})
+    bad.bosw[3] = -1
+    with PlaceDatabase.open(db_path, create=True) as db:
+        with pytest.raises(InputError, match="bosw: counts must lie in"):
+            db.add([bad])
+        with pytest.raises(InputError, match="appears more than once"):
+            db.add([_place("a", {0: 1}), _place("a", {1: 1})])
+        assert len(db) == 0
+
+
+def test_synthetic_places_take_under_1kb_each(db_path):
+    batch = synthetic_places(3000, seed=1)
+    with PlaceDatabase.open(db_path, create=True) as db:
+        db.add_arrays(batch)
+    assert db_path.stat().st_size / len(batch) < 1024
+
+
+# ---------------------------------------------------------------------------- statistics
+
+
+def test_stats_hand_checked(db_path):
+    a = _place("a", {0: 3, 2: 1}, [(0, 2, 1), (2, 0, 2)])
+    b = _place("b", {0: 2, 1: 5}, [(0, 2, 4)])
+    with PlaceDatabase.open(db_path, create=True) as db:
+        db.add([a])
+        db.add([b])
+        s = db.stats()
+    sw, swp = s["bosw"], s["boswp"]
+    assert sw.places == 2 and swp.places == 2
+    expect_total = np.zeros(N_WORDS, np.int64)
+    expect_total[:3] = [5, 5, 1]
+    expect_df = np.zeros(N_WORDS, np.int64)
+    expect_df[:3] = [2, 1, 1]
+    np.testing.assert_array_equal(sw.col_total, expect_total)
+    np.testing.assert_array_equal(sw.doc_freq, expect_df)
+    assert sw.total == 11  # N
+    pair_total = np.zeros(N_WORDS * N_WORDS, np.int64)
+    pair_total[0 * N_WORDS + 2] = 5
+    pair_total[2 * N_WORDS + 0] = 2
+    pair_df = np.zeros(N_WORDS * N_WORDS, np.int64)
+    pair_df[0 * N_WORDS + 2] = 2
+    pair_df[2 * N_WORDS + 0] = 1
+    np.testing.assert_array_equal(swp.col_total, pair_total)
+    np.testing.assert_array_equal(swp.doc_freq, pair_df)
+
+
+def _stats_from_scratch(places):
+    sw = np.stack([p.bosw for p in places])
+    swp = np.stack([p.boswp.ravel() for p in places])
+    return {
+        "bosw": (len(places), sw.sum(0), (sw > 0).sum(0)),
+        "boswp": (len(places), swp.sum(0), (swp > 0).sum(0)),
+    }
+
+
+def test_incremental_stats_equal_stats_from_scratch(db_path):
+    places = _random_places(30, seed=3)
+    with PlaceDatabase.open(db_path, create=True) as db:
+        for lo in range(0, 30, 7):
+            db.add(places[lo : lo + 7])
+        stored = db.stats()
+    for d, (m, total, df) in _stats_from_scratch(places).items():
+        assert stored[d].places == m
+        np.testing.assert_array_equal(stored[d].col_total, total)
+        np.testing.assert_array_equal(stored[d].doc_freq, df)
+
+
+def test_stats_that_disagree_with_rows_are_reported(db_path):
+    with PlaceDatabase.open(db_path, create=True) as db:
+        db.add(_random_places(4))
+    conn = sqlite3.connect(db_path)
+    conn.execute("UPDATE stats SET places = 99 WHERE descriptor = 'bosw'")
+    conn.commit()
+    conn.close()
+    with PlaceDatabase.open(db_path) as db:
+        assert any("bosw" in p for p in db.check())
+        with pytest.raises(DatabaseError, match="statistics of bosw"):
+            db.index()
+
+
+# ---------------------------------------------------------------------------- queries
+
+
+@pytest.mark.parametrize("config", [DEFAULT, PAPER, MatchConfig(tf="sqrt", weighting="none")])
+def test_query_equals_place_index(db_path, config):
+    batch = synthetic_places(40, seed=2)
+    places = list(batch)  # float32 centres: stored exactly, so verification agrees too
+    queries = list(synthetic_places(6, seed=2, prefix="q"))  # same rooms: revisits
+    with PlaceDatabase.open(db_path, create=True) as db:
+        db.add(places)
+        reference = PlaceIndex.from_places(places)
+        for q in queries:
+            doc = db.query(q, config, top_k=4)
+            scores = reference.scores(q, config)
+            dec = verified_decision(
+                q, scores, reference.groups, config, lambda i: places[i], top_k=4
+            )
+            assert DESIGN_KEYS <= doc.keys()
+            assert doc["query"] == q.scan
+            assert doc["accepted"] == dec.accepted
+            assert doc["ratio"] == pytest.approx(dec.ratio)
+            assert [c["scan"] for c in doc["candidates"]] == [reference.scans[i] for i in dec.order]
+            for c, i in zip(doc["candidates"], dec.order):
+                assert CANDIDATE_KEYS <= c.keys()
+                assert c["z_sw"] == pytest.approx(scores.z["bosw"][i], abs=1e-12)
+                assert c["z_swp"] == pytest.approx(scores.z["boswp"][i], abs=1e-12)
+                assert c["L"] == pytest.approx(scores.L_joint[i])
+                assert c["score"] == pytest.approx(dec.score[i])
+            expected = reference.places[dec.best] if dec.accepted else None
+            assert doc["match"] == expected
+            assert doc["config"] == config.to_json()
+            if doc["accepted"] and dec.verification is not None:
+                np.testing.assert_allclose(doc["pose"], dec.verification.pose)
+            elif not doc["accepted"]:
+                assert doc["pose"] is None
+
+
+def test_accepted_revisit_has_the_pose_between_the_scans(db_path):
+    """Synthetic scans of a room differ by a yaw and a shift: p_match = pose @ p_query."""
+    batch = synthetic_places(20, seed=6)
+    query = batch.place(1)  # room 0, second scan; its first scan is row 0
+    with PlaceDatabase.open(db_path, create=True) as db:
+        db.add_arrays(batch.take([0, *range(2, 20)]))
+        doc = db.query(query, DEFAULT)
+        assert doc["accepted"] and doc["match_scan"] == batch.scans[0]
+        assert doc["verification"]["scan"] == batch.scans[0]
+        pose = np.asarray(doc["pose"])
+        assert pose.shape == (4, 4)
+        np.testing.assert_allclose(pose[3], [0, 0, 0, 1])
+        np.testing.assert_allclose(pose[:3, :3] @ pose[:3, :3].T, np.eye(3), atol=1e-9)
+        match = db.get(batch.scans[0]).objects
+        moved = query.objects.centers @ pose[:3, :3].T + pose[:3, 3]
+        # most query objects land on an object of their word in the matched scan
+        hits = 0
+        for w, c in zip(query.objects.words, moved):
+            same = match.centers[match.words == w]
+            hits += bool(same.size) and np.min(np.linalg.norm(same - c, axis=1)) < 0.15
+        assert hits >= 0.7 * len(query.objects)
+
+
+def test_query_document_details(db_path):
+    with PlaceDatabase.open(db_path, create=True) as db:
+        empty = db.query(_place("q", {0: 1}))
+        assert empty["candidates"] == [] and empty["match"] is None
+        assert empty["accepted"] is False
+        places = list(synthetic_places(20, seed=5))
+        db.add(places)
+        doc = db.query(places[0], PAPER, top_k=3)
+        assert doc["preset"] == "paper" and len(doc["candidates"]) == 3
+        assert doc["candidates"][0]["scan"] == places[0].scan  # itself
+        loo = db.query(places[0], PAPER, top_k=3, exclude_self=True)
+        assert places[0].scan not in [c["scan"] for c in loo["candidates"]]
+        assert loo["places"] == 19
+        scores = [c["score"] for c in doc["candidates"]]
+        assert scores == sorted(scores, reverse=True)
+
+
+def test_index_is_cached_and_kept_in_step(db_path):
+    places = _random_places(12, seed=4)
+    with PlaceDatabase.open(db_path, create=True) as db:
+        db.add(places[:6])
+        index = db.index()
+        assert db.index() is index
+        db.add(places[6:9])  # same object: the cached index grows in place
+        assert db.index() is index and len(index) == 9
+        fresh = PlaceIndex.from_places(places[:9])
+        q = places[10]
+        a, b = index.scores(q, DEFAULT), fresh.scores(q, DEFAULT)
+        np.testing.assert_allclose(a.z["bosw"], b.z["bosw"], atol=1e-12)
+        np.testing.assert_allclose(a.z["boswp"], b.z["boswp"], atol=1e-12)
+        with PlaceDatabase.open(db_path) as other:  # another connection writes
+            other.add(places[9:])
+        again = db.index()
+        assert again is not index and len(again) == 12
+        db.add([places[0]], replace=True)  # a replaced row: rebuilt from the file
+        assert len(db.index()) == 12 and db.index().scans[-1] == places[0].scan
+
+
+# ---------------------------------------------------------------------------- replace
+
+
+def test_scan_already_present_is_an_error_unless_replace(db_path):
+    old = _place("x", {0: 10}, [(0, 1, 1)], place="r1")
+    new = _place("x", {1: 4}, [(1, 1, 2)], place="r2")
+    with PlaceDatabase.open(db_path, create=True) as db:
+        db.add([old, _place("y", {0: 1})])
+        with pytest.raises(DatabaseError, match=r"scan 'x' already in the database"):
+            db.add([_place("z", {2: 1}), new])
+        assert len(db) == 2 and "z" not in db  # nothing of the batch was added
+        assert db.add([new], replace=True) == 1
+        assert len(db) == 2
+        got = db.get("x")
+        np.testing.assert_array_equal(got.bosw, new.bosw)
+        assert got.place == "r2"
+        stored = db.stats()
+        assert db.check() == []
+    for d, (m, total, df) in _stats_from_scratch([_place("y", {0: 1}), new]).items():
+        assert stored[d].places == m
+        np.testing.assert_array_equal(stored[d].col_total, total)
+        np.testing.assert_array_equal(stored[d].doc_freq, df)
+
+
+def test_remove(db_path):
+    places = _random_places(5)
+    with PlaceDatabase.open(db_path, create=True) as db:
+        db.add(places)
+        with pytest.raises(DatabaseError, match="no scan 'nope'"):
+            db.remove(["p1", "nope"])
+        assert len(db) == 5
+        assert db.remove(["p1", "p3"]) == 2
+        assert db.scans() == ["p0", "p2", "p4"]
+        assert db.check() == []
+        assert len(db.index()) == 3
+
+
+# ---------------------------------------------------------------------------- files
+
+
+def test_missing_file_without_create(tmp_path):
+    path = tmp_path / "nope.db"
+    with pytest.raises(DatabaseError, match="no such database") as err:
+        PlaceDatabase.open(path)
+    assert str(path) in str(err.value)
+    assert not path.exists()
+    with pytest.raises(DatabaseError, match="is a folder"):
+        PlaceDatabase.open(tmp_path)
+
+
+def test_random_bytes_are_not_a_database(tmp_path):
+    path = tmp_path / "noise.db"
+    path.write_bytes(np.random.default_rng(0).bytes(5000))
+    for create in (False, True):
+        with pytest.raises(DatabaseError, match="not an SQLite database") as err:
+            PlaceDatabase.open(path, create=create)
+        assert str(err.value).startswith(str(path))
+
+
+def test_empty_file(tmp_path):
+    path = tmp_path / "empty.db"
+    path.write_bytes(b"")
+    with pytest.raises(DatabaseError, match="empty file, not a semloc database"):
+        PlaceDatabase.open(path)
+    with PlaceDatabase.open(path, create=True) as db:  # nothing to lose: initialised
+        assert len(db) == 0
+
+
+def test_sqlite_file_with_other_tables(tmp_path):
+    path = tmp_path / "other.db"
+    conn = sqlite3.connect(path)
+    conn.execute("CREATE TABLE songs (title TEXT)")
+    conn.commit()
+    conn.close()
+    for create in (False, True):
+        with pytest.raises(DatabaseError, match=r"not a semloc database \(no meta table"):
+            PlaceDatabase.open(path, create=create)
+
+
+def _set_meta(path, key, value):
+    conn = sqlite3.connect(path)
+    if value is None:
+        conn.execute("DELETE FROM meta WHERE key = ?", (key,))
+    else:
+        conn.execute("UPDATE meta SET value = ? WHERE key = ?", (value, key))
+    conn.commit()
+    conn.close()
+
+
+def test_other_format_versions_and_vocabularies(db_path):
+    PlaceDatabase.open(db_path, create=True).close()
+    _set_meta(db_path, "format", "semloc-db/2")
+    with pytest.raises(DatabaseError, match="format semloc-db/2, this semloc reads semloc-db/1"):
+        PlaceDatabase.open(db_path)
+    _set_meta(db_path, "format", "elsewhere/1")
+    with pytest.raises(DatabaseError, match="not a semloc database"):
+        PlaceDatabase.open(db_path)
+    _set_meta(db_path, "format", None)
+    with pytest.raises(DatabaseError, match="meta table has no format"):
+        PlaceDatabase.open(db_path)
+    conn = sqlite3.connect(db_path)
+    conn.execute("INSERT INTO meta VALUES ('format', ?)", (FORMAT,))
+    conn.execute("UPDATE meta SET value = 'a,b,c' WHERE key = 'words'")
+    conn.commit()
+    conn.close()
+    with pytest.raises(DatabaseError, match="another vocabulary"):
+        PlaceDatabase.open(db_path)
+
+
+def test_new_database_layout(db_path):
+    PlaceDatabase.open(db_path, create=True).close()
+    conn = sqlite3.connect(db_path)
+    tables = {r[0] for r in conn.execute("SELECT name FROM sqlite_master WHERE type='table'")}
+    meta = dict(conn.execute("SELECT key, value FROM meta"))
+    mode = conn.execute("PRAGMA journal_mode").fetchone()[0]
+    conn.close()
+    assert {"meta", "places", "stats"} <= tables
+    assert meta["format"] == FORMAT and meta["words"].count(",") == N_WORDS - 1
+    assert mode == "delete"
+    assert sorted(os.listdir(db_path.parent)) == ["places.db"]  # one file at rest
+
+
+# ---------------------------------------------------------------------------- concurrency
+
+_SLOW_ADD = """
+import sys, time
+import semloc.database as D
+from semloc.bench.synth import synthetic_places
+
+path, n = sys.argv[1], int(sys.argv[2])
+D._CHUNK = 50
+real = D._encode_chunk
+calls = []
+
+def slow(*args):
+    calls.append(1)
+    if len(calls) == 4:  # three chunks of rows are in the transaction already
+        print("MID", flush=True)
+        time.sleep(60)
+    return real(*args)
+
+D._encode_chunk = slow
+batch = synthetic_places(n, seed=9, prefix="new")
+with D.PlaceDatabase.open(path) as db:
+    db._conn.execute("PRAGMA cache_size = 2")  # spill pages to the file before COMMIT
+    db.add_arrays(batch)
+print("DONE", flush=True)
+"""
+
+
+def test_killed_writer_leaves_the_database_as_before(db_path):
+    old = synthetic_places(30, seed=8, prefix="old")
+    with PlaceDatabase.open(db_path, create=True) as db:
+        db.add_arrays(old)
+    before = db_path.read_bytes()
+    proc = subprocess.Popen(
+        [sys.executable, "-c", _SLOW_ADD, str(db_path), "400"],
+        stdout=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        line = proc.stdout.readline()
+        assert line.strip() == "MID"
+        journal = Path(str(db_path) + "-journal")
+        assert journal.exists()  # mid-transaction: a hot journal guards the old pages
+        assert db_path.read_bytes() != before  # and new pages already reached the file
+    finally:
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(10)
+    with PlaceDatabase.open(db_path) as db:
+        assert db.scans() == old.scans  # rolled back: exactly the old rows
+        assert db.check() == []
+        conn = sqlite3.connect(db_path)
+        assert conn.execute("PRAGMA integrity_check").fetchone()[0] == "ok"
+        conn.close()
+        assert len(db.index()) == 30
+    # and a writer that is not killed commits everything
+    done = subprocess.run(
+        [sys.executable, "-c", _SLOW_ADD.replace("== 4", "== -1"), str(db_path), "120"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert done.stdout.strip() == "DONE", done.stderr
+    with PlaceDatabase.open(db_path) as db:
+        assert len(db) == 150 and db.check() == []
+
+
+def test_second_writer_fails_clearly_while_the_first_holds_the_lock(db_path):
+    PlaceDatabase.open(db_path, create=True).close()
+    holder = sqlite3.connect(db_path, isolation_level=None)
+    holder.execute("BEGIN IMMEDIATE")  # another writer in the middle of its transaction
+    try:
+        with PlaceDatabase.open(db_path, timeout=0.3) as db:
+            assert len(db) == 0  # readers are not blocked by a pending writer
+            t = time.perf_counter()
+            with pytest.raises(DatabaseError, match="locked by another writer") as err:
+                db.add([_place("a", {0: 1})])
+            waited = time.perf_counter() - t
+            assert 0.25 <= waited < 5
+            assert str(err.value).startswith(str(db_path))
+            assert len(db) == 0
+    finally:
+        holder.execute("ROLLBACK")
+        holder.close()
+
+
+def test_writers_are_serialised_within_the_timeout(db_path):
+    PlaceDatabase.open(db_path, create=True).close()
+    holder = sqlite3.connect(db_path, isolation_level=None, check_same_thread=False)
+    holder.execute("BEGIN IMMEDIATE")
+    holder.execute(
+        "INSERT INTO meta VALUES ('note', 'held')"
+    )  # the holder's own change, committed later
+    release = threading.Timer(0.3, lambda: holder.execute("COMMIT"))
+    release.start()
+    try:
+        with PlaceDatabase.open(db_path, timeout=10) as db:
+            assert db.add([_place("a", {0: 1})]) == 1  # waited for the holder, then wrote
+            assert db.scans() == ["a"]
+    finally:
+        release.join()
+        holder.close()

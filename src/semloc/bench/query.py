@@ -214,8 +214,13 @@ def bench_size(
         "index_load_s": round(load_s, 3),
     }
     try:
-        for label, config in (("", DEFAULT), ("_paper", PAPER)):
-            report(f"{n} places: {queries} queries, {'paper' if label else 'default'} preset")
+        presets = (
+            ("", DEFAULT),  # the default decision: ranking + geometric verification
+            ("_ranking", DEFAULT.with_(verify_top=0)),  # the default's ranking alone
+            ("_paper", PAPER),
+        )
+        for label, config in presets:
+            report(f"{n} places: {queries} queries, {label.strip('_') or 'default'}")
             t = time.perf_counter()
             db.query(query_places[0], config)  # builds the per-config caches
             row[f"first_query_ms{label}"] = round((time.perf_counter() - t) * 1e3, 3)

@@ -84,6 +84,8 @@ def print_query_table(doc: dict[str, Any]) -> None:
         ("index load (s)", "index_load_s", "{:.3f}"),
         ("query p50 (ms), default", "p50_ms", "{:.2f}"),
         ("query p99 (ms), default", "p99_ms", "{:.2f}"),
+        ("query p50 (ms), default ranking only", "p50_ms_ranking", "{:.2f}"),
+        ("query p99 (ms), default ranking only", "p99_ms_ranking", "{:.2f}"),
         ("query p50 (ms), paper", "p50_ms_paper", "{:.2f}"),
         ("query p99 (ms), paper", "p99_ms_paper", "{:.2f}"),
         ("top-1 accuracy, default", "top1_accuracy", "{:.3f}"),

@@ -131,10 +131,15 @@ def verify(query: Objects, candidate: Objects, config: VerifyConfig | None = Non
     theta = np.arctan2(vc[:, 1], vc[:, 0]) - np.arctan2(vq[:, 1], vq[:, 0])
     r = _yaw_matrices(theta)
     t = (cc[j1] + cc[j2]) / 2 - np.einsum("hij,hj->hi", r, (qc[i1] + qc[i2]) / 2)
-    x = np.einsum("hij,mj->hmi", r, qc) + t[:, None, :]
-    inl, nearest = _inliers(x, cc, same, tol)
-    h = int(inl.sum(axis=1).argmax())
-    mask, near = inl[h], nearest[h]
+    # score every hypothesis on the admissible pairs only: (H, K) scaled distances, a
+    # query object is an inlier when any of its pairs is within its tolerance
+    qi, cj = corr[:, 0], corr[:, 1]
+    moved = np.einsum("hij,kj->hki", r, qc[qi]) + t[:, None, :]
+    hit = np.linalg.norm(moved - cc[cj][None], axis=-1) < tol[qi, cj][None]
+    starts = np.flatnonzero(np.r_[True, qi[1:] != qi[:-1]])  # corr is sorted by qi
+    h = int(np.maximum.reduceat(hit, starts, axis=1).sum(axis=1).argmax())
+    inl, nearest = _inliers((qc @ r[h].T + t[h])[None], cc, same, tol)
+    mask, near = inl[0], nearest[0]
     for _ in range(2):  # refine on the inliers, then re-collect them
         if mask.sum() < 2:
             break

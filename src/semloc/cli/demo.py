@@ -35,11 +35,10 @@ def demo(
     Simulates rooms (twins and rooms scanned once included) into OUT/dataset, describes
     every scan, runs the leave-one-out evaluation and writes OUT/report.html.
     """
-    from ..evaluate.protocol import METHODS, evaluate_places, summarise
-    from ..evaluate.run import load_places, write_outputs
+    from ..evaluate.run import write_outputs
     from ..io.scan import find_scans
     from ..sim.dataset import SimConfig, generate_dataset
-    from .evaluate import print_tables
+    from .evaluate import leave_one_out, print_tables
 
     t0 = time.perf_counter()
     data = out / "dataset"
@@ -47,11 +46,7 @@ def demo(
     with progress(None, "simulate") as (bar, task):
         generate_dataset(data, config, progress=lambda *a: bar.advance(task))
     scan_dirs = find_scans(data)
-    with progress(len(scan_dirs), "describe") as (bar, task):
-        places = load_places(scan_dirs, lambda i: bar.advance(task))
-    with progress(len(scan_dirs), "queries") as (bar, task):
-        ev = evaluate_places(places, METHODS, on_query=lambda i: bar.advance(task))
-    summary = summarise(ev)
+    places, ev, summary = leave_one_out(scan_dirs)
     notes = [
         f"Simulated with `semloc sim {data} --rooms {rooms} --scans {scans} --seed {seed}`; "
         f"reproduce this page with `semloc evaluate {data} --out {out}`."

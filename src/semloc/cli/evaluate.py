@@ -40,6 +40,19 @@ def print_tables(summary: dict[str, Any]) -> None:
         console.print(t)
 
 
+def leave_one_out(scans: list[Path]) -> tuple[list, Any, dict[str, Any]]:
+    """Describe (or read) every scan and run the leave-one-out evaluation, with progress
+    bars. Returns (places, evaluation, summary)."""
+    from ..evaluate.protocol import METHODS, evaluate_places, summarise
+    from ..evaluate.run import load_places
+
+    with progress(len(scans), "describe") as (bar, task):
+        places = load_places(scans, lambda i: bar.advance(task))
+    with progress(len(scans), "queries") as (bar, task):
+        ev = evaluate_places(places, METHODS, on_query=lambda i: bar.advance(task))
+    return places, ev, summarise(ev)
+
+
 def evaluate(
     dataset: Annotated[Path, typer.Argument(help="Folder whose scan folders are evaluated.")],
     out: Annotated[
@@ -54,15 +67,10 @@ def evaluate(
     and default (the decision `db query` makes), by condition and by case (revisit / new
     place), recall@1/@3, and the false acceptance of new places.
     """
-    from ..evaluate.protocol import METHODS, evaluate_places, summarise
-    from ..evaluate.run import dataset_scans, load_places, write_outputs
+    from ..evaluate.run import dataset_scans, write_outputs
 
     scans = dataset_scans(dataset)
-    with progress(len(scans), "describe") as (bar, task):
-        places = load_places(scans, lambda i: bar.advance(task))
-    with progress(len(scans), "queries") as (bar, task):
-        ev = evaluate_places(places, METHODS, on_query=lambda i: bar.advance(task))
-    summary = summarise(ev)
+    places, ev, summary = leave_one_out(scans)
     if out is not None:
         summary["files"] = write_outputs(ev, summary, out, places, scans)
     if json_out:

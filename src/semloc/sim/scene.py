@@ -573,6 +573,21 @@ class _Layout:
         return placed
 
 
+def _new_object(rng: np.random.Generator, spec, layout, uid: int) -> SceneObject:
+    """A fresh object of ``spec`` (size, colour drawn), not yet placed."""
+    return SceneObject(
+        uid=uid,
+        label=spec.label,
+        center=np.zeros(3),
+        size=_sample_size(rng, spec),
+        yaw=0.0,
+        color=_object_color(rng, spec.label),
+        mount=_mount_for(spec, layout),
+        anchors=spec.anchors,
+        inside=spec.inside,
+    )
+
+
 def _sample_size(rng: np.random.Generator, spec: ItemSpec) -> np.ndarray:
     lo = np.array([r[0] for r in spec.sizes])
     hi = np.array([r[1] for r in spec.sizes])
@@ -615,19 +630,7 @@ def make_room(rng: np.random.Generator, kind: str, config: SimConfig | None = No
         objs = []
         for _ in range(n):
             uid += 1
-            objs.append(
-                SceneObject(
-                    uid=uid,
-                    label=spec.label,
-                    center=np.zeros(3),
-                    size=_sample_size(rng, spec),
-                    yaw=0.0,
-                    color=_object_color(rng, spec.label),
-                    mount=_mount_for(spec, layout),
-                    anchors=spec.anchors,
-                    inside=spec.inside,
-                )
-            )
+            objs.append(_new_object(rng, spec, layout, uid))
         if spec.grid and objs:
             layout.grid(objs)
             continue
@@ -728,17 +731,7 @@ def perturb_room(
     for _ in range(n_add if specs else 0):
         spec = specs[int(rng.integers(len(specs)))]
         uid += 1
-        o = SceneObject(
-            uid=uid,
-            label=spec.label,
-            center=np.zeros(3),
-            size=_sample_size(rng, spec),
-            yaw=0.0,
-            color=_object_color(rng, spec.label),
-            mount=_mount_for(spec, layout),
-            anchors=spec.anchors,
-            inside=spec.inside,
-        )
+        o = _new_object(rng, spec, layout, uid)
         layout.place(o, layout.proposers(o, spec, spec.wall_prob))
         changes.added.append(uid)
     by_uid = {o.uid: o for o in layout.objects}

@@ -46,6 +46,7 @@ class QueryOutcome:
     ratio: float
     margin: float
     best_score: float
+    fraction: float = 0.0  # verified inlier fraction of the best candidate (0: not verified)
 
     @property
     def correct(self) -> bool:
@@ -140,6 +141,7 @@ def _outcome(
         ratio=d.ratio,
         margin=d.margin,
         best_score=float(score[d.best]),
+        fraction=float(d.verification.fraction) if d.verification is not None else 0.0,
     )
 
 
@@ -185,13 +187,17 @@ def summarise(ev: Evaluation) -> dict[str, Any]:
 def pr_curve(outs: Sequence[QueryOutcome], statistic: str) -> dict[str, list[float]]:
     """Precision and recall of acceptance as the acceptance threshold sweeps.
 
-    statistic: ``ratio`` (accept when ratio <= t; the paper's rule) or ``margin``
-    (accept when margin >= t). A query counts as a true acceptance when its top-ranked
+    statistic: ``ratio`` (accept when ratio <= t; the paper's rule), ``margin``
+    (accept when margin >= t) or ``fraction`` (accept when the verified inlier fraction
+    >= t; the default decision). A query counts as a true acceptance when its top-ranked
     place is its own; recall is over the queries whose place is in the database.
     """
     if statistic == "ratio":
         key = np.array([-o.ratio for o in outs], dtype=np.float64)
         live = np.array([o.best_score > 1.0 for o in outs], dtype=bool)
+    elif statistic == "fraction":
+        key = np.array([o.fraction for o in outs], dtype=np.float64)
+        live = np.ones(len(outs), dtype=bool)
     else:
         key = np.array([o.margin for o in outs], dtype=np.float64)
         live = np.ones(len(outs), dtype=bool)

@@ -31,12 +31,20 @@ def _png(fig) -> bytes:
     return buf.getvalue()
 
 
+def acceptance_statistic(config) -> str:
+    """What a method's acceptance thresholds: the verified inlier fraction, the score
+    margin, or the paper's likelihood ratio."""
+    if config.verify_top > 0:
+        return "fraction"
+    return "margin" if config.acceptance == "margin" else "ratio"
+
+
 def pr_curve_png(ev: Evaluation) -> bytes:
     """Precision-recall of acceptance per method, as its threshold sweeps (PNG bytes)."""
     plt = _mpl()
     fig, ax = plt.subplots(figsize=(5.5, 4.2))
     for name, outs in ev.outcomes.items():
-        stat = "margin" if ev.configs[name].acceptance == "margin" else "ratio"
+        stat = acceptance_statistic(ev.configs[name])
         c = pr_curve(outs, stat)
         if not c["recall"]:
             continue

@@ -7,6 +7,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from semloc.descriptors import bosw
 from semloc.errors import ShapeError
 from semloc.io.poses import quat_to_matrix
 from semloc.objects import (
@@ -15,7 +16,6 @@ from semloc.objects import (
     median_spacing,
     object_geometry,
     resolve_params,
-    word_counts,
 )
 
 METHODS = ["voxel", "kdtree"]
@@ -144,7 +144,7 @@ def test_geometry_several_objects_and_unassigned():
 
 
 def test_word_counts():
-    c = word_counts(np.array([-1, 0, 0, 33, 5, -1, 5, 5]))
+    c = bosw(np.array([-1, 0, 0, 33, 5, -1, 5, 5]))
     assert c.shape == (34,) and c.dtype == np.int64
     assert c[0] == 2 and c[5] == 3 and c[33] == 1 and c.sum() == 6
 

@@ -79,10 +79,15 @@ def describe_cloud(
     return result, point_object
 
 
-def labelled_cloud_path(scan_dir: Path) -> Path:
-    """The cloud ``describe`` reads: fused.ply (from ``fuse``) if present, else cloud.ply."""
+def labelled_cloud(scan_dir: Path) -> tuple[Path, str]:
+    """The cloud ``describe`` reads and its label set: fused.ply (from ``fuse``, labels in
+    sunrgbd37) if present, else cloud.ply (labels in scan.json's label set)."""
+    from .io.scan import read_scan_info
+
     fused = scan_dir / "fused.ply"
-    return fused if fused.exists() else scan_dir / "cloud.ply"
+    if fused.exists():
+        return fused, "sunrgbd37"
+    return scan_dir / "cloud.ply", read_scan_info(scan_dir).label_set
 
 
 def describe_scan(
@@ -98,8 +103,7 @@ def describe_scan(
 
     scan_dir = Path(scan_dir)
     info = read_scan_info(scan_dir)
-    path = labelled_cloud_path(scan_dir)
-    label_set = "sunrgbd37" if path.name == "fused.ply" else info.label_set
+    path, label_set = labelled_cloud(scan_dir)
     if not path.exists():
         raise FormatError("missing: describe needs a labelled cloud.ply or fused.ply", path)
     cloud = read_ply(path, require=("label",))

@@ -25,7 +25,6 @@ from typing import Any
 import numpy as np
 
 from .errors import check_shape
-from .labels import N_WORDS
 from .types import Objects
 
 _SPACING_CELL = 0.25  # metres, cube side for the spacing estimate
@@ -226,9 +225,3 @@ def object_geometry(points: np.ndarray, point_object: np.ndarray, words: np.ndar
     centers = mean + np.einsum("mkj,mj->mk", axes, mid)
     radii = (hi - lo).max(axis=1) / 2
     return Objects(np.asarray(words, np.int16), centers, radii, counts.astype(np.int64))
-
-
-def word_counts(words: np.ndarray) -> np.ndarray:
-    """(34,) int64 count of each word among ``words`` (N,) (-1 entries ignored)."""
-    words = np.asarray(words)
-    return np.bincount(words[words >= 0], minlength=N_WORDS).astype(np.int64)

@@ -35,7 +35,7 @@ _register()
 def main(argv: list[str] | None = None) -> int:
     """Console entry point: run the app, turn SemlocError into one line and exit 1."""
     try:
-        app(args=argv, standalone_mode=False)
+        rc = app(args=argv, standalone_mode=False)  # click returns typer.Exit's code here
     except SemlocError as exc:
         print(f"semloc: error: {exc}", file=sys.stderr)
         return 1
@@ -56,7 +56,7 @@ def main(argv: list[str] | None = None) -> int:
             exc.show()
             return exc.exit_code
         raise
-    return 0
+    return rc if isinstance(rc, int) else 0
 
 
 if __name__ == "__main__":

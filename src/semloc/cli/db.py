@@ -51,7 +51,7 @@ def add(
 ) -> None:
     """Describe scans (or read their place.json) and add them in one transaction."""
     from ..database import PlaceDatabase
-    from ..errors import DatabaseError
+    from ..errors import DatabaseError, InputError
     from ..io.scan import read_scan_info
     from ..pipeline import load_or_describe
 
@@ -64,6 +64,12 @@ def add(
                         raise DatabaseError(
                             f"scan {name!r} already in the database (use --replace)", db
                         )
+    seen: dict[str, Path] = {}
+    for s in scans:  # before anything is described or created
+        name = read_scan_info(s).name
+        if name in seen:
+            raise InputError(f"scan name {name!r} also used by {seen[name]}", s)
+        seen[name] = s
     places = []
     with progress(len(scans), "describe") as (bar, task):
         for s in scans:
@@ -90,10 +96,18 @@ def query(
         Preset,
         typer.Option(
             "--preset",
-            help="Matching rule: 'default' (idf, sqrt tf, z-score sum, margin test) or "
-            "'paper' (the paper's Eq. 3-6 and ratio test).",
+            help="Matching rule: 'default' (idf, sqrt tf, calibrated logistic ranking over "
+            "BoSW/BoSWP/BoSWD, geometric verification of the 3 best places) or 'paper' "
+            "(the paper's Eq. 3-6 and ratio test).",
         ),
     ] = Preset.default,
+    config: Annotated[
+        Path | None,
+        typer.Option(
+            "--config",
+            help="Match config JSON (from `semloc calibrate --out`); overrides --preset.",
+        ),
+    ] = None,
     exclude_self: Annotated[
         bool,
         typer.Option(
@@ -110,13 +124,16 @@ def query(
     {"query", "match", "accepted", "ratio", "candidates": [...], "pose", ...}.
     """
     from ..database import PlaceDatabase
-    from ..matching.config import get_preset
+    from ..matching.config import get_preset, load_config
     from ..pipeline import load_or_describe
 
     with PlaceDatabase.open(db) as database:
         place = load_or_describe(scan)
         doc = database.query(
-            place, get_preset(preset.value), top_k=top_k, exclude_self=exclude_self
+            place,
+            load_config(str(config)) if config else get_preset(preset.value),
+            top_k=top_k,
+            exclude_self=exclude_self,
         )
     if json_out:
         print_json(doc)

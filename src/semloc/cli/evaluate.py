@@ -40,16 +40,23 @@ def print_tables(summary: dict[str, Any]) -> None:
         console.print(t)
 
 
-def leave_one_out(scans: list[Path]) -> tuple[list, Any, dict[str, Any]]:
+def leave_one_out(
+    scans: list[Path], config: Path | None = None
+) -> tuple[list, Any, dict[str, Any]]:
     """Describe (or read) every scan and run the leave-one-out evaluation, with progress
-    bars. Returns (places, evaluation, summary)."""
+    bars; ``config`` (a match config JSON) replaces the default decision.
+    Returns (places, evaluation, summary)."""
     from ..evaluate.protocol import METHODS, evaluate_places, summarise
     from ..evaluate.run import load_places
+    from ..matching.config import load_config
 
+    methods = dict(METHODS)
+    if config is not None:
+        methods["default"] = load_config(str(config))
     with progress(len(scans), "describe") as (bar, task):
         places = load_places(scans, lambda i: bar.advance(task))
     with progress(len(scans), "queries") as (bar, task):
-        ev = evaluate_places(places, METHODS, on_query=lambda i: bar.advance(task))
+        ev = evaluate_places(places, methods, on_query=lambda i: bar.advance(task))
     return places, ev, summarise(ev)
 
 
@@ -58,6 +65,10 @@ def evaluate(
     out: Annotated[
         Path | None,
         typer.Option(help="Write evaluation.json, pr_curve.png and report.html here."),
+    ] = None,
+    config: Annotated[
+        Path | None,
+        typer.Option(help="Match config JSON (from `semloc calibrate --out`) for 'default'."),
     ] = None,
     json_out: Annotated[bool, typer.Option("--json", help="Print the summary as JSON.")] = False,
 ) -> None:
@@ -70,7 +81,7 @@ def evaluate(
     from ..evaluate.run import dataset_scans, write_outputs
 
     scans = dataset_scans(dataset)
-    places, ev, summary = leave_one_out(scans)
+    places, ev, summary = leave_one_out(scans, config)
     if out is not None:
         summary["files"] = write_outputs(ev, summary, out, places, scans)
     if json_out:

@@ -8,6 +8,7 @@ from typing import Any
 
 import numpy as np
 
+from ..errors import InputError
 from ..matching.calibrate import (
     FEATURES,
     candidate_features,
@@ -44,9 +45,16 @@ def calibrate_places(
     places (queries whose place has no other scan). Returns the calibrated config and a
     report (weights per feature, thresholds, accuracy on this dataset).
     """
-    index = PlaceIndex.from_places(places)
+    if not 0.0 <= max_false_accept <= 1.0:
+        raise InputError(f"max_false_accept must lie in [0, 1], found {max_false_accept}")
     ids = np.array([p.place_id for p in places])
     per_place = Counter(ids.tolist())
+    if len(places) < 3 or max(per_place.values()) < 2:
+        raise InputError(
+            "calibration needs at least 3 scans and a place scanned more than once "
+            f"(found {len(places)} scans of {len(per_place)} places)"
+        )
+    index = PlaceIndex.from_places(places)
     feats, same, all_scores = [], [], []
     scoring = base.with_(descriptors=ALL_DESCRIPTORS)  # the features need every descriptor
     for i, q in enumerate(places):
@@ -70,14 +78,19 @@ def calibrate_places(
         margin.append(d.margin)
         top_right.append(bool(ids[s.rows[d.best]] == q.place_id))
         revisit.append(per_place[q.place_id] > 1)
-    th = choose_thresholds(
-        np.array(best_logit), np.array(margin), np.array(top_right), np.array(revisit)
-    )
     if base.verify_top > 0:
         cfg, th = _calibrate_verification(
             places, all_scores, cfg, ids, per_place, groups, max_false_accept
         )
     else:
+        th = choose_thresholds(
+            np.array(best_logit), np.array(margin), np.array(top_right), np.array(revisit),
+            max_false_accept=max_false_accept,
+        )  # fmt: skip
+        if "min_prob" not in th:
+            raise InputError(
+                f"no thresholds accept at most {max_false_accept:.1%} of the new places"
+            )
         cfg = cfg.with_(min_prob=th["min_prob"], min_margin=th["min_margin"])
     report = {
         "queries": len(places),
@@ -119,6 +132,8 @@ def _calibrate_verification(places, all_scores, cfg, ids, per_place, groups, max
                 if acc > best["accuracy"] and fa <= max_fa:
                     best = {"accuracy": acc, "min_fraction": float(f), "min_inliers": int(k),
                             "min_prob": float(p), "false_accept_new": fa}  # fmt: skip
+    if "min_fraction" not in best:
+        raise InputError(f"no thresholds accept at most {max_fa:.1%} of the new places")
     out = cfg.with_(
         min_fraction=best["min_fraction"], min_inliers=best["min_inliers"],
         min_prob=best["min_prob"], min_margin=0.0,

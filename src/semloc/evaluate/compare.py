@@ -15,13 +15,13 @@ from typing import Any
 
 import numpy as np
 
+from ..matching.calibrate import MARGIN_GRID
 from ..matching.config import MatchConfig
 from ..matching.index import PlaceIndex, decide
 from ..types import Place
 
 RATIO_GRID = np.round(np.arange(0.30, 1.001, 0.05), 3)
 SCORE_GRID = np.round(np.arange(0.0, 10.01, 0.5), 2)
-MARGIN_GRID = np.round(np.arange(0.0, 6.01, 0.25), 2)
 
 
 @dataclass

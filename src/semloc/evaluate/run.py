@@ -50,19 +50,20 @@ def write_outputs(
     """evaluation.json, pr_curve.png, report.html in ``out_dir``; returns their paths."""
     from .report import html_report, pr_curve_png
 
-    out_dir.mkdir(parents=True, exist_ok=True)
-    files = {}
-    write_json(out_dir / "evaluation.json", summary)
-    files["json"] = str(out_dir / "evaluation.json")
+    # everything is computed before the first file is written
     pr = pr_curve_png(ev)
-    with atomic_open(out_dir / "pr_curve.png", "wb") as fh:
-        fh.write(pr)
-    files["pr_curve"] = str(out_dir / "pr_curve.png")
     images = [("Precision-recall of acceptance", pr)]
     top = _topdown_of(places, scan_dirs)
     if top is not None:
         images.append(top)
     page = html_report(summary, images, title=html_title, notes=notes)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    files = {}
+    write_json(out_dir / "evaluation.json", summary)
+    files["json"] = str(out_dir / "evaluation.json")
+    with atomic_open(out_dir / "pr_curve.png", "wb") as fh:
+        fh.write(pr)
+    files["pr_curve"] = str(out_dir / "pr_curve.png")
     with atomic_open(out_dir / "report.html", "w") as fh:
         fh.write(page)
     files["report"] = str(out_dir / "report.html")
@@ -70,18 +71,19 @@ def write_outputs(
 
 
 def _topdown_of(places: Sequence[Place], scan_dirs: Sequence[Path]) -> tuple[str, bytes] | None:
-    """Top-down plot of the scan with the most word pairs."""
-    from ..describe import labelled_cloud_path
+    """Top-down plot of the scan with the most word pairs (None when its labelled cloud
+    is not there: places can be evaluated from place.json alone)."""
+    from ..describe import labelled_cloud
     from ..io.ply import read_ply
-    from ..io.scan import read_scan_info
     from ..labels import labels_to_words
     from .report import topdown_png
 
     if not places:
         return None
     k = int(np.argmax([p.boswp.sum() for p in places]))
-    path = labelled_cloud_path(scan_dirs[k])
-    label_set = "sunrgbd37" if path.name == "fused.ply" else read_scan_info(scan_dirs[k]).label_set
+    path, label_set = labelled_cloud(scan_dirs[k])
+    if not path.exists():
+        return None
     cloud = read_ply(path, require=("label",))
     words = labels_to_words(cloud.properties["label"], label_set)
     p = places[k]

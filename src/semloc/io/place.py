@@ -84,26 +84,37 @@ def place_from_json(doc: Any, source: str | os.PathLike[str] | None = None) -> P
     if list(words) != list(WORDS):
         raise bad("field 'words' does not match the 34-word vocabulary of this version")
     try:
-        bosw = np.asarray(doc["bosw"], dtype=np.int64)
+        bosw = _counts(doc["bosw"], "bosw", bad)
         if bosw.shape != (N_WORDS,):
             raise bad(f"'bosw' must hold {N_WORDS} counts, found shape {bosw.shape}")
         boswp = np.zeros((N_WORDS, N_WORDS), dtype=np.int64)
         for row in doc["boswp"]:
-            a, b, c = (int(v) for v in row)
+            a, b, c = _counts(row, "boswp entry", bad).tolist()
             if not (0 <= a < N_WORDS and 0 <= b < N_WORDS):
                 raise bad(f"'boswp' entry {row!r}: word indices must lie in 0..{N_WORDS - 1}")
             boswp[a, b] = c
         objs = doc["objects"]
         index = {w: k for k, w in enumerate(WORDS)}
+        centers = np.asarray([o["center"] for o in objs], dtype=np.float64)
+        radii = np.asarray([o["radius"] for o in objs], dtype=np.float64)
+        if len(objs) and centers.shape != (len(objs), 3):
+            raise bad(f"object centres must be 3 numbers each, found shape {centers.shape}")
+        if not (np.isfinite(centers).all() and np.isfinite(radii).all() and (radii >= 0).all()):
+            raise bad("object centres and radii must be finite (radii >= 0)")
         objects = Objects(
             np.asarray([index[o["word"]] for o in objs], dtype=np.int16),
-            np.asarray([o["center"] for o in objs], dtype=np.float64).reshape(-1, 3),
-            np.asarray([o["radius"] for o in objs], dtype=np.float64),
-            np.asarray([o["points"] for o in objs], dtype=np.int64),
+            centers.reshape(-1, 3),
+            radii,
+            _counts([o["points"] for o in objs], "object points", bad),
         )
-        edges = np.asarray(doc.get("graph", {}).get("edges", []), dtype=np.float64)
-        edges = edges.reshape(-1, 3)
+        graph = doc.get("graph", {})
+        if not isinstance(graph, dict):
+            raise bad("field 'graph' must be an object")
+        edges = np.asarray(graph.get("edges", []), dtype=np.float64).reshape(-1, 3)
         boswd = _boswd_from_rows(doc["boswd"]) if "boswd" in doc else None
+        params = doc.get("params", {})
+        if not isinstance(params, dict):
+            raise bad("field 'params' must be an object")
     except FormatError:
         raise
     except (KeyError, TypeError, ValueError, IndexError) as exc:
@@ -117,8 +128,16 @@ def place_from_json(doc: Any, source: str | os.PathLike[str] | None = None) -> P
         boswd=boswd,
         objects=objects,
         edges=edges,
-        params=dict(doc.get("params", {})),
+        params=dict(params),
     )
+
+
+def _counts(values: Any, what: str, bad) -> np.ndarray:
+    """Non-negative whole numbers as int64, else ``bad(...)``."""
+    a = np.asarray(values, dtype=np.float64)
+    if not (np.isfinite(a).all() and (a >= 0).all() and (a == np.round(a)).all()):
+        raise bad(f"'{what}' must hold non-negative whole numbers, found {values!r}"[:200])
+    return a.astype(np.int64)
 
 
 def write_place(path: str | os.PathLike[str], place: Place) -> None:
@@ -131,6 +150,8 @@ def read_place(path: str | os.PathLike[str]) -> Place:
         doc = json.loads(path.read_text())
     except FileNotFoundError:
         raise FormatError("file not found", path) from None
+    except OSError as exc:
+        raise FormatError(f"cannot read ({exc.strerror})", path) from None
     except (json.JSONDecodeError, UnicodeDecodeError) as exc:
         raise FormatError(f"not valid JSON ({exc})", path) from None
     return place_from_json(doc, path)

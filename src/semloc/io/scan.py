@@ -90,6 +90,8 @@ def _load_json(path: Path) -> Any:
         return json.loads(path.read_text())
     except FileNotFoundError:
         raise FormatError("scan.json not found (not a scan folder)", path) from None
+    except OSError as exc:
+        raise FormatError(f"cannot read ({exc.strerror})", path) from None
     except (json.JSONDecodeError, UnicodeDecodeError) as exc:
         raise FormatError(f"not valid JSON ({exc})", path) from None
 

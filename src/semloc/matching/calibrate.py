@@ -93,13 +93,19 @@ MARGIN_GRID = np.round(np.arange(0.0, 6.01, 0.25), 2)
 
 
 def choose_thresholds(
-    best_logit: np.ndarray, margin: np.ndarray, top_right: np.ndarray, revisit: np.ndarray
+    best_logit: np.ndarray,
+    margin: np.ndarray,
+    top_right: np.ndarray,
+    revisit: np.ndarray,
+    max_false_accept: float = 1.0,
 ) -> dict[str, Any]:
     """``min_prob`` / ``min_margin`` maximising accuracy over the queries.
 
     best_logit, margin: (Q,) the best candidate's logit and its lead over the runner-up
     place; top_right: (Q,) whether the best candidate is the query's place; revisit:
-    (Q,) whether the query's place is in the database. Ties prefer the stricter rule.
+    (Q,) whether the query's place is in the database. Only thresholds accepting at most
+    ``max_false_accept`` of the new places qualify (none may: then only "accuracy" is
+    returned). Ties prefer the stricter rule.
     """
     best: dict[str, Any] = {"accuracy": -1.0}
     prob = sigmoid(best_logit)
@@ -108,8 +114,8 @@ def choose_thresholds(
             accept = (prob >= pmin) & (margin >= mmin)
             right = np.where(revisit, accept & top_right, ~accept)
             acc = float(right.mean())
-            if acc >= best["accuracy"]:
-                fa_new = float(accept[~revisit].mean()) if (~revisit).any() else 0.0
+            fa_new = float(accept[~revisit].mean()) if (~revisit).any() else 0.0
+            if acc >= best["accuracy"] and fa_new <= max_false_accept:
                 best = {
                     "accuracy": acc,
                     "min_prob": float(pmin),

@@ -76,6 +76,31 @@ class MatchConfig:
     def with_(self, **changes: Any) -> MatchConfig:
         return replace(self, **changes)
 
+    @classmethod
+    def from_json(cls, doc: Any, source: str | None = None) -> MatchConfig:
+        """The config written by :meth:`to_json` (e.g. by ``semloc calibrate --out``)."""
+        import dataclasses
+
+        from ..errors import FormatError
+
+        known = {f.name for f in dataclasses.fields(cls)}
+        if not isinstance(doc, dict) or set(doc) - known:
+            extra = sorted(set(doc) - known) if isinstance(doc, dict) else []
+            raise FormatError(
+                f"not a match config (unknown keys: {', '.join(extra) or 'not an object'})",
+                source,
+            )
+        doc = dict(doc)
+        for key in ("descriptors", "weights"):
+            if key in doc:
+                doc[key] = tuple(doc[key])
+        try:
+            return cls(**doc)
+        except InputError as exc:
+            raise FormatError(exc.message, source) from None
+        except TypeError as exc:
+            raise FormatError(f"malformed match config ({exc})", source) from None
+
     def to_json(self) -> dict[str, Any]:
         d = asdict(self)
         d["descriptors"] = list(self.descriptors)
@@ -111,6 +136,22 @@ DEFAULT = MatchConfig(
 )
 
 PRESETS: dict[str, MatchConfig] = {"paper": PAPER, "default": DEFAULT}
+
+
+def load_config(path: str) -> MatchConfig:
+    """Read a match config JSON file (as written by ``semloc calibrate --out``)."""
+    import json
+    from pathlib import Path
+
+    from ..errors import FormatError
+
+    try:
+        doc = json.loads(Path(path).read_text())
+    except FileNotFoundError:
+        raise FormatError("file not found", path) from None
+    except (OSError, json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise FormatError(f"not a readable JSON file ({exc})", path) from None
+    return MatchConfig.from_json(doc, str(path))
 
 
 def get_preset(name: str) -> MatchConfig:

@@ -292,7 +292,7 @@ def fused_score(scores: Scores, config: MatchConfig) -> np.ndarray:
     return sum(scores.zs[d] for d in config.descriptors)
 
 
-def _missing_runner_up(config: MatchConfig) -> float:
+def missing_runner_up(config: MatchConfig) -> float:
     """The score a missing runner-up place counts as: likelihood 1, standard score 0, or
     the logit of a candidate with all-zero features."""
     return {"product": 1.0, "zsum": 0.0, "logistic": config.bias}[config.fusion]
@@ -314,7 +314,7 @@ def decide(scores: Scores, groups: np.ndarray, config: MatchConfig, top_k: int =
     l_best = scores.L_joint[best]
     l_second = scores.L_joint[second] if second is not None else 1.0
     joint_ratio = float(l_second / l_best) if l_best > 0 else 1.0
-    s2 = float(score[second]) if second is not None else _missing_runner_up(config)
+    s2 = float(score[second]) if second is not None else missing_runner_up(config)
     margin = float(score[best] - s2)
     if config.acceptance == "ratio":
         accepted, ratio = ratio_test(float(score[best]), s2, config.max_ratio)

@@ -9,7 +9,8 @@ import numpy as np
 
 from ..types import Place
 from .config import MatchConfig
-from .index import Decision, Scores, decide, top_k_order
+from .index import Decision, Scores, decide, missing_runner_up, top_k_order
+from .likelihood import best_two_by_group
 from .verify import Verification, VerifyConfig, verify
 
 
@@ -73,12 +74,22 @@ def verified_decision(
         and best_v.fraction >= config.min_fraction
         and best_v.inliers >= config.min_inliers
     )
-    others = [i for i in cands if groups[i] != groups[best_i]]
+    # the runner-up: the best candidate of another place, as in decide()
+    if best_i != d.best:
+        masked = np.where(groups == groups[best_i], -np.inf, d.score)
+        second = best_two_by_group(masked, groups)[0] if np.isfinite(masked).any() else None
+    else:
+        second = d.second
+    s2 = float(d.score[second]) if second is not None else missing_runner_up(config)
+    l2 = float(scores.L_joint[second]) if second is not None else 1.0
+    lb = float(scores.L_joint[best_i])
     order = [best_i] + [int(i) for i in d.order if i != best_i]
     return replace(
         d,
         best=best_i,
-        second=others[0] if others else None,
+        second=second,
+        margin=float(d.score[best_i] - s2),
+        ratio=l2 / lb if lb > 0 else 1.0,
         accepted=bool(accepted),
         order=np.asarray(order[: max(top_k, 1)], dtype=np.int64),
         verification=best_v,

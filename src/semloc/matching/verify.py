@@ -10,7 +10,9 @@ brings the most query objects onto candidate objects of the same word:
 2. hypotheses: two correspondences whose horizontal distances agree within ``tol``
    fix the yaw and the translation;
 3. inliers: query objects that land within ``tol + tol_radius * r`` of a candidate
-   object of their word (``r`` the smaller radius of the two);
+   object of their word (``r`` the smaller radius of the two); the final count pairs
+   each object with at most one other (an assignment), so it never exceeds the smaller
+   object count;
 4. the best hypothesis is refined by least squares on its inliers.
 
 The inlier fraction ``inliers / min(M_query, M_candidate)`` decides: a true revisit keeps
@@ -151,8 +153,21 @@ def verify(query: Objects, candidate: Objects, config: VerifyConfig | None = Non
         mask, near, r[h], t[h] = new_mask[0], new_near[0], rr, tt
     pose = np.eye(4)
     pose[:3, :3], pose[:3, 3] = r[h], t[h]
-    pairs = np.column_stack([np.flatnonzero(mask), near[mask]])
-    moved = qc[mask] @ r[h].T + t[h]
-    rmse = float(np.sqrt(((moved - cc[near[mask]]) ** 2).sum(axis=1).mean())) if len(pairs) else 0.0
-    count = int(mask.sum())
+    pairs = _one_to_one(qc @ r[h].T + t[h], cc, same, tol)
+    moved = qc[pairs[:, 0]] @ r[h].T + t[h]
+    rmse = float(np.sqrt(((moved - cc[pairs[:, 1]]) ** 2).sum(axis=1).mean())) if len(pairs) else 0.0
+    count = len(pairs)
     return Verification(count, count / min(m, n), pose, pairs, rmse)
+
+
+def _one_to_one(moved: np.ndarray, cand: np.ndarray, same: np.ndarray, tol: np.ndarray):
+    """(K, 2) inlier pairs, each object used at most once: the assignment of moved query
+    objects to admissible candidates within tolerance that minimises the summed scaled
+    distance (several chairs of the query cannot all claim one chair of the candidate)."""
+    from scipy.optimize import linear_sum_assignment
+
+    d = np.linalg.norm(moved[:, None, :] - cand[None, :, :], axis=-1) / tol
+    cost = np.where(same & (d < 1.0), d, 1e6)
+    qi, cj = linear_sum_assignment(cost)
+    keep = cost[qi, cj] < 1.0
+    return np.column_stack([qi[keep], cj[keep]]).astype(np.int64)

@@ -115,8 +115,8 @@ PAPER = MatchConfig()
 # The default decision, chosen by evidence (docs/matching.md has the measurements):
 # standard idf on sqrt term frequencies; candidates ranked by a logistic model over the
 # cosine and standard score of BoSW, BoSWP and BoSWD; the 3 best places verified by
-# 4-DoF RANSAC over object centres (10 cm inliers); a match needs >= 35% of the objects
-# (and >= 2) to agree. Weights and thresholds come from
+# 4-DoF RANSAC over object centres (10 cm + 20% of the radius); a match needs >= 45% of
+# the objects (and >= 2) to agree. Weights and thresholds come from
 # `semloc sim cal --rooms 80 --scans 3 --seed 100 --once 0.4` then
 # `semloc calibrate cal --verify-tol 0.1 --max-false-accept 0.01`, and are tested on
 # other seeds.

@@ -154,9 +154,11 @@ def verify(query: Objects, candidate: Objects, config: VerifyConfig | None = Non
     pose = np.eye(4)
     pose[:3, :3], pose[:3, 3] = r[h], t[h]
     pairs = _one_to_one(qc @ r[h].T + t[h], cc, same, tol)
-    moved = qc[pairs[:, 0]] @ r[h].T + t[h]
-    rmse = float(np.sqrt(((moved - cc[pairs[:, 1]]) ** 2).sum(axis=1).mean())) if len(pairs) else 0.0
     count = len(pairs)
+    rmse = 0.0
+    if count:
+        moved = qc[pairs[:, 0]] @ r[h].T + t[h]
+        rmse = float(np.sqrt(((moved - cc[pairs[:, 1]]) ** 2).sum(axis=1).mean()))
     return Verification(count, count / min(m, n), pose, pairs, rmse)
 
 

@@ -7,9 +7,15 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from hypothesis import settings
 
 from semloc.labels import N_WORDS
 from semloc.types import Objects, Place
+
+# CI runs on a shared 2-core machine: a property test may not fail for being slow, and
+# every run draws the same examples (derandomize) so a result can be reproduced.
+settings.register_profile("semloc", deadline=None, derandomize=True)
+settings.load_profile("semloc")
 
 
 def _grid_box(center, size, spacing: float) -> np.ndarray:

@@ -259,3 +259,15 @@ def test_calibrate_places_with_a_non_logistic_base():
     cfg, report = calibrate_places(_places(), base)
     assert cfg.fusion == "logistic" and len(cfg.weights) == 6
     assert (report["pairs"], report["positives"]) == (20, 4)
+
+
+def test_logit_of_equals_logit_of_the_feature_matrix():
+    from semloc.matching.calibrate import logit_of
+
+    rng = np.random.default_rng(4)
+    z = {d: rng.random(7) for d in ("bosw", "boswp", "boswd")}
+    zs = {d: rng.normal(size=7) for d in ("bosw", "boswp", "boswd")}
+    w = rng.normal(size=6)
+    np.testing.assert_allclose(
+        logit_of(z, zs, w, -1.5), logit(candidate_features(z, zs), w, -1.5), rtol=1e-12
+    )

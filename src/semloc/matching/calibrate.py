@@ -35,6 +35,18 @@ def logit(features: np.ndarray, weights: Sequence[float], bias: float) -> np.nda
     return np.asarray(features) @ np.asarray(weights, dtype=np.float64) + float(bias)
 
 
+def logit_of(
+    z: dict[str, np.ndarray], zs: dict[str, np.ndarray], weights: Sequence[float], bias: float
+) -> np.ndarray:
+    """``logit(candidate_features(z, zs), weights, bias)`` without stacking the (M, 6)
+    feature matrix (one fused multiply-add per feature over the M candidates)."""
+    cols = [z[d] for d in DESCRIPTOR_ORDER] + [zs[d] for d in DESCRIPTOR_ORDER]
+    out = np.full(len(cols[0]), float(bias))
+    for w, c in zip(weights, cols):
+        out += float(w) * c
+    return out
+
+
 def sigmoid(x: np.ndarray | float) -> np.ndarray:
     return 1.0 / (1.0 + np.exp(-np.asarray(x, dtype=np.float64)))
 

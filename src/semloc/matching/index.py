@@ -286,9 +286,9 @@ def fused_score(scores: Scores, config: MatchConfig) -> np.ndarray:
             out = out * scores.L[d]
         return out
     if config.fusion == "logistic":
-        from .calibrate import candidate_features, logit
+        from .calibrate import logit_of
 
-        return logit(candidate_features(scores.z, scores.zs), config.weights, config.bias)
+        return logit_of(scores.z, scores.zs, config.weights, config.bias)
     return sum(scores.zs[d] for d in config.descriptors)
 
 

@@ -23,9 +23,9 @@ app = typer.Typer(
 
 
 def _register() -> None:
-    from . import bench, db, demo, evaluate, scan, sim
+    from . import bench, db, demo, evaluate, fuse, scan, sim
 
-    for module in (scan, sim, db, evaluate, demo, bench):
+    for module in (scan, sim, db, evaluate, demo, bench, fuse):
         module.register(app)
 
 

@@ -136,3 +136,32 @@ def describe(
     )
     Console().print(t)
     err_console.print(f"speedup_vs_reference: {result['speedup_vs_reference']}x")
+
+
+@bench_app.command("fusion")
+def fusion(
+    points: Annotated[
+        int, typer.Option("--points", min=1000, help="Points in the synthetic room cloud.")
+    ] = 1_000_000,
+    frames: Annotated[
+        int, typer.Option("--frames", min=1, help="640x480 37-class frames fused.")
+    ] = 10,
+    reference_frames: Annotated[
+        int,
+        typer.Option("--reference-frames", min=0, help="Frames also run through the reference."),
+    ] = 3,
+    seed: Annotated[int, typer.Option("--seed", help="Seed of the synthetic scene.")] = 0,
+    json_out: Annotated[
+        bool, typer.Option("--json", help="Print one JSON document on stdout (off by default).")
+    ] = False,
+) -> None:
+    """Fuse frames into a synthetic room cloud: frames/s, peak memory, and the speedup over
+    a straightforward numpy reference (float64 full-array multiply, 1-pixel z-buffer)."""
+    from ..bench.fusion import run
+
+    doc = run(points, frames, reference_frames=reference_frames, seed=seed)
+    if json_out:
+        print_json(doc)
+        return
+    for key, value in doc.items():
+        print(f"{key}: {value}")

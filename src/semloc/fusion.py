@@ -1,0 +1,474 @@
+"""Bayesian multi-view fusion of per-pixel class probabilities into a registered cloud.
+
+For every frame (camera-to-world pose ``T_cw``, probability map ``(h, w, C)``, optional
+depth image) each point is projected into the image by the paper's Eq. 7 (pixel =
+K · T_wc · p_world), culled to the view frustum, tested for visibility, and its class
+distribution is multiplied by the distribution of the pixel it falls on, then renormalised.
+
+Choices beyond the paper (each a :class:`FusionConfig` field):
+
+* **Log space with a floor.** The update is ``log_post[i] += log(max(p_pixel, floor))``.
+  Working in logs cannot underflow however many frames are fused, and the floor removes
+  the zero-lock: the paper's min-shift conversion gives the weakest class exactly 0, which
+  in probability space would pin that class at 0 for ever; with the floor one frame can
+  count at most ``-log(floor)`` nats against a class (9.2 nats for the default 1e-4), so
+  later frames can still raise it.
+* **Renormalisation by a max shift.** A log posterior is only defined up to a constant
+  per point, so shifting a point's row so that its largest value is 0 (``log_post -=
+  max``) *is* a renormalisation; it keeps the numbers bounded without an ``exp`` per
+  frame. It is done every ``shift_every`` observations of the point (16): between shifts
+  a row drifts down by at most ``shift_every * -log(floor)`` (147 nats by default), far
+  inside float32's exact range, and the per-frame reduction is saved. The exact
+  log-sum-exp normalisation is applied once, when the probabilities are returned.
+* **Visibility by a z-buffer of the cloud itself.** In-view points are written into a
+  per-pixel nearest-depth buffer (``np.minimum.at``); the buffer is then min-filtered over
+  a ``splat`` x ``splat`` window, which is exactly splatting every point to a square of
+  that size. A point is visible iff ``z <= zbuffer[pixel] * (1 + rel_tol)``. The splat
+  size is ``config.splat`` or, when that is None, derived per frame from the cloud's
+  density: the median pixel footprint ``fx * spacing / z`` of the in-view points, rounded
+  up to an odd size, clamped to ``1..max_splat``; ``spacing`` is ``config.spacing`` or
+  estimated once from the cloud (see :func:`estimate_spacing`). A sparse cloud thus does
+  not "see through" itself between its points.
+* **Depth images.** When a frame carries a depth image (metres, 0 = no reading) the
+  z-buffer is replaced by the depth test: visible iff ``depth > 0`` and
+  ``|z - depth| <= depth_tol * depth``.
+* **Other resolutions.** Pixel coordinates follow OpenCV (integer u, v at pixel centres,
+  so ``cx = (width - 1) / 2`` is the image centre). A probability map or depth image of
+  size ``(h, w)`` other than ``(height, width)`` is sampled at the scaled pixel, nearest:
+  the image pixel ``(col, row) = (round(u), round(v))`` reads map column
+  ``floor((col + 0.5) * w / width)`` and row ``floor((row + 0.5) * h / height)``.
+* **Bad frames.** A frame without a pose (None) or with a non-finite pose is skipped with a
+  logged warning.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Iterable
+from dataclasses import dataclass
+
+import numpy as np
+
+from .errors import ShapeError, check_shape
+
+log = logging.getLogger(__name__)
+
+SCORE_METHODS = ("paper", "softmax", "probs")
+
+
+@dataclass(frozen=True)
+class FusionConfig:
+    """Settings of the fusion stage.
+
+    near: points closer than this in front of the camera (metres) are culled (0.1).
+    floor: smallest pixel probability used in the update (1e-4); removes the zero-lock.
+    rel_tol: z-buffer tolerance relative to the nearest depth (0.02).
+    splat: z-buffer splat size in pixels (odd; an even size acts as the next odd one),
+        or None to derive it from density (None).
+    max_splat: largest derived splat size (7).
+    spacing: the cloud's point spacing in metres for the derived splat, or None to
+        estimate it from the cloud (None).
+    depth_tol: depth-image tolerance relative to the measured depth (0.05).
+    shift_every: a point's log posterior is shifted to max 0 every this many
+        observations of it (16); see the module docstring.
+    """
+
+    near: float = 0.1
+    floor: float = 1e-4
+    rel_tol: float = 0.02
+    splat: int | None = None
+    max_splat: int = 7
+    spacing: float | None = None
+    depth_tol: float = 0.05
+    shift_every: int = 16
+
+    def __post_init__(self) -> None:
+        if not 0 < self.floor < 1:
+            raise ValueError(f"floor must lie in (0, 1), found {self.floor}")
+        if self.splat is not None and self.splat < 1:
+            raise ValueError(f"splat must be >= 1, found {self.splat}")
+        if self.shift_every < 1:
+            raise ValueError(f"shift_every must be >= 1, found {self.shift_every}")
+        if self.max_splat < 1:
+            raise ValueError(f"max_splat must be >= 1, found {self.max_splat}")
+
+
+def _intrinsics(K) -> tuple[float, float, float, float]:
+    """(fx, fy, cx, cy) from a 4-sequence or a 3x3 matrix."""
+    K = np.asarray(K, dtype=np.float64)
+    if K.shape == (3, 3):
+        return float(K[0, 0]), float(K[1, 1]), float(K[0, 2]), float(K[1, 2])
+    if K.shape == (4,):
+        return tuple(float(k) for k in K)  # type: ignore[return-value]
+    raise ShapeError(f"K: expected (fx, fy, cx, cy) or a 3x3 matrix, found shape {K.shape}")
+
+
+def _camera(T_cw: np.ndarray, dtype) -> tuple[np.ndarray, np.ndarray]:
+    T = np.asarray(T_cw, dtype=np.float64)
+    check_shape("T_cw", T, (4, 4))
+    return T[:3, :3].astype(dtype), T[:3, 3].astype(dtype)
+
+
+def project(
+    points: np.ndarray,
+    T_cw: np.ndarray,
+    K,
+    width: int,
+    height: int,
+    *,
+    near: float = 0.1,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Project world points into a camera (Eq. 7: pixel = K · T_wc · p_world).
+
+    points: (N, 3) world coordinates; T_cw: (4, 4) camera-to-world pose; K: (fx, fy, cx,
+    cy) or a 3x3 matrix; width, height: image size in pixels.
+    Returns u (N,), v (N,) pixel coordinates (OpenCV: integers at pixel centres; NaN for
+    points not in front of the camera), z (N,) depth along the optical axis, and in_view
+    (N,) bool: ``z > near`` and the pixel ``(round(u), round(v))`` inside the image.
+    """
+    points = np.asarray(points)
+    check_shape("points", points, (None, 3))
+    dtype = np.float32 if points.dtype == np.float32 else np.float64
+    R, t = _camera(T_cw, dtype)
+    fx, fy, cx, cy = _intrinsics(K)
+    pc = (points.astype(dtype, copy=False) - t) @ R  # = R^T (p - t): world -> camera
+    z = pc[:, 2]
+    front = z > near
+    with np.errstate(divide="ignore", invalid="ignore"):
+        u = np.where(front, fx * pc[:, 0] / z + cx, np.nan)
+        v = np.where(front, fy * pc[:, 1] / z + cy, np.nan)
+    in_view = front & (u >= -0.5) & (u < width - 0.5) & (v >= -0.5) & (v < height - 0.5)
+    return u, v, z, in_view
+
+
+def _in_view(points32, T_cw, fx, fy, cx, cy, width, height, near):
+    """Indices, integer pixel columns/rows and depths of the in-view points only.
+
+    Same test as :func:`project` without a division per point: the pixel column is
+    ``floor(u + 0.5) = floor(a / z)`` with ``a = fx * x + (cx + 0.5) * z``, so the point is
+    inside the image iff ``0 <= a < width * z`` (and likewise for rows).
+    """
+    R, t = _camera(T_cw, np.float32)
+    o = t @ R
+    z = points32 @ R[:, 2]
+    z -= o[2]
+    x = points32 @ R[:, 0]
+    x -= o[0]
+    y = points32 @ R[:, 1]
+    y -= o[1]
+    a = x * np.float32(fx)
+    a += np.float32(cx + 0.5) * z
+    b = y * np.float32(fy)
+    b += np.float32(cy + 0.5) * z
+    ok = z > np.float32(near)
+    ok &= a >= 0
+    ok &= b >= 0
+    ok &= a < np.float32(width) * z
+    ok &= b < np.float32(height) * z
+    idx = np.flatnonzero(ok)
+    z = z[idx]
+    col = np.floor(a[idx] / z).astype(np.int32)
+    row = np.floor(b[idx] / z).astype(np.int32)
+    np.clip(col, 0, width - 1, out=col)  # rounding at the far edge
+    np.clip(row, 0, height - 1, out=row)
+    return idx, col, row, z
+
+
+def _min_filter(img: np.ndarray, size: int) -> np.ndarray:
+    """Min over a centred ``size`` x ``size`` window (odd size), clipped at the borders."""
+    r = size // 2
+    out = img.copy()
+    for axis in (0, 1):
+        src = out.copy()
+        n = src.shape[axis]
+        for d in range(1, r + 1):
+            if d >= n:
+                break
+            lo = [slice(None)] * 2
+            hi = [slice(None)] * 2
+            lo[axis], hi[axis] = slice(0, n - d), slice(d, n)
+            np.minimum(out[tuple(lo)], src[tuple(hi)], out=out[tuple(lo)])
+            np.minimum(out[tuple(hi)], src[tuple(lo)], out=out[tuple(hi)])
+    return out
+
+
+_LOG_LUT: dict[float, np.ndarray] = {}
+
+
+def _log_lut(floor: float) -> np.ndarray:
+    """log(max(p, floor)) for every float16 bit pattern, (65536,) float32."""
+    lut = _LOG_LUT.get(floor)
+    if lut is None:
+        vals = np.arange(65536, dtype=np.uint32).astype(np.uint16).view(np.float16)
+        with np.errstate(invalid="ignore"):
+            v = np.nan_to_num(vals.astype(np.float32), nan=floor, posinf=1.0, neginf=floor)
+        lut = np.log(np.maximum(v, np.float32(floor))).astype(np.float32)
+        _LOG_LUT[floor] = lut
+    return lut
+
+
+def _log_likelihood(probs: np.ndarray, flat: np.ndarray, floor: float) -> np.ndarray:
+    """log(max(probs[pixel], floor)) for the given flat pixel indices: (M, C) float32.
+
+    A float16 map is gathered as raw rows and converted by a 65536-entry lookup table
+    (conversion, floor and log in one gather, much faster than numpy's float16 casts).
+    """
+    h, w, c = probs.shape
+    if probs.dtype == np.float16 and probs.flags.c_contiguous:
+        rows = probs.reshape(h * w, c).view(np.uint16)
+        raw = np.take(rows, flat, axis=0)
+        return np.take(_log_lut(float(floor)), raw)
+    lik = np.take(probs.reshape(h * w, c), flat, axis=0).astype(np.float32)
+    np.maximum(lik, np.float32(floor), out=lik)
+    np.log(lik, out=lik)
+    return lik
+
+
+def _sample_index(col, row, width, height, w, h):
+    """Flat indices into an (h, w) map at the scaled pixel of each (col, row), nearest."""
+    if (w, h) == (width, height):
+        return row.astype(np.int64) * w + col
+    c = np.minimum(((2 * col.astype(np.int64) + 1) * w) // (2 * width), w - 1)
+    r = np.minimum(((2 * row.astype(np.int64) + 1) * h) // (2 * height), h - 1)
+    return r * w + c
+
+
+def splat_size(z: np.ndarray, fx: float, spacing: float, max_splat: int) -> int:
+    """Odd splat size covering the median pixel footprint ``fx * spacing / z``.
+
+    z: (M,) depths of the in-view points. Returns 1 for an empty frame.
+    """
+    if len(z) == 0 or spacing <= 0:
+        return 1
+    fp = fx * spacing / float(np.median(z))
+    s = max(1, int(np.ceil(fp - 1e-6)))
+    if s % 2 == 0:
+        s += 1
+    cap = max_splat - (1 - max_splat % 2)  # largest odd size <= max_splat
+    return int(min(s, cap))
+
+
+def estimate_spacing(points: np.ndarray, *, sample: int = 20_000, seed: int = 0) -> float:
+    """Typical distance between neighbouring points (metres): the median distance from
+    ``sample`` random points to their nearest other point of the whole cloud.
+
+    points: (N, 3). Exact (every point queried) when ``N <= sample``.
+    """
+    from scipy.spatial import cKDTree
+
+    n = len(points)
+    if n < 2:
+        return 0.0
+    m = min(n, sample)
+    q = points if m == n else points[np.random.default_rng(seed).choice(n, m, replace=False)]
+    d, _ = cKDTree(points, balanced_tree=False, compact_nodes=False).query(q, k=2)
+    return float(np.median(d[:, 1]))
+
+
+def visible_mask(
+    col: np.ndarray,
+    row: np.ndarray,
+    z: np.ndarray,
+    width: int,
+    height: int,
+    *,
+    splat: int = 1,
+    rel_tol: float = 0.02,
+    depth: np.ndarray | None = None,
+    depth_tol: float = 0.05,
+) -> np.ndarray:
+    """Which in-view points are visible.
+
+    col, row: (M,) integer pixels inside a (height, width) image; z: (M,) depths.
+    Without ``depth``: a z-buffer of these points splatted to ``splat`` x ``splat`` pixels;
+    visible iff ``z <= zbuffer * (1 + rel_tol)``. With ``depth`` ((h, w) metres, any
+    resolution, sampled nearest): visible iff ``depth > 0`` and
+    ``|z - depth| <= depth_tol * depth``. Returns (M,) bool.
+    """
+    if depth is not None:
+        depth = np.asarray(depth)
+        h, w = depth.shape
+        d = depth.reshape(-1)[_sample_index(col, row, width, height, w, h)]
+        return (d > 0) & (np.abs(z - d) <= depth_tol * d)
+    lin = row.astype(np.int64) * width + col
+    zbuf = np.full(width * height, np.inf, dtype=np.float32)
+    np.minimum.at(zbuf, lin, z.astype(np.float32, copy=False))
+    if splat > 1:
+        zbuf = _min_filter(zbuf.reshape(height, width), splat).reshape(-1)
+    return z <= zbuf[lin] * np.float32(1.0 + rel_tol)
+
+
+def scores_to_probs(
+    scores: np.ndarray, method: str = "paper", temperature: float = 1.0
+) -> np.ndarray:
+    """Per-pixel class probabilities from model scores.
+
+    scores: (..., C). ``paper``: subtract the per-pixel minimum and normalise (the weakest
+    class gets exactly 0 — the zero-lock that the fusion floor removes); ``softmax``:
+    ``exp(s / temperature)`` normalised; ``probs``: already probabilities (non-negative),
+    only renormalised. A pixel whose shifted scores sum to 0 becomes uniform.
+    Returns (..., C) float32.
+    """
+    s = np.asarray(scores, dtype=np.float32)
+    if s.ndim < 1 or s.shape[-1] < 1:
+        raise ShapeError(f"scores: expected (..., C), found shape {s.shape}")
+    if method == "softmax":
+        if not temperature > 0:
+            raise ValueError(f"temperature must be positive, found {temperature}")
+        e = np.exp((s - s.max(axis=-1, keepdims=True)) / np.float32(temperature))
+        return e / e.sum(axis=-1, keepdims=True)
+    if method == "paper":
+        p = s - s.min(axis=-1, keepdims=True)
+    elif method == "probs":
+        if (s < 0).any():
+            raise ValueError("probs: negative probabilities")
+        p = s.copy()
+    else:
+        raise ValueError(f"unknown method {method!r} (known: {', '.join(SCORE_METHODS)})")
+    total = p.sum(axis=-1, keepdims=True)
+    c = s.shape[-1]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        out = np.where(total > 0, p / total, np.float32(1.0 / c))
+    return out.astype(np.float32, copy=False)
+
+
+class Fuser:
+    """Incremental fusion: ``add_frame`` per frame, then :meth:`result`.
+
+    points: (N, 3) world coordinates; K: (fx, fy, cx, cy) or 3x3; width, height: the image
+    size the intrinsics refer to; n_classes: C.
+    State: ``log_post`` (N, C) float32 log posterior up to a per-row constant (all zeros =
+    uniform), ``counts`` (N,) int32 observations per point.
+    """
+
+    def __init__(
+        self,
+        points: np.ndarray,
+        K,
+        width: int,
+        height: int,
+        n_classes: int,
+        config: FusionConfig | None = None,
+    ) -> None:
+        points = np.asarray(points)
+        check_shape("points", points, (None, 3))
+        self.config = config or FusionConfig()
+        self.points = np.ascontiguousarray(points, dtype=np.float32)
+        self.fx, self.fy, self.cx, self.cy = _intrinsics(K)
+        self.width, self.height = int(width), int(height)
+        self.n_classes = int(n_classes)
+        self.log_post = np.zeros((len(points), self.n_classes), dtype=np.float32)
+        self.counts = np.zeros(len(points), dtype=np.int32)
+        self.frames_used = 0
+        self.frames_skipped = 0
+        self._spacing = self.config.spacing
+
+    @property
+    def spacing(self) -> float:
+        if self._spacing is None:
+            self._spacing = estimate_spacing(self.points)
+        return self._spacing
+
+    def add_frame(
+        self, T_cw: np.ndarray | None, probs: np.ndarray, depth: np.ndarray | None = None
+    ) -> bool:
+        """Fuse one frame; returns False (and logs a warning) if its pose is missing or
+        non-finite. probs: (h, w, C) any float dtype; depth: (h', w') metres or None."""
+        if T_cw is None or not np.isfinite(np.asarray(T_cw, dtype=np.float64)).all():
+            log.warning("frame %d: no finite pose, skipped", self.frames_used + self.frames_skipped)
+            self.frames_skipped += 1
+            return False
+        probs = np.asarray(probs)
+        if probs.ndim != 3 or probs.shape[2] != self.n_classes:
+            raise ShapeError(f"probs: expected (h, w, {self.n_classes}), found {probs.shape}")
+        cfg = self.config
+        idx, col, row, z = _in_view(
+            self.points,
+            T_cw,
+            self.fx,
+            self.fy,
+            self.cx,
+            self.cy,
+            self.width,
+            self.height,
+            cfg.near,
+        )
+        if depth is None:
+            splat = cfg.splat or splat_size(z, self.fx, self.spacing, cfg.max_splat)
+        else:
+            splat = 1
+        vis = visible_mask(
+            col,
+            row,
+            z,
+            self.width,
+            self.height,
+            splat=splat,
+            rel_tol=cfg.rel_tol,
+            depth=depth,
+            depth_tol=cfg.depth_tol,
+        )
+        idx, col, row = idx[vis], col[vis], row[vis]
+        h, w, _ = probs.shape
+        flat = _sample_index(col, row, self.width, self.height, w, h)
+        lik = _log_likelihood(probs, flat, cfg.floor)
+        sub = np.take(self.log_post, idx, axis=0)
+        sub += lik
+        cnt = self.counts[idx] + 1
+        self.counts[idx] = cnt
+        due = np.flatnonzero(cnt % cfg.shift_every == 0)
+        if len(due):
+            sub[due] -= sub[due].max(axis=1, keepdims=True)
+        self.log_post[idx] = sub
+        self.frames_used += 1
+        return True
+
+    def result(self, *, chunk: int = 65536) -> tuple[np.ndarray, np.ndarray]:
+        """(probs (N, C) float32, counts (N,) int32). Normalises ``log_post`` in place
+        (log-sum-exp) and hands it out as the probabilities: the fuser is spent after."""
+        lp = self.log_post
+        for s in range(0, len(lp), chunk):
+            blk = lp[s : s + chunk]
+            blk -= blk.max(axis=1, keepdims=True)
+            np.exp(blk, out=blk)
+            blk /= blk.sum(axis=1, keepdims=True)
+        return lp, self.counts
+
+
+def fuse_frames(
+    points: np.ndarray,
+    frames: Iterable[tuple[np.ndarray | None, np.ndarray, np.ndarray | None]],
+    K,
+    width: int,
+    height: int,
+    config: FusionConfig | None = None,
+    *,
+    n_classes: int | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Fuse frames into the cloud; every point starts uniform.
+
+    points: (N, 3); frames: iterable of ``(T_cw (4, 4) or None, probs (h, w, C),
+    depth (h', w') metres or None)``; K: (fx, fy, cx, cy) or 3x3; width, height: image size
+    of the intrinsics. ``n_classes`` defaults to the first frame's C (37 with no frames).
+    Returns probs (N, C) float32 (rows sum to 1) and counts (N,) int32 (observations).
+    """
+    fuser: Fuser | None = None
+    for T_cw, probs, depth in frames:
+        if fuser is None:
+            fuser = Fuser(points, K, width, height, n_classes or np.shape(probs)[-1], config)
+        fuser.add_frame(T_cw, probs, depth)
+    if fuser is None:
+        fuser = Fuser(points, K, width, height, n_classes or 37, config)
+    return fuser.result()
+
+
+def labels_from_probs(probs: np.ndarray, counts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Label ids (argmax + 1; 0 where never observed) and confidence (max probability; 0
+    where never observed). probs: (N, C); counts: (N,). Returns (N,) uint8/int32 ids and
+    (N,) float32."""
+    lab = probs.argmax(axis=1).astype(np.int32) + 1
+    conf = probs.max(axis=1).astype(np.float32)
+    seen = counts > 0
+    lab[~seen] = 0
+    conf[~seen] = 0.0
+    return lab, conf

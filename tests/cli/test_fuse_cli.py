@@ -1,0 +1,194 @@
+"""``semloc fuse SCAN``: a tiny scan folder fused end to end, and malformed inputs."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from semloc.cli.app import main
+from semloc.io.atomic import write_json
+from semloc.io.ply import read_ply, write_ply
+
+W, H, F = 8, 6, 8.0
+INTR = {"width": W, "height": H, "fx": F, "fy": F, "cx": (W - 1) / 2, "cy": (H - 1) / 2}
+
+
+def _run(capsys, *args):
+    code = main([str(a) for a in args])
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+def _probs(left: int, right: int) -> np.ndarray:
+    """(H, W, 37) float16: sunrgbd37 id ``left`` likely on the left half, ``right`` on the
+    right half."""
+    p = np.full((H, W, 37), 0.1 / 36, np.float32)
+    p[:, : W // 2, left - 1] = 0.9
+    p[:, W // 2 :, right - 1] = 0.9
+    return p.astype(np.float16)
+
+
+@pytest.fixture
+def scan(tmp_path):
+    """Points at the pixel centres of the z = 2 plane, one behind the camera; two frames
+    from the identity pose (the second 1 m further back: same pixels)."""
+    folder = tmp_path / "tiny"
+    folder.mkdir()
+    write_json(
+        folder / "scan.json",
+        {
+            "format": "semloc-scan/1",
+            "name": "tiny",
+            "label_set": "sunrgbd37",
+            "intrinsics": INTR,
+            "depth_scale": 1000.0,
+        },
+    )
+    rows, cols = np.mgrid[0:H, 0:W]
+    z = 2.0
+    pts = np.column_stack(
+        [
+            (cols.ravel() - INTR["cx"]) * z / F,
+            (rows.ravel() - INTR["cy"]) * z / F,
+            np.full(W * H, z),
+        ]
+    )
+    pts = np.vstack([pts, [[0.0, 0.0, -1.0]]])
+    colors = np.full((len(pts), 3), 200, np.uint8)
+    write_ply(folder / "cloud.ply", pts, colors)
+    (folder / "poses.txt").write_text(
+        "# timestamp tx ty tz qx qy qz qw\n0.0 0 0 0 0 0 0 1\n1.0 0 0 -1 0 0 0 1\n"
+    )
+    sem = folder / "semantics"
+    sem.mkdir()
+    np.savez(sem / "000000.npz", probs=_probs(5, 7))
+    np.savez(sem / "000001.npz", probs=_probs(5, 7))
+    return folder
+
+
+def test_fuse_writes_labels_probs_and_summary(scan, capsys):
+    code, out, err = _run(capsys, "fuse", scan, "--json")
+    assert code == 0, err
+    doc = json.loads(out)
+    assert doc["frames_used"] == 2 and doc["frames_skipped"] == 0
+    assert doc["points_observed"] == W * H
+    cloud = read_ply(scan / "fused.ply", require=("label", "confidence"))
+    assert len(cloud) == W * H + 1
+    labels = cloud.properties["label"]
+    cols = np.tile(np.arange(W), H)
+    expected = np.where(cols < W // 2, 5, 7)
+    assert labels[:-1].tolist() == expected.tolist()
+    assert labels[-1] == 0 and cloud.properties["confidence"][-1] == 0
+    p = 0.9**2
+    q = (0.1 / 36) ** 2
+    conf = p / (p + 36 * q)
+    np.testing.assert_allclose(cloud.properties["confidence"][:-1], conf, rtol=1e-3)
+    assert doc["mean_confidence"] == pytest.approx(conf, rel=1e-3)
+    assert (cloud.colors == 200).all()
+    probs = np.load(scan / "fused_probs.npy")
+    assert probs.shape == (W * H + 1, 37) and probs.dtype == np.float16
+    np.testing.assert_allclose(probs[-1].astype(float), 1 / 37, rtol=1e-3)
+    assert not [f for f in scan.iterdir() if f.name.endswith(".tmp")]
+
+
+def _one_error_line(code, out, err, name):
+    assert code == 1
+    assert out == ""
+    lines = err.strip().splitlines()
+    assert len(lines) == 1, err
+    assert name in lines[0]
+    assert "Traceback" not in err
+    return lines[0]
+
+
+def _nothing_written(scan):
+    assert not (scan / "fused.ply").exists()
+    assert not (scan / "fused_probs.npy").exists()
+
+
+def test_pose_count_mismatch(scan, capsys):
+    with open(scan / "poses.txt", "a") as fh:
+        fh.write("2.0 0 0 0 0 0 0 1\n")
+    line = _one_error_line(*_run(capsys, "fuse", scan), "semantics")
+    assert "2 .npz files for 3 poses" in line
+    _nothing_written(scan)
+
+
+def test_missing_intrinsics(scan, capsys):
+    doc = json.loads((scan / "scan.json").read_text())
+    del doc["intrinsics"]
+    write_json(scan / "scan.json", doc)
+    line = _one_error_line(*_run(capsys, "fuse", scan), "scan.json")
+    assert "intrinsics" in line
+    _nothing_written(scan)
+
+
+def test_wrong_class_count(scan, capsys):
+    np.savez(scan / "semantics" / "000001.npz", probs=np.full((H, W, 40), 0.025, np.float16))
+    line = _one_error_line(*_run(capsys, "fuse", scan), "000001.npz")
+    assert "(H, W, 37)" in line and "40" in line
+    _nothing_written(scan)
+
+
+def test_nan_probabilities(scan, capsys):
+    p = _probs(5, 7)
+    p[1, 1, 3] = np.nan
+    np.savez(scan / "semantics" / "000000.npz", probs=p)
+    line = _one_error_line(*_run(capsys, "fuse", scan), "000000.npz")
+    assert "NaN" in line
+    _nothing_written(scan)
+
+
+def test_missing_probs_key_and_bad_quaternion(scan, capsys):
+    np.savez(scan / "semantics" / "000000.npz", scores=_probs(5, 7))
+    line = _one_error_line(*_run(capsys, "fuse", scan), "000000.npz")
+    assert "'probs'" in line
+    (scan / "poses.txt").write_text("0.0 0 0 0 0 0 0 2\n1.0 0 0 0 0 0 0 1\n")
+    line = _one_error_line(*_run(capsys, "fuse", scan), "poses.txt")
+    assert "quaternion" in line
+    _nothing_written(scan)
+
+
+def test_depth_images_are_used(scan, capsys):
+    from PIL import Image
+
+    depth = scan / "depth"
+    depth.mkdir()
+    # frame 0: the plane is measured at 2 m on the left half only; frame 1: no readings
+    d0 = np.zeros((H, W), np.uint16)
+    d0[:, : W // 2] = 2000
+    Image.fromarray(d0).save(depth / "000000.png")
+    Image.fromarray(np.zeros((H, W), np.uint16)).save(depth / "000001.png")
+    code, out, err = _run(capsys, "fuse", scan, "--json")
+    assert code == 0, err
+    doc = json.loads(out)
+    assert doc["depth"] is True
+    assert doc["points_observed"] == W * H // 2
+    labels = read_ply(scan / "fused.ply").properties["label"]
+    cols = np.tile(np.arange(W), H)
+    assert labels[:-1].tolist() == np.where(cols < W // 2, 5, 0).tolist()
+
+
+def test_bench_fusion_json(capsys):
+    code, out, err = _run(
+        capsys,
+        "bench",
+        "fusion",
+        "--points",
+        20000,
+        "--frames",
+        2,
+        "--reference-frames",
+        2,
+        "--json",
+    )
+    assert code == 0, err
+    doc = json.loads(out)
+    assert doc["points"] == 20000 and doc["frames"] == 2
+    assert doc["frames_per_s"] > 0 and doc["peak_memory_mb"] > 0
+    assert doc["speedup_vs_reference"] > 0
+    assert 0 < doc["mean_visible_share"] < 1
+    # same update, different visibility details (splat): labels mostly agree
+    assert doc["label_agreement_with_reference"] > 0.9

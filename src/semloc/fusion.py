@@ -249,20 +249,14 @@ def splat_size(z: np.ndarray, fx: float, spacing: float, max_splat: int) -> int:
 
 
 def estimate_spacing(points: np.ndarray, *, sample: int = 20_000, seed: int = 0) -> float:
-    """Typical distance between neighbouring points (metres): the median distance from
-    ``sample`` random points to their nearest other point of the whole cloud.
+    """Typical distance between neighbouring points (metres): the median nearest-neighbour
+    distance, estimated as ``describe`` does (:func:`semloc.objects.median_spacing`).
 
-    points: (N, 3). Exact (every point queried) when ``N <= sample``.
+    points: (N, 3). Exact when ``N <= sample``.
     """
-    from scipy.spatial import cKDTree
+    from .objects import median_spacing
 
-    n = len(points)
-    if n < 2:
-        return 0.0
-    m = min(n, sample)
-    q = points if m == n else points[np.random.default_rng(seed).choice(n, m, replace=False)]
-    d, _ = cKDTree(points, balanced_tree=False, compact_nodes=False).query(q, k=2)
-    return float(np.median(d[:, 1]))
+    return median_spacing(np.asarray(points, dtype=np.float64), sample, seed)
 
 
 def visible_mask(

@@ -293,3 +293,21 @@ def test_rendered_labels_fuse_back(seed, n, n_classes):
         if z[i] <= 0.1 or z[i] > 1.03 * z[nearest[(row[i], col[i])]]:
             assert counts[i] == 0
             np.testing.assert_allclose(probs[i], 1.0 / n_classes, rtol=1e-6)
+
+
+def test_block_culling_changes_nothing_but_the_work():
+    """Frustum culling of whole cubes gives the same posterior as projecting every point."""
+    from semloc.bench.fusion import K, bench_poses, bench_probs, bench_scene
+    from semloc.fusion import Fuser, FusionConfig
+
+    pts = bench_scene(30_000, seed=2)
+    poses, maps = bench_poses(4, seed=2), bench_probs(2, seed=2)
+    out = []
+    for block in (0.0, 0.5):
+        f = Fuser(pts, K, 640, 480, maps[0].shape[2], FusionConfig(block=block, spacing=0.05))
+        for i, T in enumerate(poses):
+            f.add_frame(T, maps[i % 2])
+        out.append(f.result())
+    assert out[0][1].sum() > 0  # some points were seen
+    np.testing.assert_array_equal(out[0][1], out[1][1])
+    np.testing.assert_array_equal(out[0][0], out[1][0])

@@ -71,6 +71,8 @@ class FusionConfig:
     depth_tol: depth-image tolerance relative to the measured depth (0.05).
     shift_every: a point's log posterior is shifted to max 0 every this many
         observations of it (16); see the module docstring.
+    block: side in metres of the cubes culled against each frame's frustum before any
+        point is projected (0.5; 0 projects every point).
     """
 
     near: float = 0.1
@@ -81,6 +83,7 @@ class FusionConfig:
     spacing: float | None = None
     depth_tol: float = 0.05
     shift_every: int = 16
+    block: float = 0.5
 
     def __post_init__(self) -> None:
         if not 0 < self.floor < 1:
@@ -172,6 +175,46 @@ def _in_view(points32, T_cw, fx, fy, cx, cy, width, height, near):
     np.clip(col, 0, width - 1, out=col)  # rounding at the far edge
     np.clip(row, 0, height - 1, out=row)
     return idx, col, row, z
+
+
+class _Blocks:
+    """The points grouped into cubes of ``size`` metres, so that a frame projects only the
+    points of cubes that can be in view (frustum culling of whole cubes).
+
+    A cube is skipped when all 8 corners of its points' bounding box lie outside one
+    plane of the view frustum (the planes are linear in camera coordinates, so this never
+    skips a cube holding an in-view point).
+    """
+
+    def __init__(self, points32: np.ndarray, size: float) -> None:
+        keys = np.floor(points32 / np.float32(size)).astype(np.int64)
+        keys -= keys.min(axis=0)
+        dims = keys.max(axis=0) + 1
+        flat = (keys[:, 0] * dims[1] + keys[:, 1]) * dims[2] + keys[:, 2]
+        self.order = np.argsort(flat, kind="stable")
+        sf = flat[self.order]
+        self.starts = np.flatnonzero(np.r_[True, sf[1:] != sf[:-1]])
+        self.sizes = np.diff(np.r_[self.starts, len(sf)])
+        p = points32[self.order]
+        lo = np.minimum.reduceat(p, self.starts, axis=0)
+        hi = np.maximum.reduceat(p, self.starts, axis=0)
+        pick = np.array(np.meshgrid([0, 1], [0, 1], [0, 1], indexing="ij")).reshape(3, 8).T
+        self.corners = np.where(pick[None, :, :] == 1, hi[:, None, :], lo[:, None, :])
+
+    def candidates(self, R, o, fx, fy, cx, cy, width, height, near) -> np.ndarray | None:
+        """Indices of the points of cubes that may be in view (None: every cube may)."""
+        c = self.corners @ R - o  # (B, 8, 3) camera coordinates
+        x, y, z = c[..., 0], c[..., 1], c[..., 2]
+        a = fx * x + (cx + 0.5) * z
+        b = fy * y + (cy + 0.5) * z
+        out = (z <= near).all(1) | (a < 0).all(1) | (b < 0).all(1)
+        out |= (a >= width * z).all(1) | (b >= height * z).all(1)
+        if not out.any():
+            return None
+        keep = np.flatnonzero(~out)
+        n = self.sizes[keep]
+        first = np.repeat(self.starts[keep] - np.r_[0, np.cumsum(n)[:-1]], n)
+        return np.sort(self.order[first + np.arange(n.sum())])
 
 
 def _min_filter(img: np.ndarray, size: int) -> np.ndarray:
@@ -356,6 +399,7 @@ class Fuser:
         self.frames_used = 0
         self.frames_skipped = 0
         self._spacing = self.config.spacing
+        self._blocks = _Blocks(self.points, self.config.block) if self.config.block else None
 
     @property
     def spacing(self) -> float:
@@ -376,17 +420,16 @@ class Fuser:
         if probs.ndim != 3 or probs.shape[2] != self.n_classes:
             raise ShapeError(f"probs: expected (h, w, {self.n_classes}), found {probs.shape}")
         cfg = self.config
-        idx, col, row, z = _in_view(
-            self.points,
-            T_cw,
-            self.fx,
-            self.fy,
-            self.cx,
-            self.cy,
-            self.width,
-            self.height,
-            cfg.near,
-        )
+        view = (self.fx, self.fy, self.cx, self.cy, self.width, self.height, cfg.near)
+        cand = None
+        if self._blocks is not None:
+            R, t = _camera(T_cw, np.float32)
+            cand = self._blocks.candidates(R, t @ R, *view)
+        if cand is None:
+            idx, col, row, z = _in_view(self.points, T_cw, *view)
+        else:
+            idx, col, row, z = _in_view(self.points[cand], T_cw, *view)
+            idx = cand[idx]
         if depth is None:
             splat = cfg.splat or splat_size(z, self.fx, self.spacing, cfg.max_splat)
         else:

@@ -23,9 +23,9 @@ app = typer.Typer(
 
 
 def _register() -> None:
-    from . import bench, db, demo, evaluate, fuse, scan, sim
+    from . import bench, db, demo, evaluate, fuse, importers, scan, sim
 
-    for module in (scan, sim, db, evaluate, demo, bench, fuse):
+    for module in (scan, sim, db, evaluate, demo, bench, fuse, importers):
         module.register(app)
 
 

@@ -1,0 +1,69 @@
+"""``semloc import KIND SRC OUT``: bring another RGB-D layout into a scan folder."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from .common import err_console, print_json
+
+
+def register(app: typer.Typer) -> None:
+    app.command("import")(import_)
+
+
+def import_(
+    kind: Annotated[str, typer.Argument(help="Source layout: tum, scannet, rtabmap, ...")],
+    src: Annotated[Path, typer.Argument(help="Source folder.")],
+    out: Annotated[
+        Path, typer.Argument(help="Scan folder to create (must not exist or be empty).")
+    ],
+    voxel: Annotated[
+        float, typer.Option(help="Voxel size (m) for a cloud built from depth; 0 keeps all.")
+    ] = 0.02,
+    stride: Annotated[int, typer.Option(help="Keep every N-th frame.")] = 1,
+    intrinsics: Annotated[str | None, typer.Option(help="tum: fx,fy,cx,cy.")] = None,
+    cloud: Annotated[Path | None, typer.Option(help="tum/rtabmap: registered cloud .ply.")] = None,
+    poses: Annotated[Path | None, typer.Option(help="rtabmap: poses file.")] = None,
+    calibration: Annotated[
+        Path | None, typer.Option(help="rtabmap: OpenCV calibration YAML.")
+    ] = None,
+    depth_scale: Annotated[float | None, typer.Option(help="Override the depth scale.")] = None,
+    link: Annotated[bool, typer.Option(help="Hard-link images instead of copying them.")] = False,
+    json_: Annotated[bool, typer.Option("--json", help="Print a JSON summary.")] = False,
+) -> None:
+    """Import a TUM RGB-D, ScanNet or RTAB-Map folder as a semloc scan folder."""
+    from ..importers import get_importer, importer_names
+
+    if kind not in importer_names():
+        raise typer.BadParameter(
+            f"unknown importer {kind!r} (known: {', '.join(importer_names())})", param_hint="KIND"
+        )
+    options = {
+        "voxel": voxel,
+        "stride": stride,
+        "link": link,
+        "depth_scale": depth_scale,
+        "intrinsics": intrinsics,
+        "cloud": cloud,
+        "poses": poses,
+        "calibration": calibration,
+    }
+    imp = get_importer(kind)
+    from ..importers.base import COMMON_OPTIONS
+
+    accepted = COMMON_OPTIONS | imp.options
+    for key, value in options.items():
+        if key not in accepted and value is not None:
+            raise typer.BadParameter(f"--{key.replace('_', '-')} does not apply to {kind!r}")
+    summary = imp.run(src, out, **{k: v for k, v in options.items() if k in accepted})
+    doc = summary.to_json()
+    if json_:
+        print_json(doc)
+    else:
+        err_console.print(
+            f"imported {doc['frames']} frames, {doc['points']} points into {out} "
+            f"({doc['skipped']} frames skipped)"
+        )

@@ -1,0 +1,31 @@
+"""Importers: other RGB-D layouts (TUM RGB-D, ScanNet, RTAB-Map exports) -> scan folders.
+
+``get_importer("tum").run(src, out, voxel=0.02, stride=1)`` returns an
+:class:`ImportSummary`. New importers subclass :class:`Importer` and register with
+:func:`register_importer`; the CLI lists whatever is registered.
+"""
+
+from __future__ import annotations
+
+from .base import (
+    Importer,
+    ImportSummary,
+    get_importer,
+    importer_names,
+    matrix_to_quat,
+    register_importer,
+)
+
+__all__ = [
+    "ImportSummary",
+    "Importer",
+    "get_importer",
+    "importer_names",
+    "matrix_to_quat",
+    "register_importer",
+]
+
+
+def _load_builtin() -> None:
+    """Import the built-in importer modules so they register themselves."""
+    from . import rtabmap, scannet, tum  # noqa: F401

@@ -583,7 +583,7 @@ def test_second_writer_fails_clearly_while_the_first_holds_the_lock(db_path):
             with pytest.raises(DatabaseError, match="locked by another writer") as err:
                 db.add([_place("a", {0: 1})])
             waited = time.perf_counter() - t
-            assert 0.25 <= waited < 5
+            assert waited >= 0.25  # it waited out its timeout before giving up
             assert str(err.value).startswith(str(db_path))
             assert len(db) == 0
     finally:

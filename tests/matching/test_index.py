@@ -284,6 +284,21 @@ def test_index_query_end_to_end():
     assert 4 not in scores.rows and len(scores.rows) == 5
 
 
+def _bosw_similarities(bosw_a, bosw_b, cfg):
+    """BoSW similarities of one query (words 3 and 5) to two 2-place indices built from
+    the given (2, 34) BoSW matrices; BoSWP and BoSWD empty."""
+    w = N_WORDS
+    empty = {"boswp": sp.csr_matrix((2, w * w)), "boswd": sp.csr_matrix((2, BOSWD_DIM))}
+    q = {"bosw": np.eye(w)[3] + np.eye(w)[5], "boswp": np.zeros(w * w),
+         "boswd": np.zeros(BOSWD_DIM)}  # fmt: skip
+    out = []
+    for m in (bosw_a, bosw_b):
+        index = PlaceIndex()
+        index.add_matrices(["x", "y"], ["X", "Y"], [None, None], {"bosw": m, **empty})
+        out.append(index.scores(q, cfg).z["bosw"])
+    return out
+
+
 def test_explicit_zeros_in_csr_do_not_count_as_places():
     w = N_WORDS
     # row 0 stores an explicit 0 for word 3; only row 1 really holds word 3
@@ -292,25 +307,8 @@ def test_explicit_zeros_in_csr_do_not_count_as_places():
         shape=(2, w),
     )
     assert stored.nnz == 4
-    boswp = sp.csr_matrix((2, w * w))
-    boswd = sp.csr_matrix((2, BOSWD_DIM))
-    a, b = PlaceIndex(), PlaceIndex()
-    a.add_matrices(
-        ["x", "y"], ["X", "Y"], [None, None], {"bosw": stored, "boswp": boswp, "boswd": boswd}
-    )
-    b.add_matrices(
-        ["x", "y"],
-        ["X", "Y"],
-        [None, None],
-        {"bosw": stored.toarray(), "boswp": boswp, "boswd": boswd},
-    )
-    q = {
-        "bosw": np.eye(w)[3] + np.eye(w)[5],
-        "boswp": np.zeros(w * w),
-        "boswd": np.zeros(BOSWD_DIM),
-    }
     cfg = MatchConfig(weighting="idf")  # df = [1, 2] for words 3, 5: idf = [log 2, 0]
-    za, zb = a.scores(q, cfg).z["bosw"], b.scores(q, cfg).z["bosw"]
+    za, zb = _bosw_similarities(stored, stored.toarray(), cfg)
     np.testing.assert_allclose(za, zb)
     np.testing.assert_allclose(za, [0.0, 1.0])
 
@@ -322,22 +320,8 @@ def test_doc_freq_counts_places_not_stored_entries():
         (np.array([1.0, 1.0, 4.0]), np.array([3, 3, 5]), np.array([0, 2, 3])), shape=(2, w)
     )
     canon = sp.csr_matrix(dup.toarray())
-    boswp = sp.csr_matrix((2, w * w))
-    boswd = sp.csr_matrix((2, BOSWD_DIM))
-    a, b = PlaceIndex(), PlaceIndex()
-    a.add_matrices(
-        ["x", "y"], ["X", "Y"], [None, None], {"bosw": dup, "boswp": boswp, "boswd": boswd}
-    )
-    b.add_matrices(
-        ["x", "y"], ["X", "Y"], [None, None], {"bosw": canon, "boswp": boswp, "boswd": boswd}
-    )
-    q = {
-        "bosw": np.eye(w)[3] + np.eye(w)[5],
-        "boswp": np.zeros(w * w),
-        "boswd": np.zeros(BOSWD_DIM),
-    }
-    cfg = MatchConfig(weighting="idf")
-    np.testing.assert_allclose(a.scores(q, cfg).z["bosw"], b.scores(q, cfg).z["bosw"])
+    za, zb = _bosw_similarities(dup, canon, MatchConfig(weighting="idf"))
+    np.testing.assert_allclose(za, zb)
 
 
 def test_match_config_validation_and_presets():

@@ -31,6 +31,43 @@ def grid_box():
     return _grid_box
 
 
+def _box_room(seed: int = 0, spacing: float = 0.03) -> tuple[np.ndarray, np.ndarray]:
+    """A box room 4 x 3 x 2.5 m (floor label 2, walls 1) with two labelled boxes inside."""
+    rng = np.random.default_rng(seed)
+    pts, labs = [], []
+
+    def face(origin, u, v, label):
+        nu, nv = int(np.linalg.norm(u) / spacing), int(np.linalg.norm(v) / spacing)
+        a, b = np.meshgrid(np.linspace(0, 1, nu), np.linspace(0, 1, nv))
+        p = origin + a.reshape(-1, 1) * u + b.reshape(-1, 1) * v
+        pts.append(p + rng.normal(0, 0.002, p.shape))
+        labs.append(np.full(len(p), label))
+
+    W, L, H = 4.0, 3.0, 2.5
+    ex, ey, ez = np.eye(3)
+    face(np.zeros(3), W * ex, L * ey, 2)  # floor
+    face(np.zeros(3), W * ex, H * ez, 1)
+    face(np.zeros(3), L * ey, H * ez, 1)
+    face(W * ex, L * ey, H * ez, 1)
+    for lo, size, label in (
+        ((0.5, 0.5, 0.0), (0.8, 0.6, 0.75), 7),
+        ((2.5, 1.8, 0.0), (0.5, 0.5, 1.0), 5),
+    ):
+        lo, size = np.array(lo), np.array(size)
+        face(lo + size * ez, size[0] * ex, size[1] * ey, label)  # top
+        face(lo, size[0] * ex, size[2] * ez, label)  # front
+        face(lo, size[1] * ey, size[2] * ez, label)  # side
+        face(lo + size[0] * ex, size[1] * ey, size[2] * ez, label)
+    return np.vstack(pts), np.concatenate(labs)
+
+
+@pytest.fixture(scope="session")
+def box_room():
+    """``box_room(seed=0, spacing=0.03)``: (points, labels) of a 4 x 3 x 2.5 m room,
+    floor 2 and three walls 1, with a table (7) and a box (5) inside."""
+    return _box_room
+
+
 def _make_place(bosw=None, boswp=None, *, scan="s", place=None, condition=None, objects=None):
     b = np.zeros(N_WORDS, np.int64) if bosw is None else np.asarray(bosw, np.int64)
     p = np.zeros((N_WORDS, N_WORDS), np.int64) if boswp is None else np.asarray(boswp, np.int64)

@@ -1222,6 +1222,10 @@ def preset_name(config: MatchConfig) -> str | None:
     return next((name for name, c in PRESETS.items() if c == config), None)
 
 
+def _round_or_none(x: float, digits: int = 4) -> float | None:
+    return round(float(x), digits) if np.isfinite(x) else None
+
+
 def query_document(
     index: PlaceIndex,
     query: str,
@@ -1271,9 +1275,10 @@ def query_document(
     if decision.refinement is not None:
         r = decision.refinement
         refinement = {
-            "method": "icp",
+            "method": "dense" if config.refine == "dense" else "icp",
             "overlap": round(float(r.overlap), 4),
-            "object_overlap": round(float(r.object_overlap), 4),  # what the decision uses
+            "object_overlap": _round_or_none(r.object_overlap),  # what the decision uses
+            "covisible_overlap": _round_or_none(r.covisible_overlap),
             "rmse": float(r.rmse),
             "iterations": int(r.iterations),
             "converged": bool(r.converged),

@@ -298,3 +298,14 @@ def test_pr_curve_graph_counts_every_positive_similarity():
     ]
     assert pr_curve(outs, "graph")["threshold"] == [0.5]
     assert pr_curve(outs, "ratio")["threshold"] == []  # a likelihood must exceed 1
+
+
+def test_worker_processes_give_the_same_outcomes(sim_places):
+    methods = {"default": DEFAULT, "joint": METHODS["joint"]}
+    seen: list[int] = []
+    one = evaluate_places(sim_places, methods)
+    two = evaluate_places(sim_places, methods, workers=2, on_query=seen.append)
+    assert sorted(seen) == list(range(len(sim_places)))
+    for name in methods:
+        assert [o.scan for o in two.outcomes[name]] == [p.scan for p in sim_places]
+        assert two.outcomes[name] == one.outcomes[name]

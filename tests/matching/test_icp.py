@@ -22,36 +22,6 @@ from semloc.geometry import (
 from semloc.matching.icp import IcpConfig, LabelledCloud, icp
 
 
-def _room(seed: int = 0, spacing: float = 0.03) -> tuple[np.ndarray, np.ndarray]:
-    """A box room 4 x 3 x 2.5 m (floor label 2, walls 1) with two labelled boxes inside."""
-    rng = np.random.default_rng(seed)
-    pts, labs = [], []
-
-    def face(origin, u, v, label):
-        nu, nv = int(np.linalg.norm(u) / spacing), int(np.linalg.norm(v) / spacing)
-        a, b = np.meshgrid(np.linspace(0, 1, nu), np.linspace(0, 1, nv))
-        p = origin + a.reshape(-1, 1) * u + b.reshape(-1, 1) * v
-        pts.append(p + rng.normal(0, 0.002, p.shape))
-        labs.append(np.full(len(p), label))
-
-    W, L, H = 4.0, 3.0, 2.5
-    ex, ey, ez = np.eye(3)
-    face(np.zeros(3), W * ex, L * ey, 2)  # floor
-    face(np.zeros(3), W * ex, H * ez, 1)
-    face(np.zeros(3), L * ey, H * ez, 1)
-    face(W * ex, L * ey, H * ez, 1)
-    for lo, size, label in (
-        ((0.5, 0.5, 0.0), (0.8, 0.6, 0.75), 7),
-        ((2.5, 1.8, 0.0), (0.5, 0.5, 1.0), 5),
-    ):
-        lo, size = np.array(lo), np.array(size)
-        face(lo + size * ez, size[0] * ex, size[1] * ey, label)  # top
-        face(lo, size[0] * ex, size[2] * ez, label)  # front
-        face(lo, size[1] * ey, size[2] * ez, label)  # side
-        face(lo + size[0] * ex, size[1] * ey, size[2] * ez, label)
-    return np.vstack(pts), np.concatenate(labs)
-
-
 def test_rigid_helpers_hand_computed():
     R = so3_exp(np.array([0.0, 0.0, np.pi / 2]))
     np.testing.assert_allclose(R @ [1.0, 0.0, 0.0], [0.0, 1.0, 0.0], atol=1e-12)
@@ -96,8 +66,8 @@ def test_normals_of_a_plane_are_its_normal():
 
 
 @pytest.mark.parametrize("dof", [6, 4])
-def test_icp_converges_from_a_perturbed_start(dof):
-    pts, labs = _room()
+def test_icp_converges_from_a_perturbed_start(dof, box_room):
+    pts, labs = box_room()
     rng = np.random.default_rng(3)
     yaw_only = dof == 4
     w = np.array([0.0, 0.0, 0.6]) if yaw_only else np.array([0.05, -0.04, 0.6])
@@ -115,9 +85,9 @@ def test_icp_converges_from_a_perturbed_start(dof):
     assert pose_error(init, truth)[1] > 0.1
 
 
-def test_icp_respects_labels():
+def test_icp_respects_labels(box_room):
     """With every label changed in the source, no pair is found: the pose stays put."""
-    pts, labs = _room()
+    pts, labs = box_room()
     src = LabelledCloud(pts + np.array([0.05, 0.0, 0.0]), labs + 100, 0.04)
     dst = LabelledCloud(pts, labs, 0.04)
     r = icp(src, dst, np.eye(4))
@@ -125,8 +95,8 @@ def test_icp_respects_labels():
     assert r.overlap == 0.0 and r.pairs == 0
 
 
-def test_icp_4dof_keeps_gravity():
-    pts, labs = _room()
+def test_icp_4dof_keeps_gravity(box_room):
+    pts, labs = box_room()
     truth = rigid(so3_exp(np.array([0.0, 0.0, 0.3])), np.array([0.2, 0.1, 0.0]))
     src = LabelledCloud(transform(np.linalg.inv(truth), pts), labs, 0.04)
     dst = LabelledCloud(pts, labs, 0.04)

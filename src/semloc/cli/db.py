@@ -178,7 +178,9 @@ def print_query(doc: dict[str, Any]) -> None:
     numbers = f"score {best['score']:.3f}, margin {doc['margin']:.3f}{checked}"
     r = doc.get("refinement")
     if r:
-        numbers += f"; ICP overlap {r['overlap']:.0%}, rmse {100 * r['rmse']:.1f} cm"
+        obj = r.get("object_overlap")
+        share = f"{obj:.0%} of object points" if obj is not None else f"{r['overlap']:.0%}"
+        numbers += f"; ICP overlap {share}, rmse {100 * r['rmse']:.1f} cm"
     if doc["accepted"]:
         console.print(f"match: {doc['match']} (scan {doc['match_scan']}); {numbers}")
         if doc.get("pose") is not None:

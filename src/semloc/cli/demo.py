@@ -50,7 +50,9 @@ def demo(
             "simulate labelled clouds directly.",
         ),
     ] = True,
-    workers: Annotated[int, typer.Option(min=1, help="Scans processed at once (processes).")] = 2,
+    workers: Annotated[
+        int, typer.Option(min=1, help="Scans, then queries, processed at once (processes).")
+    ] = 2,
     json_out: Annotated[bool, typer.Option("--json", help="Print the summary as JSON.")] = False,
 ) -> None:
     """Run the whole pipeline on a simulated dataset and print the accuracy tables.
@@ -94,7 +96,7 @@ def demo(
             generate_dataset(data, config, progress=lambda *a: bar.advance(task))
         scan_dirs = find_scans(data)
         command = f"semloc sim {data} --rooms {n_rooms} --scans {scans} --seed {seed}"
-    places, ev, summary = leave_one_out(scan_dirs)
+    places, ev, summary = leave_one_out(scan_dirs, workers=workers)
     if segmentation is not None:
         summary["segmentation"] = segmentation
     notes = [

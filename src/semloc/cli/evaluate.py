@@ -43,11 +43,11 @@ def print_tables(summary: dict[str, Any]) -> None:
 
 
 def leave_one_out(
-    scans: list[Path], config: Path | None = None
+    scans: list[Path], config: Path | None = None, workers: int = 1
 ) -> tuple[list, Any, dict[str, Any]]:
     """Describe (or read) every scan and run the leave-one-out evaluation, with progress
-    bars; ``config`` (a match config JSON) replaces the default decision.
-    Returns (places, evaluation, summary)."""
+    bars; ``config`` (a match config JSON) replaces the default decision; the queries
+    run in ``workers`` processes. Returns (places, evaluation, summary)."""
     from ..evaluate.protocol import METHODS, evaluate_places, summarise
     from ..evaluate.run import cloud_source, load_places, scan_facets, truth_poses
     from ..matching.config import load_config
@@ -65,6 +65,7 @@ def leave_one_out(
             clouds=cloud_source(scans),
             truth_poses=truth_poses(scans),
             facets=scan_facets(scans),
+            workers=workers,
         )
     return places, ev, summarise(ev)
 
@@ -79,6 +80,9 @@ def evaluate(
         Path | None,
         typer.Option(help="Match config JSON (from `semloc calibrate --out`) for 'default'."),
     ] = None,
+    workers: Annotated[
+        int, typer.Option(min=1, help="Queries run at once (processes; 1: in this one).")
+    ] = 2,
     json_out: Annotated[bool, typer.Option("--json", help="Print the summary as JSON.")] = False,
 ) -> None:
     """Leave-one-out: every scan is a query against all the others.
@@ -90,7 +94,7 @@ def evaluate(
     from ..evaluate.run import dataset_scans, write_outputs
 
     scans = dataset_scans(dataset)
-    places, ev, summary = leave_one_out(scans, config)
+    places, ev, summary = leave_one_out(scans, config, workers)
     if out is not None:
         summary["files"] = write_outputs(ev, summary, out, places, scans)
     if json_out:

@@ -9,7 +9,7 @@ decision (accept or call it new), since they fail for different reasons.
 
 from __future__ import annotations
 
-from collections import Counter, defaultdict
+from collections import defaultdict
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -52,6 +52,7 @@ class QueryOutcome:
     fraction: float = 0.0  # verified inlier fraction of the best candidate (0: not verified)
     refined: bool = False  # the pose was refined by ICP
     overlap: float | None = None  # ICP overlap of the object points when refined
+    covisible: float | None = None  # the same among the points the match saw around
     rot_err: float | None = None  # degrees, accepted true matches with known true poses
     trans_err: float | None = None  # metres, idem
     facets: dict[str, str] = field(default_factory=dict)  # e.g. lighting, viewpoint, twins
@@ -95,6 +96,7 @@ def evaluate_places(
     clouds: Callable[[int], LabelledCloud | None] | None = None,
     truth_poses: Sequence[np.ndarray | None] | None = None,
     facets: Sequence[dict[str, str]] | None = None,
+    workers: int = 1,
 ) -> Evaluation:
     """Leave-one-out over ``places`` for each method. ``on_query(i)`` reports progress.
 
@@ -103,25 +105,72 @@ def evaluate_places(
     place (``p_scan = T @ p_common``), to measure the error of every accepted true
     match's pose (``T_match @ inv(T_query)`` is the truth); facets[i]: scan i's
     conditions by facet (``{"lighting": "dim", ...}``), tabulated as ``by_<facet>``.
+    workers > 1 runs the queries in that many processes (``clouds`` must then be
+    picklable, as :func:`semloc.evaluate.run.cloud_source` is); the result is the same.
     """
     methods = dict(methods or METHODS)
-    index = PlaceIndex.from_places(places)
-    place_ids = [p.place_id for p in places]
-    scans_per_place = Counter(place_ids)
+    job = _LeaveOneOut(places, methods, clouds, truth_poses, facets)
     result = Evaluation(outcomes={m: [] for m in methods}, configs=methods)
-    # methods sharing weighting and tf share one similarity computation
-    by_scoring: dict[tuple, list[str]] = defaultdict(list)
-    for name, cfg in methods.items():
-        by_scoring[(cfg.weighting, cfg.tf, cfg.needed)].append(name)
-    groups_all = index.groups
-    for i, q in enumerate(places):
-        case = "revisit" if scans_per_place[q.place_id] > 1 else "new"
+    n = len(places)
+    if workers <= 1 or n < 4:
+        per_query = []
+        for i in range(n):
+            per_query.append(job(i))
+            if on_query is not None:
+                on_query(i)
+    else:
+        from concurrent.futures import ProcessPoolExecutor
+
+        per_query = [None] * n
+        with ProcessPoolExecutor(
+            max_workers=workers, initializer=_set_job, initargs=(job,)
+        ) as pool:
+            futures = {pool.submit(_run_job, i): i for i in range(n)}
+            from concurrent.futures import as_completed
+
+            for f in as_completed(futures):
+                i = futures[f]
+                per_query[i] = f.result()
+                if on_query is not None:
+                    on_query(i)
+    for outs in per_query:
+        for name, out in outs.items():
+            result.outcomes[name].append(out)
+    return result
+
+
+class _LeaveOneOut:
+    """One leave-one-out query (``job(i)``: outcome per method), picklable."""
+
+    def __init__(self, places, methods, clouds, truth_poses, facets) -> None:
+        self.places = list(places)
+        self.methods = methods
+        self.clouds = clouds
+        self.truth_poses = truth_poses
+        self.facets = facets
+        self._index: PlaceIndex | None = None
+
+    def __getstate__(self) -> dict[str, Any]:
+        return {**self.__dict__, "_index": None}
+
+    def __call__(self, i: int) -> dict[str, QueryOutcome]:
+        if self._index is None:
+            self._index = PlaceIndex.from_places(self.places)
+        index, places, clouds = self._index, self.places, self.clouds
+        place_ids = [p.place_id for p in places]
+        q = places[i]
+        case = "revisit" if place_ids.count(q.place_id) > 1 else "new"
+        # methods sharing weighting and tf share one similarity computation
+        by_scoring: dict[tuple, list[str]] = defaultdict(list)
+        for name, cfg in self.methods.items():
+            by_scoring[(cfg.weighting, cfg.tf, cfg.needed)].append(name)
+        out: dict[str, QueryOutcome] = {}
         for names in by_scoring.values():
-            scores = index.scores(q, methods[names[0]], exclude=i)
-            cand_places = [place_ids[r] for r in scores.rows]
+            scores = index.scores(q, self.methods[names[0]], exclude=i)
+            rows = scores.rows
+            cand_places = [place_ids[r] for r in rows]
             for name in names:
-                cfg = methods[name]
-                rows = scores.rows
+                cfg = self.methods[name]
                 cloud_kw = {}
                 if clouds is not None:
                     cloud_kw = {
@@ -131,20 +180,31 @@ def evaluate_places(
                 d = verified_decision(
                     q,
                     scores,
-                    groups_all[rows],
+                    index.groups[rows],
                     cfg,
                     lambda c, rows=rows: places[rows[c]],
                     **cloud_kw,
                 )
-                out = _outcome(q, case, scores, d, cand_places, cfg)
-                if truth_poses is not None and d.best is not None:
-                    _pose_errors(out, d, truth_poses[i], truth_poses[rows[d.best]])
-                if facets is not None:
-                    out.facets = dict(facets[i])
-                result.outcomes[name].append(out)
-        if on_query is not None:
-            on_query(i)
-    return result
+                o = _outcome(q, case, scores, d, cand_places, cfg)
+                if self.truth_poses is not None and d.best is not None:
+                    _pose_errors(o, d, self.truth_poses[i], self.truth_poses[rows[d.best]])
+                if self.facets is not None:
+                    o.facets = dict(self.facets[i])
+                out[name] = o
+        return {name: out[name] for name in self.methods}
+
+
+_JOB: _LeaveOneOut | None = None
+
+
+def _set_job(job: _LeaveOneOut) -> None:
+    global _JOB
+    _JOB = job
+
+
+def _run_job(i: int) -> dict[str, QueryOutcome]:
+    assert _JOB is not None
+    return _JOB(i)
 
 
 def _outcome(
@@ -176,6 +236,9 @@ def _outcome(
         fraction=float(d.verification.fraction) if d.verification is not None else 0.0,
         refined=d.refinement is not None,
         overlap=float(d.refinement.object_overlap) if d.refinement is not None else None,
+        covisible=(
+            float(d.refinement.covisible_overlap) if d.refinement is not None else None
+        ),
     )
 
 

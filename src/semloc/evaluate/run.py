@@ -77,12 +77,28 @@ def scan_facets(scan_dirs: Sequence[Path]) -> list[dict[str, str]]:
     return out
 
 
-def cloud_source(scan_dirs: Sequence[Path]) -> Callable[[int], Any]:
-    """clouds(i): the ICP-ready labelled cloud of ``scan_dirs[i]`` (read once), or None."""
-    from ..pipeline import CloudCache
+class ScanClouds:
+    """clouds(i): the ICP-ready labelled cloud of ``scan_dirs[i]`` (read once), or None.
+    Picklable: a worker process reads the clouds it needs itself."""
 
-    cache = CloudCache()
-    return lambda i: cache.get(scan_dirs[i])
+    def __init__(self, scan_dirs: Sequence[Path]) -> None:
+        self.scan_dirs = [Path(s) for s in scan_dirs]
+        self._cache: Any = None
+
+    def __call__(self, i: int) -> Any:
+        if self._cache is None:
+            from ..pipeline import CloudCache
+
+            self._cache = CloudCache()
+        return self._cache.get(self.scan_dirs[i])
+
+    def __getstate__(self) -> dict[str, Any]:
+        return {"scan_dirs": self.scan_dirs, "_cache": None}
+
+
+def cloud_source(scan_dirs: Sequence[Path]) -> ScanClouds:
+    """The labelled clouds of ``scan_dirs`` for ICP, read on first use (:class:`ScanClouds`)."""
+    return ScanClouds(scan_dirs)
 
 
 def dataset_scans(dataset: str | os.PathLike[str]) -> list[Path]:

@@ -41,6 +41,14 @@ class MatchConfig:
       agreeing are refined, the one the query's object points overlap most wins, and it
       needs an overlap >= ``min_overlap``. Without clouds the object check decides alone
       (``min_fraction``). ``none`` keeps the RANSAC pose.
+      ``dense`` aligns the clouds without trusting the objects: the ``icp_top`` best
+      places by graph similarity (up to ``icp_per_place`` scans each) are registered
+      globally (:mod:`semloc.matching.register`), every hypothesis (and the RANSAC pose,
+      if any) is refined by a coarse 4-DoF ICP, and the candidate whose object points
+      the query overlaps most wins; after a full ICP it needs an object overlap >=
+      ``min_overlap``, a co-visible overlap (the share among the object points the
+      match saw the surroundings of) >= ``min_covisible`` and the best overlap of any
+      other place <= ``overlap_ratio`` times its own. Without clouds, as ``icp``.
     """
 
     weighting: str = "paper"
@@ -66,6 +74,9 @@ class MatchConfig:
     icp_top: int = 3
     icp_dof: int = 6
     min_overlap: float = 0.0
+    icp_per_place: int = 2
+    overlap_ratio: float = 1.0
+    min_covisible: float = 0.0
 
     def __post_init__(self) -> None:
         choices = {
@@ -73,7 +84,7 @@ class MatchConfig:
             "tf": ("linear", "sqrt"),
             "fusion": ("product", "zsum", "logistic"),
             "acceptance": ("ratio", "margin", "probability"),
-            "refine": ("none", "icp"),
+            "refine": ("none", "icp", "dense"),
         }
         for key, allowed in choices.items():
             if getattr(self, key) not in allowed:

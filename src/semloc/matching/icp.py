@@ -42,7 +42,8 @@ class IcpConfig:
     that counts a source point as overlapping; dof: 6 (full) or 4 (rotation about
     ``up`` plus translation); min_pairs: fewer correspondences than this stop ICP;
     structure: labels of the room's structure (sunrgbd37 wall, floor, ceiling), left out
-    of ``object_overlap``."""
+    of ``object_overlap``; covisible_dist: a source point with any target point this
+    close (metres) lies where the target scan saw the room (``covisible_overlap``)."""
 
     voxel: float = 0.04
     samples: int = 3000
@@ -55,6 +56,7 @@ class IcpConfig:
     dof: int = 6
     min_pairs: int = 30
     structure: tuple[int, ...] = (1, 2, 22)
+    covisible_dist: float = 0.25
     seed: int = 0
 
 
@@ -66,7 +68,10 @@ class IcpResult:
     iterations: total run; converged: the last stage stopped on ``tol``;
     object_overlap: the overlap of the source's object points alone (labels not in
     ``structure``; NaN when it has none): the walls of two rooms of one shape overlap
-    whatever stands in them."""
+    whatever stands in them; covisible_overlap: the same share among the object points
+    the target saw the surroundings of (a target point of any label within
+    ``covisible_dist``): a partial rescan overlaps a true revisit only where both saw
+    the room, and this share does not fall with how little of it they share."""
 
     pose: np.ndarray
     rmse: float
@@ -75,6 +80,7 @@ class IcpResult:
     iterations: int
     converged: bool
     object_overlap: float = float("nan")
+    covisible_overlap: float = float("nan")
 
 
 class LabelledCloud:
@@ -100,16 +106,21 @@ class LabelledCloud:
         self._normals = np.full((len(self.points), 3), np.nan)
         self._tree3 = None
 
-    def normals_at(self, idx: np.ndarray) -> np.ndarray:
-        """Unit normals (K, 3) of the points ``idx`` (K,), by PCA of 12 neighbours."""
+    @property
+    def tree3(self):
+        """A 3-D KD-tree of the points (built on first use)."""
         from scipy.spatial import cKDTree
 
+        if self._tree3 is None:
+            self._tree3 = cKDTree(self.points)
+        return self._tree3
+
+    def normals_at(self, idx: np.ndarray) -> np.ndarray:
+        """Unit normals (K, 3) of the points ``idx`` (K,), by PCA of 12 neighbours."""
         todo = np.unique(idx[np.isnan(self._normals[idx, 0])])
         if todo.size:
-            if self._tree3 is None:
-                self._tree3 = cKDTree(self.points)
             self._normals[todo] = estimate_normals(
-                self.points, 12, self._tree3, at=self.points[todo]
+                self.points, 12, self.tree3, at=self.points[todo]
             )
         return self._normals[idx]
 
@@ -123,7 +134,10 @@ class LabelledCloud:
     def nearest(self, points: np.ndarray, labels: np.ndarray, radius: float):
         """Nearest same-label point of this cloud within ``radius`` for each of
         ``points`` (K, 3): (distances (K,), indices (K,)); inf / len(self) when none."""
-        return self.tree.query(self._lift(points, labels), distance_upper_bound=radius, workers=-1)
+        workers = -1 if len(points) >= 20000 else 1  # threads cost more than they save
+        return self.tree.query(
+            self._lift(points, labels), distance_upper_bound=radius, workers=workers
+        )
 
 
 def _step(x, q, n, w, dof: int, up: np.ndarray) -> np.ndarray:
@@ -198,4 +212,11 @@ def icp(
     rmse = float(np.sqrt(np.mean(d[ok] ** 2))) if pairs else float("nan")
     objects = ~np.isin(source.labels[check], config.structure)
     obj_overlap = float(ok[objects].mean()) if objects.any() else float("nan")
-    return IcpResult(T, rmse, pairs / max(len(check), 1), pairs, total, converged, obj_overlap)
+    covisible = float("nan")
+    if objects.any():
+        near, _ = target.tree3.query(x[objects], distance_upper_bound=config.covisible_dist)
+        seen = np.isfinite(near)
+        covisible = float(ok[objects][seen].mean()) if seen.any() else 0.0
+    return IcpResult(
+        T, rmse, pairs / max(len(check), 1), pairs, total, converged, obj_overlap, covisible
+    )

@@ -149,7 +149,9 @@ class Decision:
     accepted: whether ``best`` is taken as a match (else: a new place); ratio: the paper's
     joint-likelihood ratio runner-up / best; margin: best - runner-up score;
     verification / verified: set by :func:`semloc.matching.match.verified_decision`;
-    refinement: by :func:`semloc.matching.match.refine_decision`.
+    refinement: by :func:`semloc.matching.match.refine_decision` (or
+    :func:`semloc.matching.match.dense_decision`, which also sets ``screened``: the
+    coarse ICP result of every candidate it aligned).
     """
 
     best: int | None
@@ -163,6 +165,7 @@ class Decision:
     verified: dict[int, Any] = field(default_factory=dict)  # candidate -> Verification
     refinement: Any = None  # IcpResult of ``best`` when its pose was refined
     graph: dict[int, Any] = field(default_factory=dict)  # candidate -> GraphMatch
+    screened: dict[int, Any] = field(default_factory=dict)  # candidate -> IcpResult (dense)
 
 
 @dataclass

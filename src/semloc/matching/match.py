@@ -2,17 +2,19 @@
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import replace
 
 import numpy as np
 
+from ..geometry import rigid, rotation_between
 from ..types import Place
 from .config import MatchConfig
 from .graph import GraphConfig, match_graphs
 from .icp import IcpConfig, IcpResult, LabelledCloud, icp
 from .index import Decision, Scores, decide, missing_runner_up, top_k_order
 from .likelihood import best_two_by_group
+from .register import RegisterConfig
 from .verify import Verification, VerifyConfig, verify
 
 
@@ -86,8 +88,12 @@ def verified_decision(
         plausible = float(sigmoid(d.score[best_i])) >= config.min_prob
     else:
         plausible = float(d.score[best_i]) >= config.min_score
-    icp = config.refine == "icp" and query_cloud is not None and get_cloud is not None
+    clouds = query_cloud is not None and get_cloud is not None
+    icp = config.refine == "icp" and clouds
+    dense = config.refine == "dense" and clouds
     least = min(config.icp_min_fraction, config.min_fraction) if icp else config.min_fraction
+    if dense:
+        least = 0.0  # the clouds decide
     accepted = plausible and best_v.fraction >= least and best_v.inliers >= config.min_inliers
     d = replace(
         _promote(d, best_i, scores, groups, config, top_k),
@@ -97,6 +103,10 @@ def verified_decision(
     )
     if icp:
         d = refine_decision(d, scores, groups, config, query_cloud, get_cloud, top_k)
+    elif dense:
+        d = dense_decision(
+            d, query, scores, groups, config, get_place, query_cloud, get_cloud, top_k
+        )
     return d
 
 
@@ -226,4 +236,123 @@ def refine_decision(
         accepted=bool(overlap >= config.min_overlap),
         verification=replace(w, pose=r.pose),
         refinement=r,
+    )
+
+
+# The coarse ICP that screens every registration hypothesis: fewer points, no 5 cm stage.
+SCREEN_ICP = IcpConfig(
+    dof=4, samples=1500, radii=(0.4, 0.2, 0.1), iterations=8, tol=1e-3, overlap_samples=4000
+)
+
+
+def _overlap(r: IcpResult) -> float:
+    return r.object_overlap if np.isfinite(r.object_overlap) else r.overlap
+
+
+def align_clouds(
+    source: LabelledCloud,
+    target: LabelledCloud,
+    up_source: np.ndarray | None,
+    up_target: np.ndarray | None,
+    seeds: Sequence[np.ndarray] = (),
+    register_config: RegisterConfig | None = None,
+) -> IcpResult | None:
+    """The best coarse alignment of ``source`` onto ``target`` (both labelled clouds):
+    global registration hypotheses (:func:`semloc.matching.register.register`, the
+    source first turned so that its up meets the target's) plus ``seeds`` ((4, 4) poses
+    source -> target), each refined by :data:`SCREEN_ICP` about the target's up; the
+    result whose object points overlap most (None when there is nothing to align)."""
+    from .register import register
+
+    ut = np.array([0.0, 0.0, 1.0]) if up_target is None else np.asarray(up_target, float)
+    us = ut if up_source is None else np.asarray(up_source, float)
+    R0 = rotation_between(us, ut)
+    inits = [
+        h.pose @ rigid(R0, np.zeros(3))
+        for h in register(
+            source.points @ R0.T, source.labels, target.points, target.labels, ut,
+            register_config,
+        )
+    ]  # fmt: skip
+    inits.extend(np.asarray(T, float) for T in seeds)
+    best: IcpResult | None = None
+    for T0 in inits:
+        r = icp(source, target, T0, SCREEN_ICP, up=ut)
+        if best is None or _overlap(r) > _overlap(best):
+            best = r
+    return best
+
+
+def dense_decision(
+    decision: Decision,
+    query: Place,
+    scores: Scores,
+    groups: np.ndarray,
+    config: MatchConfig,
+    get_place: Callable[[int], Place],
+    query_cloud: LabelledCloud,
+    get_cloud: Callable[[int], LabelledCloud | None],
+    top_k: int = 5,
+) -> Decision:
+    """The ``refine == "dense"`` decision on labelled clouds (see MatchConfig).
+
+    Candidates: the ``icp_top`` best places by graph similarity over the base ranking's
+    10 best (the decision's own score when it is a graph decision), up to
+    ``icp_per_place`` scans each. Each is aligned by :func:`align_clouds` (seeded also
+    by its RANSAC pose when verified); the best-overlapping one is refined by a full ICP
+    (``icp_dof``) and accepted iff its object overlap >= ``min_overlap``, its
+    co-visible overlap >= ``min_covisible`` and the best screened overlap of every
+    other place <= ``overlap_ratio`` times its own. When no
+    candidate's cloud is at hand the object check decides (``min_fraction``).
+    """
+    if decision.best is None:
+        return decision
+    if config.graph_top > 0:
+        rank = decision.score
+    else:
+        rank = graph_decision(
+            query, scores, groups, config.with_(graph_top=10), get_place, top_k
+        ).score
+    cands = top_places(rank, groups, config.icp_top, per_place=config.icp_per_place)
+    screened: dict[int, IcpResult] = {}
+    for i in cands:
+        target = get_cloud(i)
+        if target is None:
+            continue
+        v = decision.verified.get(i)
+        seeds = [v.pose] if v is not None and v.pose is not None else []
+        r = align_clouds(query_cloud, target, query.up, get_place(i).up, seeds)
+        if r is not None:
+            screened[i] = r
+    if not screened:
+        v = decision.verification
+        ok = v is not None and v.fraction >= config.min_fraction
+        return replace(decision, accepted=bool(decision.accepted and ok))
+    best_i = max(screened, key=lambda i: (_overlap(screened[i]), -i))
+    up = get_place(best_i).up
+    final = icp(
+        query_cloud, get_cloud(best_i), screened[best_i].pose, IcpConfig(dof=config.icp_dof),
+        up=up,
+    )  # fmt: skip
+    if not _overlap(final) >= _overlap(screened[best_i]) - 0.05:
+        final = replace(screened[best_i])  # the full ICP drifted off: keep the screen
+    overlap = _overlap(final)
+    covisible = final.covisible_overlap if np.isfinite(final.covisible_overlap) else overlap
+    rival = max(
+        (_overlap(r) for i, r in screened.items() if groups[i] != groups[best_i]), default=0.0
+    )
+    accepted = (
+        overlap >= config.min_overlap
+        and covisible >= config.min_covisible
+        and rival <= config.overlap_ratio * overlap
+    )
+    v = decision.verified.get(best_i)
+    if v is None:
+        v = Verification(0, 0.0, final.pose, np.zeros((0, 2), np.int64), float("nan"))
+    return replace(
+        _promote(decision, best_i, scores, groups, config, top_k),
+        accepted=bool(accepted),
+        verification=replace(v, pose=final.pose),
+        refinement=final,
+        screened=screened,
     )

@@ -1,0 +1,235 @@
+"""Global registration of two gravity-aligned labelled clouds by correlating top-down
+semantic maps (pure).
+
+The object-centre RANSAC (:mod:`semloc.matching.verify`) needs objects that were
+extracted alike in both scans; a fused cloud's objects are often fragments, merged or
+missing, and its centres move with the part of an object that was seen. This search needs
+only the labelled points. Both clouds are projected along their ``up`` axis onto a grid
+of ``cell`` metres; each cell holds three channels:
+
+- wall: 1 where wall points fall (the room's outline pins the translation);
+- objects: 1 where any object point falls (non-structure labels, whatever the class);
+- labels: sum over the object classes present of ``exp(i phi_c)``, a fixed random phase
+  per class, so that ``Re(conj(Q) D)`` counts cells where the same class is present in
+  both (different classes cancel on average).
+
+For every yaw on a ``yaw_step`` grid the query's maps are rotated and correlated with the
+target's (smoothed by a 3 x 3 binomial kernel) over all translations at once, by FFT:
+
+    S(yaw, t) = sum_ch w_ch / n_ch * sum_x Q_ch(R_yaw x) D_ch(x + t),
+
+``n_ch`` being the query's occupied cells in the channel. The best ``hypotheses`` peaks
+at least ``min_yaw`` degrees or ``min_shift`` metres apart become 4-DoF poses (the
+height offset from the floors), for ICP to refine.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..errors import check_shape
+
+_WALL, _FLOOR, _CEILING = 1, 2, 22
+
+
+@dataclass(frozen=True)
+class RegisterConfig:
+    """cell: grid cell, metres; yaw_step: degrees between tried yaws; hypotheses: poses
+    returned; min_yaw / min_shift: two hypotheses differ by at least this yaw (degrees)
+    or shift (metres); wall_weight / object_weight / label_weight: weight of each
+    channel in the score; seed: of the class phases."""
+
+    cell: float = 0.15
+    yaw_step: float = 5.0
+    hypotheses: int = 3
+    min_yaw: float = 20.0
+    min_shift: float = 0.6
+    wall_weight: float = 1.0
+    object_weight: float = 1.0
+    label_weight: float = 2.0
+    seed: int = 0
+
+
+@dataclass
+class Hypothesis:
+    """pose: (4, 4) source -> target; score: S of the peak (module doc); yaw: degrees."""
+
+    pose: np.ndarray
+    score: float
+    yaw: float
+
+
+def plane_frame(up: np.ndarray | None) -> np.ndarray:
+    """(3, 3) rotation whose rows are two horizontal axes and ``up`` (z when None)."""
+    u = np.array([0.0, 0.0, 1.0]) if up is None else np.asarray(up, float)
+    u = u / np.linalg.norm(u)
+    a = np.array([1.0, 0.0, 0.0]) if abs(u[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    e1 = np.cross(a, u)
+    e1 /= np.linalg.norm(e1)
+    e2 = np.cross(u, e1)
+    return np.stack([e1, e2, u])
+
+
+def _floor_height(h: np.ndarray, labels: np.ndarray) -> float:
+    floor = h[labels == _FLOOR]
+    if len(floor) >= 50:
+        return float(np.median(floor))
+    return float(np.percentile(h, 2)) if len(h) else 0.0
+
+
+def _phases(seed: int, n: int = 64) -> np.ndarray:
+    return np.exp(1j * np.random.default_rng(seed).uniform(0, 2 * math.pi, n))
+
+
+def _unique_cells(idx: np.ndarray, labels: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Distinct rows of (cell index (K, 2), label (K,)): indices (U, 2), labels (U,)."""
+    if len(idx) == 0:
+        return idx.reshape(0, 2), labels[:0]
+    lo = idx.min(axis=0)
+    span = idx.max(axis=0) - lo + 1
+    key = ((idx[:, 0] - lo[0]) * span[1] + (idx[:, 1] - lo[1])) * 64 + labels % 64
+    u = np.unique(key)
+    lab = u % 64
+    cell = u // 64
+    return np.column_stack([cell // span[1] + lo[0], cell % span[1] + lo[1]]), lab
+
+
+def _rasterise(
+    idx: np.ndarray,
+    labels: np.ndarray,
+    shape: tuple[int, int],
+    phases: np.ndarray,
+    wall_weight: float = 1.0,
+    object_weight: float = 1.0,
+) -> np.ndarray:
+    """(2, H, W) complex64 maps from distinct (cell, label) rows: idx (K, 2) row and
+    column, labels (K,). Map 0 packs two real channels, ``wall_weight`` on walls plus
+    ``1j * object_weight`` on object cells, so that ``Re(conj(Q0) D0)`` adds the wall
+    and the object correlations; map 1 is the class-phase channel. Rows outside the
+    grid are dropped."""
+    out = np.zeros((2, *shape), np.complex64)
+    ok = (idx[:, 0] >= 0) & (idx[:, 0] < shape[0]) & (idx[:, 1] >= 0) & (idx[:, 1] < shape[1])
+    r, c, lab = idx[ok, 0], idx[ok, 1], labels[ok]
+    wall = lab == _WALL
+    obj = ~np.isin(lab, (_WALL, _FLOOR, _CEILING)) & (lab > 0)
+    out[0, r[wall], c[wall]] = wall_weight
+    out[0, r[obj], c[obj]] += 1j * object_weight
+    np.add.at(out[1], (r[obj], c[obj]), phases[lab[obj] % len(phases)].astype(np.complex64))
+    return out
+
+
+def _smooth(grid: np.ndarray) -> np.ndarray:
+    """A 3 x 3 binomial blur of the last two axes (the grids are zero-padded)."""
+    g = grid
+    for axis in (-2, -1):
+        g = 0.5 * g + 0.25 * (np.roll(g, 1, axis=axis) + np.roll(g, -1, axis=axis))
+    return g
+
+
+def register(
+    source_points: np.ndarray,
+    source_labels: np.ndarray,
+    target_points: np.ndarray,
+    target_labels: np.ndarray,
+    up: np.ndarray | None = None,
+    config: RegisterConfig | None = None,
+) -> list[Hypothesis]:
+    """Candidate 4-DoF poses (source -> target) of two labelled clouds, best first.
+
+    source_points: (N, 3), source_labels: (N,) sunrgbd37 ids (0 unlabelled); target
+    likewise (M, 3), (M,); up: (3,) gravity direction shared by both (z when None). The
+    clouds may be in any frames that share ``up``. Returns up to ``config.hypotheses``
+    hypotheses (module doc); empty when either cloud has no wall or object points.
+    """
+    import scipy.fft as sfft
+
+    config = config or RegisterConfig()
+    sp = np.asarray(source_points, np.float64)
+    tp = np.asarray(target_points, np.float64)
+    check_shape("source_points", sp, (None, 3))
+    check_shape("target_points", tp, (None, 3))
+    sl = np.asarray(source_labels).ravel().astype(np.int64)
+    tl = np.asarray(target_labels).ravel().astype(np.int64)
+    check_shape("source_labels", sl, (len(sp),))
+    check_shape("target_labels", tl, (len(tp),))
+    B = plane_frame(up)
+    s3, t3 = sp @ B.T, tp @ B.T
+    cell = config.cell
+    useful = (_WALL,)
+    skeep = (sl > 0) & ~np.isin(sl, (_FLOOR, _CEILING)) | np.isin(sl, useful)
+    tkeep = (tl > 0) & ~np.isin(tl, (_FLOOR, _CEILING)) | np.isin(tl, useful)
+    if not skeep.any() or not tkeep.any():
+        return []
+    phases = _phases(config.seed)
+    # the source as distinct (half-cell, label) pairs about its centroid
+    half = cell / 2
+    qi, qlab = _unique_cells(np.floor(s3[skeep, :2] / half).astype(np.int64), sl[skeep])
+    qxy = (qi + 0.5) * half
+    centre = qxy.mean(axis=0)
+    qxy = qxy - centre
+    radius = float(np.sqrt((qxy**2).sum(axis=1)).max()) + cell
+    txy = t3[tkeep, :2]
+    lo = txy.min(axis=0) - cell
+    span = txy.max(axis=0) + cell - lo
+    nq = math.ceil(2 * radius / cell) + 1
+    shape = tuple(int(sfft.next_fast_len(math.ceil(s / cell) + nq + 1)) for s in span)
+    ti, tlab = _unique_cells(np.floor((txy - lo) / cell).astype(np.int64), tl[tkeep])
+    FD = sfft.fft2(_smooth(_rasterise(ti, tlab, shape, phases)), workers=-1)
+    yaws = np.radians(np.arange(0.0, 360.0, config.yaw_step))
+    peaks: list[tuple[float, float, int, int]] = []
+    for chunk in np.array_split(yaws, max(1, len(yaws) // 12)):
+        Q = np.zeros((len(chunk), 2, *shape), np.complex64)
+        for k, yaw in enumerate(chunk):
+            c, s = math.cos(yaw), math.sin(yaw)
+            rot = qxy @ np.array([[c, s], [-s, c]])  # rows: R @ x
+            idx, lab = _unique_cells(np.floor((rot + radius) / cell).astype(np.int64), qlab)
+            q = _rasterise(idx, lab, shape, phases)
+            n_wall = max(int(np.count_nonzero(q[0].real)), 1)
+            n_obj = max(int(np.count_nonzero(q[0].imag)), 1)
+            n_lab = max(int(np.count_nonzero(q[1])), 1)
+            Q[k, 0] = (config.wall_weight / n_wall) * q[0].real + 1j * (
+                config.object_weight / n_obj
+            ) * q[0].imag
+            Q[k, 1] = (config.label_weight / n_lab) * q[1]
+        FQ = sfft.fft2(Q, workers=-1)
+        S = sfft.ifft2((np.conj(FQ) * FD).sum(axis=1), workers=-1).real
+        flat = S.reshape(len(chunk), -1)
+        best = flat.argmax(axis=1)
+        for k, yaw in enumerate(chunk):
+            j = int(best[k])
+            peaks.append((float(flat[k, j]), float(yaw), j // shape[1], j % shape[1]))
+    peaks.sort(key=lambda p: -p[0])
+    hs, hl = s3[:, 2], t3[:, 2]
+    dz = _floor_height(hl, tl) - _floor_height(hs, sl)
+    out: list[Hypothesis] = []
+    for score, yaw, kr, kc in peaks:
+        # circular shift -> signed translation in cells
+        kr = kr - shape[0] if kr > shape[0] - nq - 1 else kr
+        kc = kc - shape[1] if kc > shape[1] - nq - 1 else kc
+        c, s = math.cos(yaw), math.sin(yaw)
+        R2 = np.array([[c, -s], [s, c]])
+        t2 = lo + radius + np.array([kr, kc]) * cell - R2 @ centre
+        if any(
+            _yaw_gap(yaw, math.radians(h.yaw)) < math.radians(config.min_yaw)
+            and np.linalg.norm(t2 - h._t2) < config.min_shift  # type: ignore[attr-defined]
+            for h in out
+        ):
+            continue
+        R3 = np.eye(3)
+        R3[:2, :2] = R2
+        T = np.eye(4)
+        T[:3, :3] = B.T @ R3 @ B
+        T[:3, 3] = B.T @ np.array([t2[0], t2[1], dz])
+        h = Hypothesis(T, score, math.degrees(yaw))
+        h._t2 = t2  # type: ignore[attr-defined]
+        out.append(h)
+        if len(out) >= config.hypotheses:
+            break
+    return out
+
+
+def _yaw_gap(a: float, b: float) -> float:
+    return abs((a - b + math.pi) % (2 * math.pi) - math.pi)

@@ -1,0 +1,150 @@
+"""Global registration by top-down semantic correlation, and the dense decision on it."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+
+from semloc.errors import ShapeError
+from semloc.geometry import pose_error, rigid, so3_exp, transform
+from semloc.matching.config import DEFAULT
+from semloc.matching.icp import LabelledCloud
+from semloc.matching.match import align_clouds
+from semloc.matching.register import (
+    RegisterConfig,
+    _unique_cells,
+    plane_frame,
+    register,
+)
+
+
+def _yaw(deg: float) -> np.ndarray:
+    return so3_exp(np.array([0.0, 0.0, math.radians(deg)]))
+
+
+@given(st.integers(0, 10_000))
+def test_unique_cells_equals_numpy_unique(seed):
+    rng = np.random.default_rng(seed)
+    idx = rng.integers(-5, 6, size=(int(rng.integers(1, 60)), 2))
+    lab = rng.integers(0, 38, size=len(idx))
+    got_idx, got_lab = _unique_cells(idx, lab)
+    want = np.unique(np.column_stack([idx, lab]), axis=0)
+    got = np.column_stack([got_idx, got_lab])
+    np.testing.assert_array_equal(got[np.lexsort(got.T[::-1])], want)
+
+
+def test_plane_frame_is_a_rotation_with_up_last():
+    for up in ([0, 0, 1], [0.3, -0.2, 0.9], [1, 0, 0]):
+        B = plane_frame(np.array(up, float))
+        np.testing.assert_allclose(B @ B.T, np.eye(3), atol=1e-12)
+        np.testing.assert_allclose(B[2], np.array(up) / np.linalg.norm(up), atol=1e-12)
+        assert np.linalg.det(B) == pytest.approx(1.0)
+
+
+@pytest.mark.parametrize(("yaw", "shift"), [(0.0, (0.0, 0.0, 0.0)), (70.0, (2.0, -1.0, 0.3)),
+                                            (-135.0, (-3.0, 4.0, -0.2))])  # fmt: skip
+def test_register_finds_a_known_motion(box_room, yaw, shift):
+    pts, labs = box_room()
+    truth = rigid(_yaw(yaw), np.array(shift))
+    # the source scan: the room moved by inv(truth); register must give truth back
+    src = transform(np.linalg.inv(truth), pts)
+    hyps = register(src, labs, pts, labs)
+    assert hyps, "no hypothesis"
+    rot, tr = pose_error(hyps[0].pose, truth)
+    assert rot <= 5.0 and tr <= 0.25  # a 0.15 m grid and 5-degree yaw steps
+    assert [h.score for h in hyps] == sorted((h.score for h in hyps), reverse=True)
+
+
+def test_register_works_about_any_up(box_room):
+    pts, labs = box_room()
+    tilt = so3_exp(np.array([0.4, -0.3, 0.0]))  # both clouds share a tilted frame
+    up = tilt @ np.array([0.0, 0.0, 1.0])
+    truth_z = rigid(_yaw(40.0), np.array([1.0, 0.5, 0.0]))
+    target = pts @ tilt.T
+    source = transform(np.linalg.inv(truth_z), pts) @ tilt.T
+    truth = rigid(tilt, np.zeros(3)) @ truth_z @ rigid(tilt.T, np.zeros(3))
+    (best, *_) = register(source, labs, target, labs, up=up)
+    rot, tr = pose_error(best.pose, truth)
+    assert rot <= 5.0 and tr <= 0.25
+
+
+def test_register_needs_labels_it_can_use(box_room):
+    pts, labs = box_room()
+    floor_only = np.full(len(pts), 2)
+    assert register(pts, floor_only, pts, labs) == []
+    assert register(pts, np.zeros(len(pts), int), pts, labs) == []
+
+
+def test_register_checks_shapes():
+    with pytest.raises(ShapeError):
+        register(np.zeros((4, 2)), np.zeros(4), np.zeros((4, 3)), np.zeros(4))
+    with pytest.raises(ShapeError):
+        register(np.zeros((4, 3)), np.zeros(3), np.zeros((4, 3)), np.zeros(4))
+
+
+def test_hypotheses_are_distinct(box_room):
+    pts, labs = box_room()
+    cfg = RegisterConfig(hypotheses=4, min_yaw=20.0, min_shift=0.6)
+    hyps = register(pts, labs, pts, labs, config=cfg)
+    for a in range(len(hyps)):
+        for b in range(a):
+            rot, tr = pose_error(hyps[a].pose, hyps[b].pose)
+            assert rot >= 20.0 - 1e-6 or tr >= 0.6 - 1e-6
+
+
+def test_align_clouds_refines_to_centimetres(box_room):
+    pts, labs = box_room()
+    truth = rigid(_yaw(100.0), np.array([1.5, -2.0, 0.1]))
+    keep = pts[:, 0] < 3.0  # the source saw part of the room
+    src = transform(np.linalg.inv(truth), pts[keep])
+    r = align_clouds(LabelledCloud(src, labs[keep]), LabelledCloud(pts, labs), None, None)
+    assert r is not None
+    rot, tr = pose_error(r.pose, truth)
+    assert rot <= 0.5 and tr <= 0.02
+    assert r.object_overlap > 0.9
+
+
+def test_dense_decision_accepts_the_room_and_rejects_another(box_room, make_place):
+    """Two database scans: the room, and a room of the same shape whose two pieces of
+    furniture stand in each other's place. The query, the room moved, is matched to the
+    first with its pose; against the other alone it is a new place."""
+    from semloc.matching.index import PlaceIndex
+    from semloc.matching.match import verified_decision
+
+    pts, labs = box_room()
+    other_pts = pts
+    other_labs = np.select([labs == 5, labs == 7], [7, 5], labs)  # furniture swapped
+    truth = rigid(_yaw(30.0), np.array([0.5, 0.2, 0.0]))
+    q_pts = transform(np.linalg.inv(truth), pts)
+    assert np.count_nonzero(other_labs != labs) > 0.1 * len(labs)
+    bosw = np.zeros(34, np.int64)
+    bosw[[2, 4]] = 10  # the same words in every place: the clouds must decide
+    db = [make_place(bosw, scan="a", place="A"), make_place(bosw, scan="b", place="B")]
+    query = make_place(bosw, scan="q", place="A")
+    clouds = [LabelledCloud(pts, labs), LabelledCloud(other_pts, other_labs)]
+    cfg = DEFAULT.with_(refine="dense", min_overlap=0.3, overlap_ratio=0.5)
+    index = PlaceIndex.from_places(db)
+    scores = index.scores(query, cfg)
+
+    def run(rows):
+        sub = PlaceIndex.from_places([db[r] for r in rows])
+        sc = sub.scores(query, cfg)
+        return verified_decision(
+            query, sc, sub.groups[sc.rows], cfg, lambda c: db[rows[c]],
+            query_cloud=LabelledCloud(q_pts, labs),
+            get_cloud=lambda c: clouds[rows[c]],
+        )  # fmt: skip
+
+    assert scores.rows.size == 2
+    both = run([0, 1])
+    assert both.accepted and both.best == 0
+    rot, tr = pose_error(both.verification.pose, truth)
+    assert rot <= 0.5 and tr <= 0.02
+    assert set(both.screened) == {0, 1}
+    assert both.refinement.object_overlap >= 0.9
+    alone = run([1])
+    assert not alone.accepted

@@ -976,7 +976,7 @@ class PlaceDatabase:
         exclude_self: leave the row whose scan is ``place.scan`` (if any) out, with the
         statistics of the database without it (what ``evaluate`` does).
         query_cloud, clouds: the query's ICP-ready labelled cloud and a
-        :class:`semloc.pipeline.CloudCache`; with both (and ``config.refine == "icp"``)
+        :class:`semloc.pipeline.CloudCache`; with both (and ``config.refine`` icp or dense)
         the pose of an accepted match is refined by ICP on the matched scan's labelled
         cloud, read from the folder it was added from.
         """

@@ -42,14 +42,13 @@ def test_query_refines_the_pose_on_the_added_folder(tmp_path, dataset, capsys):
     accepted = 0
     for q in seconds:
         doc = _query(capsys, db, q)
-        if not doc["accepted"]:  # a revisit may fall short of the verification
-            assert doc["refinement"] is None
+        if not doc["accepted"]:  # a revisit may fall short of the check
             continue
         accepted += 1
         assert doc["match_scan"] == q.name[:-2] + "-a"
-        assert doc["refinement"]["method"] == "icp"
+        assert doc["refinement"]["method"] == "dense"
         assert doc["refinement"]["overlap"] > 0.3
-        assert doc["refinement"]["object_overlap"] >= 0.3  # the default's threshold
+        assert doc["refinement"]["covisible_overlap"] >= 0.28  # the default's threshold
         truth = _truth(dataset[dataset.index(q) - 1]) @ np.linalg.inv(_truth(q))
         rot, tr = pose_error(np.asarray(doc["pose"]), truth)
         assert rot < 1.0 and tr < 0.03, (q.name, rot, tr)

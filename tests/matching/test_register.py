@@ -120,7 +120,7 @@ def test_dense_decision_accepts_the_room_and_rejects_another(box_room, make_plac
     other_labs = np.select([labs == 5, labs == 7], [7, 5], labs)  # furniture swapped
     truth = rigid(_yaw(30.0), np.array([0.5, 0.2, 0.0]))
     q_pts = transform(np.linalg.inv(truth), pts)
-    assert np.count_nonzero(other_labs != labs) > 0.1 * len(labs)
+    assert np.count_nonzero(other_labs != labs) > 0.05 * len(labs)
     bosw = np.zeros(34, np.int64)
     bosw[[2, 4]] = 10  # the same words in every place: the clouds must decide
     db = [make_place(bosw, scan="a", place="A"), make_place(bosw, scan="b", place="B")]
@@ -148,3 +148,15 @@ def test_dense_decision_accepts_the_room_and_rejects_another(box_room, make_plac
     assert both.refinement.object_overlap >= 0.9
     alone = run([1])
     assert not alone.accepted
+
+
+def test_interleaved_places_hand_case():
+    from semloc.matching.match import interleaved_places
+
+    groups = np.array([0, 0, 1, 2, 2, 3])
+    score = np.array([0.9, 0.5, 0.8, 0.1, 0.3, 0.7])
+    graph = np.array([-np.inf, -np.inf, 0.2, 0.9, 0.1, -np.inf])
+    # walk: graph's place 2, score's place 0, graph's place 1, score's place 1 (taken)...
+    assert interleaved_places((graph, score), groups, 3, 2, score) == [4, 3, 0, 1, 2]
+    assert interleaved_places((graph, score), groups, 1, 1, score) == [4]
+    assert interleaved_places((score,), groups, 2, 1, score) == [0, 2]

@@ -123,8 +123,11 @@ def query(
 ) -> None:
     """Which known place is this scan? Rank the database's places, accept one or say new.
 
-    With the default rule, the pose of an accepted match is refined by ICP on the two
-    labelled clouds when the matched scan's folder (recorded by `db add`) is still there.
+    With the default rule, when the candidates' scan folders (recorded by `db add`) are
+    still there, their labelled clouds decide: each of the best places is aligned to
+    the query (global registration, then ICP) and the one that overlaps it most, if it
+    overlaps enough, is the match, with the ICP pose. Without them the object check
+    decides.
 
     Prints a table of the best candidates and the verdict, or with --json the document
     {"query", "match", "accepted", "ratio", "candidates": [...], "pose", ...}.
@@ -136,7 +139,7 @@ def query(
     cfg = load_config(str(config)) if config else get_preset(preset.value)
     with PlaceDatabase.open(db) as database:
         place = load_or_describe(scan)
-        clouds = CloudCache() if cfg.refine == "icp" else None
+        clouds = CloudCache() if cfg.refine in ("icp", "dense") else None
         doc = database.query(
             place,
             cfg,

@@ -42,13 +42,15 @@ class MatchConfig:
       needs an overlap >= ``min_overlap``. Without clouds the object check decides alone
       (``min_fraction``). ``none`` keeps the RANSAC pose.
       ``dense`` aligns the clouds without trusting the objects: the ``icp_top`` best
-      places by graph similarity (up to ``icp_per_place`` scans each) are registered
+      places by graph similarity and by score, in turn (up to ``icp_per_place`` scans
+      each), are registered
       globally (:mod:`semloc.matching.register`), every hypothesis (and the RANSAC pose,
       if any) is refined by a coarse 4-DoF ICP, and the candidate whose object points
       the query overlaps most wins; after a full ICP it needs an object overlap >=
       ``min_overlap``, a co-visible overlap (the share among the object points the
-      match saw the surroundings of) >= ``min_covisible`` and the best overlap of any
-      other place <= ``overlap_ratio`` times its own. Without clouds, as ``icp``.
+      match saw the surroundings of) >= ``min_covisible`` and the best co-visible
+      overlap of any other place <= ``overlap_ratio`` times its own. Without clouds, as
+      ``icp``.
     """
 
     weighting: str = "paper"
@@ -154,11 +156,12 @@ PAPER = MatchConfig()
 # standard idf on sqrt term frequencies; candidates ranked by a logistic model over the
 # cosine and standard score of BoSW, BoSWP and BoSWD; the 3 best places verified by
 # 4-DoF RANSAC over object centres (10 cm + 20% of the radius); a match needs >= 45% of
-# the objects (and >= 2) to agree. When the labelled clouds are at hand, 15% of the
-# objects admit a candidate to the ICP check instead, and the match needs 30% of the
-# query's object points to overlap the candidate's after ICP (chosen on the calibration
-# seed and a rendered calibration set: docs/graph.md); the pose is the ICP one.
-# Weights and thresholds come from
+# the objects (and >= 2) to agree. When the labelled clouds are at hand the clouds
+# decide instead (refine="dense"): the 4 places met first by graph similarity and by
+# score in turn, 2 scans each, are registered and ICP-refined; the best-overlapping one
+# needs 28% of its co-visible object points to agree, and no other place more than 0.6
+# times that (chosen on the calibration seed and a rendered calibration set, seed 100:
+# docs/graph.md); the pose is the ICP one. Weights and thresholds come from
 # `semloc sim cal --rooms 80 --scans 3 --seed 100 --once 0.4` then
 # `semloc calibrate cal --verify-tol 0.1 --max-false-accept 0.01`, and are tested on
 # other seeds.
@@ -175,9 +178,10 @@ DEFAULT = MatchConfig(
     verify_tol=0.1,
     min_fraction=0.45,
     min_inliers=2,
-    refine="icp",
-    icp_min_fraction=0.15,
-    min_overlap=0.3,
+    refine="dense",
+    icp_top=4,
+    min_covisible=0.28,
+    overlap_ratio=0.6,
 )
 
 # The object graph as a descriptor of its own: the default ranking shortlists 10 places,

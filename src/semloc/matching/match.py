@@ -41,6 +41,37 @@ def top_places(score: np.ndarray, groups: np.ndarray, k: int, per_place: int = 3
     return sorted(out, key=lambda i: (-score[i], i))
 
 
+def interleaved_places(
+    rankings: Sequence[np.ndarray],
+    groups: np.ndarray,
+    k: int,
+    per_place: int,
+    score: np.ndarray,
+) -> list[int]:
+    """Candidates of the ``k`` places met first when walking down several rankings in
+    turn (the best place of each, then the second of each, ...), with up to
+    ``per_place`` scans of each place, best ``score`` first. rankings: (M,) scores each
+    (-inf: unranked); groups, score: (M,)."""
+    orders = []
+    for r in rankings:
+        ok = np.flatnonzero(np.isfinite(r))
+        seen: list[int] = []
+        for i in ok[np.argsort(-r[ok], kind="stable")]:
+            if int(groups[i]) not in seen:
+                seen.append(int(groups[i]))
+        orders.append(seen)
+    chosen: list[int] = []
+    for depth in range(max((len(o) for o in orders), default=0)):
+        for o in orders:
+            if depth < len(o) and o[depth] not in chosen and len(chosen) < k:
+                chosen.append(o[depth])
+    out: list[int] = []
+    for g in chosen:
+        rows = np.flatnonzero(groups == g)
+        out.extend(rows[np.argsort(-score[rows], kind="stable")][:per_place].tolist())
+    return out
+
+
 def verified_decision(
     query: Place,
     scores: Scores,
@@ -249,6 +280,10 @@ def _overlap(r: IcpResult) -> float:
     return r.object_overlap if np.isfinite(r.object_overlap) else r.overlap
 
 
+def _covisible(r: IcpResult) -> float:
+    return r.covisible_overlap if np.isfinite(r.covisible_overlap) else _overlap(r)
+
+
 def align_clouds(
     source: LabelledCloud,
     target: LabelledCloud,
@@ -296,24 +331,28 @@ def dense_decision(
 ) -> Decision:
     """The ``refine == "dense"`` decision on labelled clouds (see MatchConfig).
 
-    Candidates: the ``icp_top`` best places by graph similarity over the base ranking's
-    10 best (the decision's own score when it is a graph decision), up to
-    ``icp_per_place`` scans each. Each is aligned by :func:`align_clouds` (seeded also
+    Candidates: the first ``icp_top`` places met walking down two rankings in turn
+    (:func:`interleaved_places`), graph similarity over the base ranking's 10 best
+    (the decision's own score when it is a graph decision) and the base ranking itself,
+    up to ``icp_per_place`` scans each. Each is aligned by :func:`align_clouds` (seeded also
     by its RANSAC pose when verified); the best-overlapping one is refined by a full ICP
     (``icp_dof``) and accepted iff its object overlap >= ``min_overlap``, its
-    co-visible overlap >= ``min_covisible`` and the best screened overlap of every
-    other place <= ``overlap_ratio`` times its own. When no
+    co-visible overlap >= ``min_covisible`` and the best screened co-visible overlap
+    of every other place <= ``overlap_ratio`` times its own. When no
     candidate's cloud is at hand the object check decides (``min_fraction``).
     """
     if decision.best is None:
         return decision
+    base = decide(scores, groups, config, top_k).score
     if config.graph_top > 0:
-        rank = decision.score
+        graph = decision.score
     else:
-        rank = graph_decision(
+        graph = graph_decision(
             query, scores, groups, config.with_(graph_top=10), get_place, top_k
         ).score
-    cands = top_places(rank, groups, config.icp_top, per_place=config.icp_per_place)
+    cands = interleaved_places(
+        (graph, base), groups, config.icp_top, per_place=config.icp_per_place, score=base
+    )
     screened: dict[int, IcpResult] = {}
     for i in cands:
         target = get_cloud(i)
@@ -337,14 +376,15 @@ def dense_decision(
     if not _overlap(final) >= _overlap(screened[best_i]) - 0.05:
         final = replace(screened[best_i])  # the full ICP drifted off: keep the screen
     overlap = _overlap(final)
-    covisible = final.covisible_overlap if np.isfinite(final.covisible_overlap) else overlap
+    covisible = _covisible(final)
     rival = max(
-        (_overlap(r) for i, r in screened.items() if groups[i] != groups[best_i]), default=0.0
+        (_covisible(r) for i, r in screened.items() if groups[i] != groups[best_i]),
+        default=0.0,
     )
     accepted = (
         overlap >= config.min_overlap
         and covisible >= config.min_covisible
-        and rival <= config.overlap_ratio * overlap
+        and rival <= config.overlap_ratio * covisible
     )
     v = decision.verified.get(best_i)
     if v is None:

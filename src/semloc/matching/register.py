@@ -44,7 +44,7 @@ class RegisterConfig:
 
     cell: float = 0.15
     yaw_step: float = 5.0
-    hypotheses: int = 3
+    hypotheses: int = 2
     min_yaw: float = 20.0
     min_shift: float = 0.6
     wall_weight: float = 1.0

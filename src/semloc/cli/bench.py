@@ -203,6 +203,35 @@ def icp(
         print(f"{key}: {value}")
 
 
+@bench_app.command("register")
+def register_cmd(
+    repeats: Annotated[int, typer.Option("--repeats", min=1, help="Registrations timed.")] = 3,
+    reference_yaws: Annotated[
+        int,
+        typer.Option(
+            "--reference-yaws",
+            min=1,
+            help="Yaws also scored by the direct reference (its time is extrapolated).",
+        ),
+    ] = 2,
+    seed: Annotated[int, typer.Option("--seed", help="Seed of the simulated room.")] = 0,
+    json_out: Annotated[
+        bool, typer.Option("--json", help="Print one JSON document on stdout (off by default).")
+    ] = False,
+) -> None:
+    """Register two scans of a simulated room globally (no initial pose): ms per
+    registration, the best hypothesis' pose error, and the speedup of the FFT
+    correlation over direct correlation of the same maps (same scores, checked)."""
+    from ..bench.register import run
+
+    doc = run(repeats, seed, reference_yaws)
+    if json_out:
+        print_json(doc)
+        return
+    for key, value in doc.items():
+        print(f"{key}: {value}")
+
+
 @bench_app.command("render")
 def render(
     frames: Annotated[

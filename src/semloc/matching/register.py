@@ -129,6 +129,85 @@ def _smooth(grid: np.ndarray) -> np.ndarray:
     return g
 
 
+@dataclass
+class _Grids:
+    """What the correlation needs: the source's distinct (half-cell, label) pairs about
+    its centroid, the target's smoothed maps and their spectrum on a common grid."""
+
+    B: np.ndarray  # (3, 3) plane frame
+    qxy: np.ndarray  # (K, 2) source half-cell centres about ``centre``
+    qlab: np.ndarray  # (K,)
+    centre: np.ndarray  # (2,)
+    radius: float
+    lo: np.ndarray  # (2,) grid origin (target frame, plane coordinates)
+    shape: tuple[int, int]
+    nq: int  # cells the source can reach on either side
+    D: np.ndarray  # (2, H, W) complex64 target maps, smoothed
+    FD: np.ndarray  # their 2-D spectrum
+    dz: float  # height offset target - source floors
+    phases: np.ndarray
+
+
+def _prepare(sp, sl, tp, tl, up, config: RegisterConfig) -> _Grids | None:
+    import scipy.fft as sfft
+
+    B = plane_frame(up)
+    s3, t3 = sp @ B.T, tp @ B.T
+    cell = config.cell
+    skeep = ((sl > 0) & ~np.isin(sl, (_FLOOR, _CEILING))) | (sl == _WALL)
+    tkeep = ((tl > 0) & ~np.isin(tl, (_FLOOR, _CEILING))) | (tl == _WALL)
+    if not skeep.any() or not tkeep.any():
+        return None
+    phases = _phases(config.seed)
+    half = cell / 2
+    qi, qlab = _unique_cells(np.floor(s3[skeep, :2] / half).astype(np.int64), sl[skeep])
+    qxy = (qi + 0.5) * half
+    centre = qxy.mean(axis=0)
+    qxy = qxy - centre
+    radius = float(np.sqrt((qxy**2).sum(axis=1)).max()) + cell
+    txy = t3[tkeep, :2]
+    lo = txy.min(axis=0) - cell
+    span = txy.max(axis=0) + cell - lo
+    nq = math.ceil(2 * radius / cell) + 1
+    shape = tuple(int(sfft.next_fast_len(math.ceil(s / cell) + nq + 1)) for s in span)
+    ti, tlab = _unique_cells(np.floor((txy - lo) / cell).astype(np.int64), tl[tkeep])
+    D = _smooth(_rasterise(ti, tlab, shape, phases))
+    dz = _floor_height(t3[:, 2], tl) - _floor_height(s3[:, 2], sl)
+    return _Grids(B, qxy, qlab, centre, radius, lo, shape, nq, D,
+                  sfft.fft2(D, workers=-1), dz, phases)  # fmt: skip
+
+
+def _source_maps(g: _Grids, yaw: float, config: RegisterConfig) -> np.ndarray:
+    """(2, H, W) complex64 source maps turned by ``yaw`` (radians), each channel
+    weighted by its weight over its occupied cells (module doc)."""
+    c, s = math.cos(yaw), math.sin(yaw)
+    rot = g.qxy @ np.array([[c, s], [-s, c]])  # rows: R @ x
+    idx, lab = _unique_cells(np.floor((rot + g.radius) / config.cell).astype(np.int64), g.qlab)
+    q = _rasterise(idx, lab, g.shape, g.phases)
+    n_wall = max(int(np.count_nonzero(q[0].real)), 1)
+    n_obj = max(int(np.count_nonzero(q[0].imag)), 1)
+    n_lab = max(int(np.count_nonzero(q[1])), 1)
+    out = np.empty_like(q)
+    out[0] = (config.wall_weight / n_wall) * q[0].real + 1j * (
+        config.object_weight / n_obj
+    ) * q[0].imag
+    out[1] = (config.label_weight / n_lab) * q[1]
+    return out
+
+
+def correlation_scores(g: _Grids, yaws: np.ndarray, config: RegisterConfig) -> np.ndarray:
+    """S (Y, H, W) float32 for each of ``yaws`` (radians) over every circular shift, by
+    FFT: ``S[y, k] = sum_ch sum_n Re(conj(Q_y[ch, n]) D[ch, n + k])``."""
+    import scipy.fft as sfft
+
+    out = np.empty((len(yaws), *g.shape), np.float32)
+    for chunk in np.array_split(np.arange(len(yaws)), max(1, len(yaws) // 12)):
+        Q = np.stack([_source_maps(g, float(yaws[k]), config) for k in chunk])
+        FQ = sfft.fft2(Q, workers=-1)
+        out[chunk] = sfft.ifft2((np.conj(FQ) * g.FD).sum(axis=1), workers=-1).real
+    return out
+
+
 def register(
     source_points: np.ndarray,
     source_labels: np.ndarray,
@@ -144,8 +223,6 @@ def register(
     clouds may be in any frames that share ``up``. Returns up to ``config.hypotheses``
     hypotheses (module doc); empty when either cloud has no wall or object points.
     """
-    import scipy.fft as sfft
-
     config = config or RegisterConfig()
     sp = np.asarray(source_points, np.float64)
     tp = np.asarray(target_points, np.float64)
@@ -155,77 +232,39 @@ def register(
     tl = np.asarray(target_labels).ravel().astype(np.int64)
     check_shape("source_labels", sl, (len(sp),))
     check_shape("target_labels", tl, (len(tp),))
-    B = plane_frame(up)
-    s3, t3 = sp @ B.T, tp @ B.T
-    cell = config.cell
-    useful = (_WALL,)
-    skeep = (sl > 0) & ~np.isin(sl, (_FLOOR, _CEILING)) | np.isin(sl, useful)
-    tkeep = (tl > 0) & ~np.isin(tl, (_FLOOR, _CEILING)) | np.isin(tl, useful)
-    if not skeep.any() or not tkeep.any():
+    g = _prepare(sp, sl, tp, tl, up, config)
+    if g is None:
         return []
-    phases = _phases(config.seed)
-    # the source as distinct (half-cell, label) pairs about its centroid
-    half = cell / 2
-    qi, qlab = _unique_cells(np.floor(s3[skeep, :2] / half).astype(np.int64), sl[skeep])
-    qxy = (qi + 0.5) * half
-    centre = qxy.mean(axis=0)
-    qxy = qxy - centre
-    radius = float(np.sqrt((qxy**2).sum(axis=1)).max()) + cell
-    txy = t3[tkeep, :2]
-    lo = txy.min(axis=0) - cell
-    span = txy.max(axis=0) + cell - lo
-    nq = math.ceil(2 * radius / cell) + 1
-    shape = tuple(int(sfft.next_fast_len(math.ceil(s / cell) + nq + 1)) for s in span)
-    ti, tlab = _unique_cells(np.floor((txy - lo) / cell).astype(np.int64), tl[tkeep])
-    FD = sfft.fft2(_smooth(_rasterise(ti, tlab, shape, phases)), workers=-1)
     yaws = np.radians(np.arange(0.0, 360.0, config.yaw_step))
-    peaks: list[tuple[float, float, int, int]] = []
-    for chunk in np.array_split(yaws, max(1, len(yaws) // 12)):
-        Q = np.zeros((len(chunk), 2, *shape), np.complex64)
-        for k, yaw in enumerate(chunk):
-            c, s = math.cos(yaw), math.sin(yaw)
-            rot = qxy @ np.array([[c, s], [-s, c]])  # rows: R @ x
-            idx, lab = _unique_cells(np.floor((rot + radius) / cell).astype(np.int64), qlab)
-            q = _rasterise(idx, lab, shape, phases)
-            n_wall = max(int(np.count_nonzero(q[0].real)), 1)
-            n_obj = max(int(np.count_nonzero(q[0].imag)), 1)
-            n_lab = max(int(np.count_nonzero(q[1])), 1)
-            Q[k, 0] = (config.wall_weight / n_wall) * q[0].real + 1j * (
-                config.object_weight / n_obj
-            ) * q[0].imag
-            Q[k, 1] = (config.label_weight / n_lab) * q[1]
-        FQ = sfft.fft2(Q, workers=-1)
-        S = sfft.ifft2((np.conj(FQ) * FD).sum(axis=1), workers=-1).real
-        flat = S.reshape(len(chunk), -1)
-        best = flat.argmax(axis=1)
-        for k, yaw in enumerate(chunk):
-            j = int(best[k])
-            peaks.append((float(flat[k, j]), float(yaw), j // shape[1], j % shape[1]))
-    peaks.sort(key=lambda p: -p[0])
-    hs, hl = s3[:, 2], t3[:, 2]
-    dz = _floor_height(hl, tl) - _floor_height(hs, sl)
+    S = correlation_scores(g, yaws, config).reshape(len(yaws), -1)
+    best = S.argmax(axis=1)
+    W = g.shape[1]
+    peaks = sorted(
+        ((float(S[k, j]), float(yaws[k]), int(j) // W, int(j) % W) for k, j in enumerate(best)),
+        key=lambda p: -p[0],
+    )
     out: list[Hypothesis] = []
+    shifts: list[np.ndarray] = []
     for score, yaw, kr, kc in peaks:
         # circular shift -> signed translation in cells
-        kr = kr - shape[0] if kr > shape[0] - nq - 1 else kr
-        kc = kc - shape[1] if kc > shape[1] - nq - 1 else kc
+        kr = kr - g.shape[0] if kr > g.shape[0] - g.nq - 1 else kr
+        kc = kc - g.shape[1] if kc > g.shape[1] - g.nq - 1 else kc
         c, s = math.cos(yaw), math.sin(yaw)
         R2 = np.array([[c, -s], [s, c]])
-        t2 = lo + radius + np.array([kr, kc]) * cell - R2 @ centre
+        t2 = g.lo + g.radius + np.array([kr, kc]) * config.cell - R2 @ g.centre
         if any(
             _yaw_gap(yaw, math.radians(h.yaw)) < math.radians(config.min_yaw)
-            and np.linalg.norm(t2 - h._t2) < config.min_shift  # type: ignore[attr-defined]
-            for h in out
+            and np.linalg.norm(t2 - t) < config.min_shift
+            for h, t in zip(out, shifts)
         ):
             continue
         R3 = np.eye(3)
         R3[:2, :2] = R2
         T = np.eye(4)
-        T[:3, :3] = B.T @ R3 @ B
-        T[:3, 3] = B.T @ np.array([t2[0], t2[1], dz])
-        h = Hypothesis(T, score, math.degrees(yaw))
-        h._t2 = t2  # type: ignore[attr-defined]
-        out.append(h)
+        T[:3, :3] = g.B.T @ R3 @ g.B
+        T[:3, 3] = g.B.T @ np.array([t2[0], t2[1], g.dz])
+        out.append(Hypothesis(T, score, math.degrees(yaw)))
+        shifts.append(t2)
         if len(out) >= config.hypotheses:
             break
     return out

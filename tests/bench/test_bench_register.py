@@ -26,7 +26,7 @@ def test_fft_correlation_equals_direct_correlation_hand_grid():
     cfg = RegisterConfig(cell=1.0)
     src = np.array([[0.2, 0.2, 0.0], [3.2, 0.2, 0.0], [0.2, 2.2, 0.0]])
     labels = np.array([1, 5, 7])  # a wall, two objects
-    g = _prepare(src, labels, src + [2.0, 0.0, 0.0], labels, None, cfg)
+    g = _prepare(src, labels, src + np.array([2.0, 0.0, 0.0]), labels, None, cfg)
     fft = correlation_scores(g, np.array([0.0]), cfg)[0]
     direct = direct_scores(g, 0.0, cfg)
     np.testing.assert_allclose(fft, direct, atol=1e-5)

@@ -55,7 +55,7 @@ def run(repeats: int = 3, seed: int = 0, reference_yaws: int = 2) -> dict[str, A
         np.asarray(pa, float), np.asarray(la, np.int64), np.asarray(pb, float),
         np.asarray(lb, np.int64), None, config,
     )  # fmt: skip
-    n_yaws = int(round(360.0 / config.yaw_step))
+    n_yaws = len(np.arange(0.0, 360.0, config.yaw_step))  # as register() tries
     yaws = np.radians(np.arange(reference_yaws) * (360.0 / max(reference_yaws, 1)))
     t0 = time.perf_counter()
     ref = [direct_scores(g, float(y), config) for y in yaws]

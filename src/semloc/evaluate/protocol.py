@@ -9,7 +9,7 @@ decision (accept or call it new), since they fail for different reasons.
 
 from __future__ import annotations
 
-from collections import defaultdict
+from collections import Counter, defaultdict
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -119,15 +119,13 @@ def evaluate_places(
             if on_query is not None:
                 on_query(i)
     else:
-        from concurrent.futures import ProcessPoolExecutor
+        from concurrent.futures import ProcessPoolExecutor, as_completed
 
         per_query = [None] * n
         with ProcessPoolExecutor(
             max_workers=workers, initializer=_set_job, initargs=(job,)
         ) as pool:
             futures = {pool.submit(_run_job, i): i for i in range(n)}
-            from concurrent.futures import as_completed
-
             for f in as_completed(futures):
                 i = futures[f]
                 per_query[i] = f.result()
@@ -148,6 +146,12 @@ class _LeaveOneOut:
         self.clouds = clouds
         self.truth_poses = truth_poses
         self.facets = facets
+        self.place_ids = [p.place_id for p in self.places]
+        self.scans_per_place = Counter(self.place_ids)
+        # methods sharing weighting and tf share one similarity computation
+        self.by_scoring: dict[tuple, list[str]] = defaultdict(list)
+        for name, cfg in methods.items():
+            self.by_scoring[(cfg.weighting, cfg.tf, cfg.needed)].append(name)
         self._index: PlaceIndex | None = None
 
     def __getstate__(self) -> dict[str, Any]:
@@ -157,15 +161,11 @@ class _LeaveOneOut:
         if self._index is None:
             self._index = PlaceIndex.from_places(self.places)
         index, places, clouds = self._index, self.places, self.clouds
-        place_ids = [p.place_id for p in places]
+        place_ids = self.place_ids
         q = places[i]
-        case = "revisit" if place_ids.count(q.place_id) > 1 else "new"
-        # methods sharing weighting and tf share one similarity computation
-        by_scoring: dict[tuple, list[str]] = defaultdict(list)
-        for name, cfg in self.methods.items():
-            by_scoring[(cfg.weighting, cfg.tf, cfg.needed)].append(name)
+        case = "revisit" if self.scans_per_place[q.place_id] > 1 else "new"
         out: dict[str, QueryOutcome] = {}
-        for names in by_scoring.values():
+        for names in self.by_scoring.values():
             scores = index.scores(q, self.methods[names[0]], exclude=i)
             rows = scores.rows
             cand_places = [place_ids[r] for r in rows]

@@ -1237,9 +1237,11 @@ def query_document(
 
     Keys: query, match (place id or None), accepted, ratio, candidates (best first:
     scan, place, z_sw, z_swp, L_sw, L_swp, L, score, z_/L_ of further descriptors, and
-    ``verified`` {inliers, fraction} when verified), pose (4x4 query -> matched scan
-    when accepted after a verification that found one, else None), then match_scan,
-    margin, verification (of the best candidate), places (rows), preset, config.
+    ``verified`` {inliers, fraction} when verified by RANSAC, ``aligned``
+    {object_overlap, covisible_overlap} when aligned on the clouds), pose (4x4 query ->
+    matched scan when accepted after a verification or alignment that found one, else
+    None), then match_scan, margin, verification (RANSAC, of the best candidate, when it
+    was verified), refinement (ICP), places (rows), preset, config.
     """
     candidates = []
     short = {d: _SHORT.get(d, d) for d in scores.z}
@@ -1256,6 +1258,12 @@ def query_document(
         if r in decision.graph:
             g = decision.graph[r]
             c["graph"] = {"similarity": round(float(g.similarity), 4), "pairs": len(g.pairs)}
+        if r in decision.screened:
+            a = decision.screened[r]
+            c["aligned"] = {
+                "object_overlap": _round_or_none(a.object_overlap),
+                "covisible_overlap": _round_or_none(a.covisible_overlap),
+            }
         candidates.append(c)
     best_row = None if decision.best is None else int(scores.rows[decision.best])
     accepted = bool(decision.accepted and best_row is not None)
@@ -1264,12 +1272,12 @@ def query_document(
     if accepted and v is not None and v.pose is not None:
         pose = np.asarray(v.pose, dtype=np.float64).tolist()
     verification = None
-    if v is not None and best_row is not None:
+    if v is not None and best_row is not None and decision.best in decision.verified:
         verification = {
             "scan": index.scans[best_row],
             "inliers": int(v.inliers),
             "fraction": float(v.fraction),
-            "rmse": float(v.rmse),
+            "rmse": _round_or_none(v.rmse, 6),
         }
     refinement = None
     if decision.refinement is not None:

@@ -28,9 +28,13 @@ def _truth(scan_dir):
     return np.asarray(json.loads((scan_dir / "scan.json").read_text())["sim"]["pose"])
 
 
+def _strict(token):
+    raise AssertionError(f"not JSON: {token}")
+
+
 def _query(capsys, db, scan):
     assert main(["db", "query", str(db), str(scan), "--json"]) == 0
-    return json.loads(capsys.readouterr().out)
+    return json.loads(capsys.readouterr().out, parse_constant=_strict)  # no NaN
 
 
 def test_query_refines_the_pose_on_the_added_folder(tmp_path, dataset, capsys):
@@ -49,6 +53,8 @@ def test_query_refines_the_pose_on_the_added_folder(tmp_path, dataset, capsys):
         assert doc["refinement"]["method"] == "dense"
         assert doc["refinement"]["overlap"] > 0.3
         assert doc["refinement"]["covisible_overlap"] >= 0.28  # the default's threshold
+        aligned = [c["aligned"] for c in doc["candidates"] if "aligned" in c]
+        assert aligned and max(a["object_overlap"] for a in aligned) > 0.3
         truth = _truth(dataset[dataset.index(q) - 1]) @ np.linalg.inv(_truth(q))
         rot, tr = pose_error(np.asarray(doc["pose"]), truth)
         assert rot < 1.0 and tr < 0.03, (q.name, rot, tr)

@@ -48,8 +48,8 @@ class MatchConfig:
       if any) is refined by a coarse 4-DoF ICP, and the candidate whose object points
       the query overlaps most wins; after a full ICP it needs an object overlap >=
       ``min_overlap``, a co-visible overlap (the share among the object points the
-      match saw the surroundings of) >= ``min_covisible`` and the best co-visible
-      overlap of any other place <= ``overlap_ratio`` times its own. Without clouds, as
+      match saw the surroundings of) >= ``min_covisible`` and the best object overlap
+      of any other place <= ``overlap_ratio`` times its own. Without clouds, as
       ``icp``.
     """
 
@@ -159,9 +159,10 @@ PAPER = MatchConfig()
 # the objects (and >= 2) to agree. When the labelled clouds are at hand the clouds
 # decide instead (refine="dense"): the 4 places met first by graph similarity and by
 # score in turn, 2 scans each, are registered and ICP-refined; the best-overlapping one
-# needs 28% of its co-visible object points to agree, and no other place more than 0.6
-# times that (chosen on the calibration seed and a rendered calibration set, seed 100:
-# docs/graph.md); the pose is the ICP one. Weights and thresholds come from
+# needs 28% of its co-visible object points to agree, and no other place an object
+# overlap above 0.6 times its own (chosen on the calibration seed and a rendered
+# calibration set, seed 100: docs/graph.md); the pose is the ICP one. Weights and
+# thresholds come from
 # `semloc sim cal --rooms 80 --scans 3 --seed 100 --once 0.4` then
 # `semloc calibrate cal --verify-tol 0.1 --max-false-accept 0.01`, and are tested on
 # other seeds.

@@ -337,8 +337,8 @@ def dense_decision(
     up to ``icp_per_place`` scans each. Each is aligned by :func:`align_clouds` (seeded also
     by its RANSAC pose when verified); the best-overlapping one is refined by a full ICP
     (``icp_dof``) and accepted iff its object overlap >= ``min_overlap``, its
-    co-visible overlap >= ``min_covisible`` and the best screened co-visible overlap
-    of every other place <= ``overlap_ratio`` times its own. When no
+    co-visible overlap >= ``min_covisible`` and the best screened object overlap of
+    every other place <= ``overlap_ratio`` times its own. When no
     candidate's cloud is at hand the object check decides (``min_fraction``).
     """
     if decision.best is None:
@@ -378,13 +378,13 @@ def dense_decision(
     overlap = _overlap(final)
     covisible = _covisible(final)
     rival = max(
-        (_covisible(r) for i, r in screened.items() if groups[i] != groups[best_i]),
+        (_overlap(r) for i, r in screened.items() if groups[i] != groups[best_i]),
         default=0.0,
     )
     accepted = (
         overlap >= config.min_overlap
         and covisible >= config.min_covisible
-        and rival <= config.overlap_ratio * covisible
+        and rival <= config.overlap_ratio * overlap
     )
     v = decision.verified.get(best_i)
     if v is None:

@@ -9,6 +9,10 @@ import typer
 from ..errors import InputError
 from .common import err_console, print_json
 
+JsonDoc = Annotated[
+    bool, typer.Option("--json", help="Print one JSON document on stdout (off by default).")
+]
+
 bench_app = typer.Typer(
     name="bench",
     help="Benchmarks on synthetic data: timings and sizes, as a table or --json.",
@@ -49,9 +53,7 @@ def query(
         ),
     ] = 1,
     seed: Annotated[int, typer.Option("--seed", help="Seed of the synthetic places.")] = 0,
-    json_out: Annotated[
-        bool, typer.Option("--json", help="Print one JSON document on stdout (off by default).")
-    ] = False,
+    json_out: JsonDoc = False,
 ) -> None:
     """Database build time, bytes per place, index load and query latency p50/p99.
 
@@ -112,9 +114,7 @@ def describe(
     ] = 1_000_000,
     repeats: Annotated[int, typer.Option("--repeats", min=1, help="Timed runs (best kept).")] = 3,
     seed: Annotated[int, typer.Option("--seed", help="Seed of the simulated room.")] = 0,
-    json_out: Annotated[
-        bool, typer.Option("--json", help="Print one JSON document on stdout (off by default).")
-    ] = False,
+    json_out: JsonDoc = False,
 ) -> None:
     """Describe a densely simulated room (objects, BoSW, BoSWP, BoSWD) against a
     straightforward reference (exact KD-tree linking, per-object loops)."""
@@ -160,9 +160,7 @@ def fusion(
             "--engine", help="auto (numba when installed: semloc[fast]), numpy or numba."
         ),
     ] = "auto",
-    json_out: Annotated[
-        bool, typer.Option("--json", help="Print one JSON document on stdout (off by default).")
-    ] = False,
+    json_out: JsonDoc = False,
 ) -> None:
     """Fuse frames into a synthetic room cloud: frames/s, peak memory, and the speedup over
     a straightforward numpy reference (float64 full-array multiply, 1-pixel z-buffer); with
@@ -173,11 +171,7 @@ def fusion(
     if engine not in ENGINES:
         raise typer.BadParameter(f"must be one of {', '.join(ENGINES)}", param_hint="--engine")
     doc = run(points, frames, reference_frames=reference_frames, seed=seed, engine=engine)
-    if json_out:
-        print_json(doc)
-        return
-    for key, value in doc.items():
-        print(f"{key}: {value}")
+    _print_doc(doc, json_out)
 
 
 @bench_app.command("icp")
@@ -186,9 +180,7 @@ def icp(
         int, typer.Option("--repeats", min=1, help="Refinements, each from another start.")
     ] = 5,
     seed: Annotated[int, typer.Option("--seed", help="Seed of the simulated room.")] = 0,
-    json_out: Annotated[
-        bool, typer.Option("--json", help="Print one JSON document on stdout (off by default).")
-    ] = False,
+    json_out: JsonDoc = False,
 ) -> None:
     """Refine the pose of a simulated revisit by ICP from a start a few degrees and
     decimetres off: ms per refinement (both clouds prepared, then ICP), the pose error,
@@ -196,11 +188,7 @@ def icp(
     from ..bench.icp import run
 
     doc = run(repeats, seed)
-    if json_out:
-        print_json(doc)
-        return
-    for key, value in doc.items():
-        print(f"{key}: {value}")
+    _print_doc(doc, json_out)
 
 
 @bench_app.command("register")
@@ -215,9 +203,7 @@ def register_cmd(
         ),
     ] = 2,
     seed: Annotated[int, typer.Option("--seed", help="Seed of the simulated room.")] = 0,
-    json_out: Annotated[
-        bool, typer.Option("--json", help="Print one JSON document on stdout (off by default).")
-    ] = False,
+    json_out: JsonDoc = False,
 ) -> None:
     """Register two scans of a simulated room globally (no initial pose): ms per
     registration, the best hypothesis' pose error, and the speedup of the FFT
@@ -225,11 +211,7 @@ def register_cmd(
     from ..bench.register import run
 
     doc = run(repeats, seed, reference_yaws)
-    if json_out:
-        print_json(doc)
-        return
-    for key, value in doc.items():
-        print(f"{key}: {value}")
+    _print_doc(doc, json_out)
 
 
 @bench_app.command("render")
@@ -249,15 +231,18 @@ def render(
         ),
     ] = 400,
     seed: Annotated[int, typer.Option("--seed", help="Seed of the simulated rooms.")] = 0,
-    json_out: Annotated[
-        bool, typer.Option("--json", help="Print one JSON document on stdout (off by default).")
-    ] = False,
+    json_out: JsonDoc = False,
 ) -> None:
     """Render simulated rooms at 640x480: frames/s of the renderer (and with lighting,
     depth sensor and PNG encoding) against a per-pixel ray-box reference without culling."""
     from ..bench.render import run
 
     doc = run(frames, rooms=rooms, reference_pixels=reference_pixels, seed=seed)
+    _print_doc(doc, json_out)
+
+
+def _print_doc(doc: dict, json_out: bool) -> None:
+    """A benchmark's document: JSON on stdout, or one ``key: value`` line per entry."""
     if json_out:
         print_json(doc)
         return

@@ -8,7 +8,7 @@ import numpy as np
 
 from semloc.bench.register import direct_scores
 from semloc.cli.app import main
-from semloc.matching.register import RegisterConfig, _prepare, correlation_scores
+from semloc.matching.register import RegisterConfig, Source, _prepare, correlation_scores
 
 
 def test_bench_register_reports_and_finds_the_pose(capsys):
@@ -26,8 +26,8 @@ def test_fft_correlation_equals_direct_correlation_hand_grid():
     cfg = RegisterConfig(cell=1.0)
     src = np.array([[0.2, 0.2, 0.0], [3.2, 0.2, 0.0], [0.2, 2.2, 0.0]])
     labels = np.array([1, 5, 7])  # a wall, two objects
-    g = _prepare(src, labels, src + np.array([2.0, 0.0, 0.0]), labels, None, cfg)
-    fft = correlation_scores(g, np.array([0.0]), cfg)[0]
-    direct = direct_scores(g, 0.0, cfg)
+    g = _prepare(Source(src, labels, None, cfg), src + np.array([2.0, 0.0, 0.0]), labels)
+    fft = correlation_scores(g, np.array([0.0]))[0]
+    direct = direct_scores(g, 0.0)
     np.testing.assert_allclose(fft, direct, atol=1e-5)
     assert fft.max() > 0

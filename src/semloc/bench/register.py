@@ -17,15 +17,13 @@ from typing import Any
 import numpy as np
 
 from ..geometry import pose_error
-from ..matching.register import RegisterConfig, _prepare, correlation_scores, register
+from ..matching.register import RegisterConfig, Source, _prepare, correlation_scores, register
 from .icp import revisit_pair
 
 
-def direct_scores(g, yaw: float, config: RegisterConfig) -> np.ndarray:
+def direct_scores(g, yaw: float) -> np.ndarray:
     """S (H, W) for one yaw by direct circular correlation (the reference)."""
-    from ..matching.register import _source_maps
-
-    Q = _source_maps(g, yaw, config)
+    Q = g.source.maps(yaw, g.shape)
     S = np.zeros(g.shape, np.float64)
     for ch in range(Q.shape[0]):
         rows, cols = np.nonzero(Q[ch])
@@ -51,16 +49,13 @@ def run(repeats: int = 3, seed: int = 0, reference_yaws: int = 2) -> dict[str, A
         errs = [pose_error(h.pose, truth) for h in hyps] or [(math.inf, math.inf)]
         errors.append(min(errs, key=lambda e: (e[0] > 10.0 or e[1] > 0.5, e[1])))
     fast = float(np.median(times))
-    g = _prepare(
-        np.asarray(pa, float), np.asarray(la, np.int64), np.asarray(pb, float),
-        np.asarray(lb, np.int64), None, config,
-    )  # fmt: skip
+    g = _prepare(Source(pa, la, None, config), np.asarray(pb, float), np.asarray(lb, np.int64))
     n_yaws = len(np.arange(0.0, 360.0, config.yaw_step))  # as register() tries
     yaws = np.radians(np.arange(reference_yaws) * (360.0 / max(reference_yaws, 1)))
     t0 = time.perf_counter()
-    ref = [direct_scores(g, float(y), config) for y in yaws]
+    ref = [direct_scores(g, float(y)) for y in yaws]
     ref_s = (time.perf_counter() - t0) / max(reference_yaws, 1) * n_yaws
-    fft = correlation_scores(g, yaws, config)
+    fft = correlation_scores(g, yaws)
     diff = max((float(np.abs(f - r).max()) for f, r in zip(fft, ref)), default=0.0)
     rot, tr = np.asarray(errors).max(axis=0)
     return {

@@ -291,24 +291,27 @@ def align_clouds(
     up_target: np.ndarray | None,
     seeds: Sequence[np.ndarray] = (),
     register_config: RegisterConfig | None = None,
+    *,
+    prepared: dict | None = None,
 ) -> IcpResult | None:
     """The best coarse alignment of ``source`` onto ``target`` (both labelled clouds):
     global registration hypotheses (:func:`semloc.matching.register.register`, the
     source first turned so that its up meets the target's) plus ``seeds`` ((4, 4) poses
     source -> target), each refined by :data:`SCREEN_ICP` about the target's up; the
-    result whose object points overlap most (None when there is nothing to align)."""
-    from .register import register
+    result whose object points overlap most (None when there is nothing to align).
+    prepared: a dict kept across calls with one source, where its registration maps
+    are kept (one per target up)."""
+    from .register import Source, register_source
 
     ut = np.array([0.0, 0.0, 1.0]) if up_target is None else np.asarray(up_target, float)
     us = ut if up_source is None else np.asarray(up_source, float)
     R0 = rotation_between(us, ut)
-    inits = [
-        h.pose @ rigid(R0, np.zeros(3))
-        for h in register(
-            source.points @ R0.T, source.labels, target.points, target.labels, ut,
-            register_config,
-        )
-    ]  # fmt: skip
+    key = tuple(np.round(ut / np.linalg.norm(ut), 9))
+    cache = prepared if prepared is not None else {}
+    if key not in cache:
+        cache[key] = Source(source.points @ R0.T, source.labels, ut, register_config)
+    hyps = register_source(cache[key], target.points, target.labels)
+    inits = [h.pose @ rigid(R0, np.zeros(3)) for h in hyps]
     inits.extend(np.asarray(T, float) for T in seeds)
     best: IcpResult | None = None
     for T0 in inits:
@@ -354,13 +357,16 @@ def dense_decision(
         (graph, base), groups, config.icp_top, per_place=config.icp_per_place, score=base
     )
     screened: dict[int, IcpResult] = {}
+    prepared: dict = {}  # the query's registration maps, shared by the candidates
     for i in cands:
         target = get_cloud(i)
         if target is None:
             continue
         v = decision.verified.get(i)
         seeds = [v.pose] if v is not None and v.pose is not None else []
-        r = align_clouds(query_cloud, target, query.up, get_place(i).up, seeds)
+        r = align_clouds(
+            query_cloud, target, query.up, get_place(i).up, seeds, prepared=prepared
+        )
         if r is not None:
             screened[i] = r
     if not screened:

@@ -129,82 +129,134 @@ def _smooth(grid: np.ndarray) -> np.ndarray:
     return g
 
 
+class Source:
+    """The source side of :func:`register`, prepared once and reused for every target:
+    its distinct (half-cell, label) pairs about its centroid in the plane of ``up``,
+    its floor height, and the spectra of its turned maps per grid shape (the last
+    :data:`_SPECTRA_KEPT` shapes are kept; grids are rounded up to 32 cells so that
+    targets of one size share them).
+
+    points: (N, 3); labels: (N,) sunrgbd37 ids; up: (3,) (z when None).
+    """
+
+    def __init__(
+        self,
+        points: np.ndarray,
+        labels: np.ndarray,
+        up: np.ndarray | None = None,
+        config: RegisterConfig | None = None,
+    ) -> None:
+        self.config = config or RegisterConfig()
+        sp = np.asarray(points, np.float64)
+        check_shape("source_points", sp, (None, 3))
+        sl = np.asarray(labels).ravel().astype(np.int64)
+        check_shape("source_labels", sl, (len(sp),))
+        self.B = plane_frame(up)
+        s3 = sp @ self.B.T
+        keep = _useful(sl)
+        self.usable = bool(keep.any())
+        self.floor = _floor_height(s3[:, 2], sl)
+        self.phases = _phases(self.config.seed)
+        cell = self.config.cell
+        half = cell / 2
+        qi, self.qlab = _unique_cells(np.floor(s3[keep, :2] / half).astype(np.int64), sl[keep])
+        qxy = (qi + 0.5) * half
+        self.centre = qxy.mean(axis=0) if len(qxy) else np.zeros(2)
+        self.qxy = qxy - self.centre
+        r = float(np.sqrt((self.qxy**2).sum(axis=1)).max()) if len(qxy) else 0.0
+        self.radius = r + cell
+        self.nq = math.ceil(2 * self.radius / cell) + 1
+        self._spectra: dict[tuple, np.ndarray] = {}
+
+    def maps(self, yaw: float, shape: tuple[int, int]) -> np.ndarray:
+        """(2, H, W) complex64 source maps turned by ``yaw`` (radians), each channel
+        weighted by its weight over its occupied cells (module doc)."""
+        config = self.config
+        c, s = math.cos(yaw), math.sin(yaw)
+        rot = self.qxy @ np.array([[c, s], [-s, c]])  # rows: R @ x
+        cells = np.floor((rot + self.radius) / config.cell).astype(np.int64)
+        idx, lab = _unique_cells(cells, self.qlab)
+        q = _rasterise(idx, lab, shape, self.phases)
+        n_wall = max(int(np.count_nonzero(q[0].real)), 1)
+        n_obj = max(int(np.count_nonzero(q[0].imag)), 1)
+        n_lab = max(int(np.count_nonzero(q[1])), 1)
+        out = np.empty_like(q)
+        out[0] = (config.wall_weight / n_wall) * q[0].real + 1j * (
+            config.object_weight / n_obj
+        ) * q[0].imag
+        out[1] = (config.label_weight / n_lab) * q[1]
+        return out
+
+    def spectra(self, yaws: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
+        """(Y, 2, H, W) complex64 2-D spectra of :meth:`maps` for each of ``yaws``."""
+        import scipy.fft as sfft
+
+        key = (shape, np.asarray(yaws, np.float64).tobytes())
+        if key not in self._spectra:
+            F = np.empty((len(yaws), 2, *shape), np.complex64)
+            for chunk in np.array_split(np.arange(len(yaws)), max(1, len(yaws) // 12)):
+                Q = np.stack([self.maps(float(yaws[k]), shape) for k in chunk])
+                F[chunk] = sfft.fft2(Q, workers=-1)
+            while len(self._spectra) >= _SPECTRA_KEPT:
+                self._spectra.pop(next(iter(self._spectra)))
+            self._spectra[key] = F
+        return self._spectra[key]
+
+
+_SPECTRA_KEPT = 2
+
+
+def _useful(labels: np.ndarray) -> np.ndarray:
+    """Points registration uses: walls and objects (not floor, ceiling, unlabelled)."""
+    return ((labels > 0) & ~np.isin(labels, (_FLOOR, _CEILING))) | (labels == _WALL)
+
+
+def _grid_len(n: int) -> int:
+    import scipy.fft as sfft
+
+    return int(sfft.next_fast_len(-(-n // 32) * 32))
+
+
 @dataclass
 class _Grids:
-    """What the correlation needs: the source's distinct (half-cell, label) pairs about
-    its centroid, the target's smoothed maps and their spectrum on a common grid."""
+    """What the correlation needs: the source, the target's smoothed maps and their
+    spectrum on a grid both fit in."""
 
-    B: np.ndarray  # (3, 3) plane frame
-    qxy: np.ndarray  # (K, 2) source half-cell centres about ``centre``
-    qlab: np.ndarray  # (K,)
-    centre: np.ndarray  # (2,)
-    radius: float
+    source: Source
     lo: np.ndarray  # (2,) grid origin (target frame, plane coordinates)
     shape: tuple[int, int]
-    nq: int  # cells the source can reach on either side
     D: np.ndarray  # (2, H, W) complex64 target maps, smoothed
     FD: np.ndarray  # their 2-D spectrum
     dz: float  # height offset target - source floors
-    phases: np.ndarray
 
 
-def _prepare(sp, sl, tp, tl, up, config: RegisterConfig) -> _Grids | None:
+def _prepare(source: Source, tp: np.ndarray, tl: np.ndarray) -> _Grids | None:
     import scipy.fft as sfft
 
-    B = plane_frame(up)
-    s3, t3 = sp @ B.T, tp @ B.T
-    cell = config.cell
-    skeep = ((sl > 0) & ~np.isin(sl, (_FLOOR, _CEILING))) | (sl == _WALL)
-    tkeep = ((tl > 0) & ~np.isin(tl, (_FLOOR, _CEILING))) | (tl == _WALL)
-    if not skeep.any() or not tkeep.any():
+    t3 = tp @ source.B.T
+    cell = source.config.cell
+    tkeep = _useful(tl)
+    if not source.usable or not tkeep.any():
         return None
-    phases = _phases(config.seed)
-    half = cell / 2
-    qi, qlab = _unique_cells(np.floor(s3[skeep, :2] / half).astype(np.int64), sl[skeep])
-    qxy = (qi + 0.5) * half
-    centre = qxy.mean(axis=0)
-    qxy = qxy - centre
-    radius = float(np.sqrt((qxy**2).sum(axis=1)).max()) + cell
     txy = t3[tkeep, :2]
     lo = txy.min(axis=0) - cell
     span = txy.max(axis=0) + cell - lo
-    nq = math.ceil(2 * radius / cell) + 1
-    shape = tuple(int(sfft.next_fast_len(math.ceil(s / cell) + nq + 1)) for s in span)
+    shape = tuple(_grid_len(math.ceil(s / cell) + source.nq + 1) for s in span)
     ti, tlab = _unique_cells(np.floor((txy - lo) / cell).astype(np.int64), tl[tkeep])
-    D = _smooth(_rasterise(ti, tlab, shape, phases))
-    dz = _floor_height(t3[:, 2], tl) - _floor_height(s3[:, 2], sl)
-    return _Grids(B, qxy, qlab, centre, radius, lo, shape, nq, D,
-                  sfft.fft2(D, workers=-1), dz, phases)  # fmt: skip
+    D = _smooth(_rasterise(ti, tlab, shape, source.phases))
+    dz = _floor_height(t3[:, 2], tl) - source.floor
+    return _Grids(source, lo, shape, D, sfft.fft2(D, workers=-1), dz)
 
 
-def _source_maps(g: _Grids, yaw: float, config: RegisterConfig) -> np.ndarray:
-    """(2, H, W) complex64 source maps turned by ``yaw`` (radians), each channel
-    weighted by its weight over its occupied cells (module doc)."""
-    c, s = math.cos(yaw), math.sin(yaw)
-    rot = g.qxy @ np.array([[c, s], [-s, c]])  # rows: R @ x
-    idx, lab = _unique_cells(np.floor((rot + g.radius) / config.cell).astype(np.int64), g.qlab)
-    q = _rasterise(idx, lab, g.shape, g.phases)
-    n_wall = max(int(np.count_nonzero(q[0].real)), 1)
-    n_obj = max(int(np.count_nonzero(q[0].imag)), 1)
-    n_lab = max(int(np.count_nonzero(q[1])), 1)
-    out = np.empty_like(q)
-    out[0] = (config.wall_weight / n_wall) * q[0].real + 1j * (
-        config.object_weight / n_obj
-    ) * q[0].imag
-    out[1] = (config.label_weight / n_lab) * q[1]
-    return out
-
-
-def correlation_scores(g: _Grids, yaws: np.ndarray, config: RegisterConfig) -> np.ndarray:
+def correlation_scores(g: _Grids, yaws: np.ndarray) -> np.ndarray:
     """S (Y, H, W) float32 for each of ``yaws`` (radians) over every circular shift, by
     FFT: ``S[y, k] = sum_ch sum_n Re(conj(Q_y[ch, n]) D[ch, n + k])``."""
     import scipy.fft as sfft
 
+    FQ = g.source.spectra(yaws, g.shape)
     out = np.empty((len(yaws), *g.shape), np.float32)
     for chunk in np.array_split(np.arange(len(yaws)), max(1, len(yaws) // 12)):
-        Q = np.stack([_source_maps(g, float(yaws[k]), config) for k in chunk])
-        FQ = sfft.fft2(Q, workers=-1)
-        out[chunk] = sfft.ifft2((np.conj(FQ) * g.FD).sum(axis=1), workers=-1).real
+        out[chunk] = sfft.ifft2((np.conj(FQ[chunk]) * g.FD).sum(axis=1), workers=-1).real
     return out
 
 
@@ -222,21 +274,27 @@ def register(
     likewise (M, 3), (M,); up: (3,) gravity direction shared by both (z when None). The
     clouds may be in any frames that share ``up``. Returns up to ``config.hypotheses``
     hypotheses (module doc); empty when either cloud has no wall or object points.
+    To register one source against many targets, prepare it once with :class:`Source`
+    and call :func:`register_source`.
     """
-    config = config or RegisterConfig()
-    sp = np.asarray(source_points, np.float64)
+    return register_source(Source(source_points, source_labels, up, config),
+                           target_points, target_labels)  # fmt: skip
+
+
+def register_source(
+    source: Source, target_points: np.ndarray, target_labels: np.ndarray
+) -> list[Hypothesis]:
+    """:func:`register` of a prepared source (its up and config) against one target."""
+    config = source.config
     tp = np.asarray(target_points, np.float64)
-    check_shape("source_points", sp, (None, 3))
     check_shape("target_points", tp, (None, 3))
-    sl = np.asarray(source_labels).ravel().astype(np.int64)
     tl = np.asarray(target_labels).ravel().astype(np.int64)
-    check_shape("source_labels", sl, (len(sp),))
     check_shape("target_labels", tl, (len(tp),))
-    g = _prepare(sp, sl, tp, tl, up, config)
+    g = _prepare(source, tp, tl)
     if g is None:
         return []
     yaws = np.radians(np.arange(0.0, 360.0, config.yaw_step))
-    S = correlation_scores(g, yaws, config).reshape(len(yaws), -1)
+    S = correlation_scores(g, yaws).reshape(len(yaws), -1)
     best = S.argmax(axis=1)
     W = g.shape[1]
     peaks = sorted(
@@ -245,13 +303,14 @@ def register(
     )
     out: list[Hypothesis] = []
     shifts: list[np.ndarray] = []
+    src = g.source
     for score, yaw, kr, kc in peaks:
         # circular shift -> signed translation in cells
-        kr = kr - g.shape[0] if kr > g.shape[0] - g.nq - 1 else kr
-        kc = kc - g.shape[1] if kc > g.shape[1] - g.nq - 1 else kc
+        kr = kr - g.shape[0] if kr > g.shape[0] - src.nq - 1 else kr
+        kc = kc - g.shape[1] if kc > g.shape[1] - src.nq - 1 else kc
         c, s = math.cos(yaw), math.sin(yaw)
         R2 = np.array([[c, -s], [s, c]])
-        t2 = g.lo + g.radius + np.array([kr, kc]) * config.cell - R2 @ g.centre
+        t2 = g.lo + src.radius + np.array([kr, kc]) * config.cell - R2 @ src.centre
         if any(
             _yaw_gap(yaw, math.radians(h.yaw)) < math.radians(config.min_yaw)
             and np.linalg.norm(t2 - t) < config.min_shift
@@ -261,8 +320,8 @@ def register(
         R3 = np.eye(3)
         R3[:2, :2] = R2
         T = np.eye(4)
-        T[:3, :3] = g.B.T @ R3 @ g.B
-        T[:3, 3] = g.B.T @ np.array([t2[0], t2[1], g.dz])
+        T[:3, :3] = src.B.T @ R3 @ src.B
+        T[:3, 3] = src.B.T @ np.array([t2[0], t2[1], g.dz])
         out.append(Hypothesis(T, score, math.degrees(yaw)))
         shifts.append(t2)
         if len(out) >= config.hypotheses:

@@ -110,3 +110,24 @@ def test_icp_4dof_keeps_gravity(box_room):
 def test_labelled_cloud_checks_shapes():
     with pytest.raises(ShapeError, match="labels"):
         LabelledCloud(np.zeros((5, 3)), np.zeros(4))
+
+
+def test_covisible_overlap_ignores_what_the_target_never_saw(box_room):
+    """Source: the room's object points twice, once in place and once 20 m away where
+    the target has nothing. Half its object points overlap; all of those the target saw
+    the surroundings of do. A copy in place with the labels swapped overlaps nothing
+    but is seen: half the co-visible points then agree."""
+    pts, labs = box_room()
+    obj = ~np.isin(labs, (1, 2))
+    here, lab = pts[obj], labs[obj]
+    away = here + np.array([20.0, 0.0, 0.0])
+    target = LabelledCloud(pts, labs)
+    cfg = IcpConfig(radii=(0.05,), iterations=1, overlap_samples=10**6, samples=10**6)
+    r = icp(LabelledCloud(np.vstack([here, away]), np.concatenate([lab, lab])), target,
+            np.eye(4), cfg)  # fmt: skip
+    assert r.object_overlap == pytest.approx(0.5, abs=0.02)
+    assert r.covisible_overlap == pytest.approx(1.0, abs=0.02)
+    wrong = np.where(lab == 5, 7, 5)  # the same places, the other label
+    both = LabelledCloud(np.vstack([here, here]), np.concatenate([lab, wrong]), voxel=0)
+    r = icp(both, target, np.eye(4), cfg)
+    assert r.covisible_overlap == pytest.approx(0.5, abs=0.05)

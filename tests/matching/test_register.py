@@ -90,6 +90,7 @@ def test_hypotheses_are_distinct(box_room):
     pts, labs = box_room()
     cfg = RegisterConfig(hypotheses=4, min_yaw=20.0, min_shift=0.6)
     hyps = register(pts, labs, pts, labs, config=cfg)
+    assert len(hyps) == 4  # 72 yaws leave plenty of distinct peaks
     for a in range(len(hyps)):
         for b in range(a):
             rot, tr = pose_error(hyps[a].pose, hyps[b].pose)

@@ -34,10 +34,7 @@ def top_places(score: np.ndarray, groups: np.ndarray, k: int, per_place: int = 3
             chosen.append(g)
             if len(chosen) == k:
                 break
-    out: list[int] = []
-    for g in chosen:
-        rows = np.flatnonzero(groups == g)
-        out.extend(rows[np.argsort(-score[rows], kind="stable")][:per_place].tolist())
+    out = _best_scans(chosen, groups, score, per_place)
     return sorted(out, key=lambda i: (-score[i], i))
 
 
@@ -52,19 +49,20 @@ def interleaved_places(
     turn (the best place of each, then the second of each, ...), with up to
     ``per_place`` scans of each place, best ``score`` first. rankings: (M,) scores each
     (-inf: unranked); groups, score: (M,)."""
-    orders = []
-    for r in rankings:
-        ok = np.flatnonzero(np.isfinite(r))
-        seen: list[int] = []
-        for i in ok[np.argsort(-r[ok], kind="stable")]:
-            if int(groups[i]) not in seen:
-                seen.append(int(groups[i]))
-        orders.append(seen)
+    orders = [
+        [int(groups[i]) for i in top_places(r, groups, k, per_place=1) if np.isfinite(r[i])]
+        for r in rankings
+    ]
     chosen: list[int] = []
     for depth in range(max((len(o) for o in orders), default=0)):
         for o in orders:
             if depth < len(o) and o[depth] not in chosen and len(chosen) < k:
                 chosen.append(o[depth])
+    return _best_scans(chosen, groups, score, per_place)
+
+
+def _best_scans(chosen: list[int], groups: np.ndarray, score: np.ndarray, per_place: int):
+    """The ``per_place`` best-scoring rows of each place in ``chosen``, place by place."""
     out: list[int] = []
     for g in chosen:
         rows = np.flatnonzero(groups == g)
@@ -346,10 +344,10 @@ def dense_decision(
     """
     if decision.best is None:
         return decision
-    base = decide(scores, groups, config, top_k).score
-    if config.graph_top > 0:
-        graph = decision.score
+    if config.graph_top > 0:  # the decision ranked by graph similarity already
+        graph, base = decision.score, decide(scores, groups, config, top_k).score
     else:
+        base = decision.score
         graph = graph_decision(
             query, scores, groups, config.with_(graph_top=10), get_place, top_k
         ).score
@@ -380,7 +378,7 @@ def dense_decision(
         up=up,
     )  # fmt: skip
     if not _overlap(final) >= _overlap(screened[best_i]) - 0.05:
-        final = replace(screened[best_i])  # the full ICP drifted off: keep the screen
+        final = screened[best_i]  # the full ICP drifted off: keep the screen
     overlap = _overlap(final)
     covisible = _covisible(final)
     rival = max(

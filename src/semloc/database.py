@@ -981,7 +981,7 @@ class PlaceDatabase:
         cloud, read from the folder it was added from.
         """
         from .matching.index import decide
-        from .matching.match import top_places, verified_decision
+        from .matching.match import DENSE_GRAPH_TOP, top_places, verified_decision
 
         index = self.index()
         exclude = None
@@ -992,7 +992,10 @@ class PlaceDatabase:
         groups = index.groups if rows.size == len(index) else index.groups[rows]
 
         fetched: dict[int, Place] = {}
-        shortlist = max(config.verify_top, config.graph_top)
+        refine = query_cloud is not None and clouds is not None
+        # the dense check re-ranks the best places by graph similarity
+        dense = DENSE_GRAPH_TOP if refine and config.refine == "dense" else 0
+        shortlist = max(config.verify_top, config.graph_top, dense)
         if shortlist > 0 and rows.size:
             # fetch the candidates verification (or graph matching) will ask for in one
             # read (a guess at its choice; a candidate beyond these is read on its own)
@@ -1012,7 +1015,6 @@ class PlaceDatabase:
         def cloud_of(i: int):
             return clouds.get(self.source(index.scans[int(rows[i])]))
 
-        refine = query_cloud is not None and clouds is not None
         decision = verified_decision(
             place,
             scores,

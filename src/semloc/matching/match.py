@@ -268,6 +268,9 @@ def refine_decision(
     )
 
 
+# Places the dense decision re-ranks by graph similarity to pick its candidates.
+DENSE_GRAPH_TOP = 10
+
 # The coarse ICP that screens every registration hypothesis: fewer points, no 5 cm stage.
 SCREEN_ICP = IcpConfig(
     dof=4, samples=1500, radii=(0.4, 0.2, 0.1), iterations=8, tol=1e-3, overlap_samples=4000
@@ -349,7 +352,7 @@ def dense_decision(
     else:
         base = decision.score
         graph = graph_decision(
-            query, scores, groups, config.with_(graph_top=10), get_place, top_k
+            query, scores, groups, config.with_(graph_top=DENSE_GRAPH_TOP), get_place, top_k
         ).score
     cands = interleaved_places(
         (graph, base), groups, config.icp_top, per_place=config.icp_per_place, score=base

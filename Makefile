@@ -4,7 +4,7 @@ VENV ?= .venv
 BIN := $(VENV)/bin
 DEMO_OUT ?= demo-out
 
-.PHONY: install dev demo test lint bench clean
+.PHONY: install dev demo test test-fast lint bench clean
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -28,6 +28,10 @@ demo: install
 test: dev
 	$(BIN)/ruff check .
 	$(BIN)/python -m pytest
+
+test-fast: dev
+	$(BIN)/ruff check .
+	$(BIN)/python -m pytest -m 'not slow'
 
 lint: dev
 	$(BIN)/ruff check .

@@ -24,6 +24,9 @@ SUNRGBD37: tuple[str, ...] = (
     "night_stand", "toilet", "sink", "lamp", "bathtub", "bag",
 )  # fmt: skip
 STRUCTURE = ("wall", "floor", "ceiling")
+# sunrgbd37 ids (1-based) of the room's structure: the classes no word counts
+WALL, FLOOR, CEILING = (SUNRGBD37.index(n) + 1 for n in STRUCTURE)
+STRUCTURE_IDS: tuple[int, ...] = (WALL, FLOOR, CEILING)
 WORDS: tuple[str, ...] = tuple(n for n in SUNRGBD37 if n not in STRUCTURE)
 N_WORDS = len(WORDS)  # 34
 N_CLASSES = len(SUNRGBD37)  # 37

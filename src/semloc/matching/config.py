@@ -1,151 +1,239 @@
-"""Matching configuration and named presets (``paper``: the paper's rule; ``default``)."""
+"""The match decision's configuration: one tree of stage configs, and its named presets.
+
+A decision runs five stages (:class:`semloc.matching.matcher.Matcher`), and each stage
+owns one config:
+
+``rank``
+    How every stored scan is scored against the query (:class:`RankConfig`).
+``shortlist``
+    Which places go on to the costly stages, and graph matching (:class:`ShortlistConfig`).
+``verify``
+    Object-centre RANSAC on the best places (:class:`VerifyStageConfig`).
+``align``
+    Global registration and ICP on the labelled clouds (:class:`AlignConfig`).
+``accept``
+    Every threshold that turns the evidence into "this place" or "new place"
+    (:class:`AcceptConfig`).
+
+``semloc db query --config FILE`` and ``semloc evaluate --config FILE`` read a JSON
+document that sets any field at any depth over the default tree (an unknown key is an
+error naming it); ``db query --json`` echoes the whole tree under ``"config"``.
+"""
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, replace
+from dataclasses import dataclass, field
 from typing import Any
 
+from ..configs import check, check_choice, load_json, to_json, updated
 from ..errors import InputError
+from .graph import GraphConfig
+from .icp import IcpConfig
+from .register import RegisterConfig
+from .verify import VerifyConfig
 
 DESCRIPTORS = ("bosw", "boswp")  # the paper's; BoSWD (word pairs by distance) is ours
 ALL_DESCRIPTORS = ("bosw", "boswp", "boswd")
 
 
 @dataclass(frozen=True)
-class MatchConfig:
-    """How a query is scored against the database and accepted or called a new place.
+class RankConfig:
+    """Scoring every stored scan.
 
     weighting: ``paper`` (Eq. 3: log(N / n_w)), ``idf`` (log(M / df_w)) or ``none``.
     tf: ``linear`` (n_wi / n_i, the paper) or ``sqrt`` (Hellinger-style).
-    fusion: ``product`` of the per-descriptor likelihoods (Eq. 6), ``zsum``, the sum
-      of the similarities' standard scores over the database, or ``logistic``, the
-      calibrated logit ``weights . features + bias`` (:mod:`semloc.matching.calibrate`).
+    fusion: ``product`` of the per-descriptor likelihoods (Eq. 6), ``zsum``, the sum of
+      the similarities' standard scores over the database, or ``logistic``, the
+      calibrated logit ``weights . features + bias`` (:mod:`semloc.matching.calibrate`;
+      6 weights: cosine then standard score of BoSW, BoSWP and BoSWD).
     descriptors: which descriptors enter a product or zsum fusion.
-    acceptance: ``ratio`` (paper: accept iff the runner-up place's score / best score
-      <= ``max_ratio``, and best > 1), ``margin`` (accept iff best score >=
-      ``min_score`` and best - runner-up >= ``min_margin``) or ``probability`` (accept
-      iff sigmoid(best logit) >= ``min_prob`` and best - runner-up >= ``min_margin``).
-    verify_top: when > 0, the best ``verify_top`` places are verified geometrically
-      (:mod:`semloc.matching.verify`, inlier distance ``verify_tol`` metres) and a match
-      needs an inlier fraction >= ``min_fraction`` and >= ``min_inliers`` inliers;
-      ``verify_dof`` 4 searches rotations about each place's up direction, 6 any.
-    graph_top: when > 0, retrieval then graph matching: the ``graph_top`` best places
-      by score (up to 3 scans each) are re-ranked by their graph similarity
-      (:mod:`semloc.matching.graph`); a match then needs a graph similarity >=
-      ``min_graph`` and, under the ``ratio`` rule, runner-up / best similarity <=
-      ``max_ratio``; verification (if any) checks the best places by graph similarity.
-    refine: ``icp`` refines the verified pose of an accepted match by label-aware
-      point-to-plane ICP on the two labelled clouds when both are at hand
-      (:mod:`semloc.matching.icp`, ``icp_dof`` 6 or 4 degrees of freedom): the
-      ``icp_top`` verified candidates with at least ``icp_min_fraction`` of their objects
-      agreeing are refined, the one the query's object points overlap most wins, and it
-      needs an overlap >= ``min_overlap``. Without clouds the object check decides alone
-      (``min_fraction``). ``none`` keeps the RANSAC pose.
-      ``dense`` aligns the clouds without trusting the objects: the ``icp_top`` best
-      places by graph similarity and by score, in turn (up to ``icp_per_place`` scans
-      each), are registered
-      globally (:mod:`semloc.matching.register`), every hypothesis (and the RANSAC pose,
-      if any) is refined by a coarse 4-DoF ICP, and the candidate whose object points
-      the query overlaps most wins; after a full ICP it needs an object overlap >=
-      ``min_overlap``, a co-visible overlap (the share among the object points the
-      match saw the surroundings of) >= ``min_covisible`` and the best object overlap
-      of any other place <= ``overlap_ratio`` times its own. Without clouds, as
-      ``icp``.
     """
 
     weighting: str = "paper"
     tf: str = "linear"
     fusion: str = "product"
     descriptors: tuple[str, ...] = DESCRIPTORS
-    acceptance: str = "ratio"
-    max_ratio: float = 0.8
-    min_score: float = 0.0
-    min_margin: float = 0.0
-    min_prob: float = 0.5
     weights: tuple[float, ...] = ()
     bias: float = 0.0
-    verify_top: int = 0
-    verify_tol: float = 0.25
-    verify_dof: int = 4
-    min_fraction: float = 0.0
-    min_inliers: int = 0
-    graph_top: int = 0
-    min_graph: float = 0.0
-    refine: str = "none"
-    icp_min_fraction: float = 0.15
-    icp_top: int = 3
-    icp_dof: int = 6
-    min_overlap: float = 0.0
-    icp_per_place: int = 2
-    overlap_ratio: float = 1.0
-    min_covisible: float = 0.0
 
     def __post_init__(self) -> None:
-        choices = {
-            "weighting": ("paper", "idf", "none"),
-            "tf": ("linear", "sqrt"),
-            "fusion": ("product", "zsum", "logistic"),
-            "acceptance": ("ratio", "margin", "probability"),
-            "refine": ("none", "icp", "dense"),
-        }
-        for key, allowed in choices.items():
-            if getattr(self, key) not in allowed:
-                raise InputError(
-                    f"match option {key}={getattr(self, key)!r} not one of {', '.join(allowed)}"
-                )
-        if self.graph_top < 0 or self.verify_top < 0:
-            raise InputError("match options graph_top and verify_top must be >= 0")
-        for key in ("icp_dof", "verify_dof"):
-            if getattr(self, key) not in (4, 6):
-                raise InputError(f"match option {key}={getattr(self, key)!r} not one of 4, 6")
-        if not self.descriptors or any(d not in ALL_DESCRIPTORS for d in self.descriptors):
-            raise InputError(f"descriptors must be a non-empty subset of {ALL_DESCRIPTORS}")
-        if self.fusion == "logistic" and len(self.weights) != 2 * len(ALL_DESCRIPTORS):
-            raise InputError(
-                f"logistic fusion needs {2 * len(ALL_DESCRIPTORS)} weights, "
-                f"found {len(self.weights)}"
+        check_choice("rank.weighting", self.weighting, ("paper", "idf", "none"))
+        check_choice("rank.tf", self.tf, ("linear", "sqrt"))
+        check_choice("rank.fusion", self.fusion, ("product", "zsum", "logistic"))
+        check(
+            bool(self.descriptors) and all(d in ALL_DESCRIPTORS for d in self.descriptors),
+            f"rank.descriptors must be a non-empty subset of {', '.join(ALL_DESCRIPTORS)}",
+        )
+        if self.fusion == "logistic":
+            check(
+                len(self.weights) == 2 * len(ALL_DESCRIPTORS),
+                f"rank.weights: logistic fusion needs {2 * len(ALL_DESCRIPTORS)} weights, "
+                f"found {len(self.weights)}",
             )
 
     @property
     def needed(self) -> tuple[str, ...]:
-        """The descriptors this config scores: BoSW and BoSWP always (the paper's joint
+        """The descriptors this ranking scores: BoSW and BoSWP always (the paper's joint
         likelihood is reported), BoSWD when the fusion uses it."""
         extra = self.fusion == "logistic" or "boswd" in self.descriptors
         return ALL_DESCRIPTORS if extra else DESCRIPTORS
 
-    def with_(self, **changes: Any) -> MatchConfig:
-        return replace(self, **changes)
+
+@dataclass(frozen=True)
+class ShortlistConfig:
+    """The places the costly stages look at.
+
+    graph_top: when > 0, the ``graph_top`` best places by score (``per_place`` scans
+      each) are matched as object graphs (:mod:`semloc.matching.graph`, ``graph``) and
+      re-ranked by graph similarity; the decision's score is then that similarity.
+    per_place: scans of one place a stage checks (a place scanned several times).
+    """
+
+    graph_top: int = 0
+    per_place: int = 3
+    graph: GraphConfig = field(default_factory=GraphConfig)
+
+    def __post_init__(self) -> None:
+        check(self.graph_top >= 0, "shortlist.graph_top must be >= 0")
+        check(self.per_place >= 1, "shortlist.per_place must be >= 1")
+
+
+@dataclass(frozen=True)
+class VerifyStageConfig:
+    """Geometric verification by RANSAC over object centres (:mod:`semloc.matching.verify`).
+
+    top: the best ``top`` places are verified (0: no verification); ransac: its
+    parameters (inlier distance, hypotheses, 4 or 6 degrees of freedom, ...).
+    """
+
+    top: int = 0
+    ransac: VerifyConfig = field(default_factory=VerifyConfig)
+
+    def __post_init__(self) -> None:
+        check(self.top >= 0, "verify.top must be >= 0")
+
+
+# The coarse ICP that screens every registration hypothesis: fewer points, no 5 cm stage.
+_SCREEN_ICP = IcpConfig(
+    dof=4, samples=1500, radii=(0.4, 0.2, 0.1), iterations=8, tol=1e-3, overlap_samples=4000
+)
+
+
+@dataclass(frozen=True)
+class AlignConfig:
+    """Alignment on the labelled clouds, when both are at hand.
+
+    method: ``none`` keeps the RANSAC pose; ``icp`` refines the verified candidates
+      (at most ``top`` of them, with at least ``admit_fraction`` of their objects
+      agreeing) from their RANSAC pose by ICP (``icp``); ``dense`` aligns without
+      trusting the objects: the first ``top`` places met walking down two rankings in
+      turn (graph similarity over the ``graph_top`` best places, and the score), up to
+      ``per_place`` scans each, are registered globally (``register``), every hypothesis
+      and the RANSAC pose are screened by a coarse ICP (``screen``), and the
+      best-overlapping candidate gets a full ICP (``icp``); the full ICP is kept unless
+      its object overlap falls more than ``max_drop`` below the screen's.
+    """
+
+    method: str = "none"
+    top: int = 3
+    per_place: int = 2
+    graph_top: int = 10
+    admit_fraction: float = 0.15
+    max_drop: float = 0.05
+    icp: IcpConfig = field(default_factory=IcpConfig)
+    screen: IcpConfig = _SCREEN_ICP
+    register: RegisterConfig = field(default_factory=RegisterConfig)
+
+    def __post_init__(self) -> None:
+        check_choice("align.method", self.method, ("none", "icp", "dense"))
+        check(self.top >= 1, "align.top must be >= 1")
+        check(self.per_place >= 1, "align.per_place must be >= 1")
+        check(self.graph_top >= 1, "align.graph_top must be >= 1")
+        check(0 <= self.admit_fraction <= 1, "align.admit_fraction must lie in [0, 1]")
+        check(self.max_drop >= 0, "align.max_drop must be >= 0")
+
+
+@dataclass(frozen=True)
+class AcceptConfig:
+    """Every threshold of the decision.
+
+    rule: on the score, ``ratio`` (the paper: accept iff the runner-up place's score /
+      the best <= ``max_ratio``, and best > 1; with graph matching, on the graph
+      similarity), ``margin`` (best >= ``min_score`` and best - runner-up >=
+      ``min_margin``) or ``probability`` (sigmoid(best logit) >= ``min_prob`` and best -
+      runner-up >= ``min_margin``).
+    min_graph: with graph matching, the least graph similarity.
+    min_fraction, min_inliers: a verified match needs this inlier fraction and count
+      (with clouds and ``align.method`` icp, ``align.admit_fraction`` admits a candidate
+      to ICP instead).
+    min_overlap, min_covisible, overlap_ratio: aligned on the clouds, a match needs this
+      object overlap, this co-visible overlap, and the best overlap of any other place
+      <= ``overlap_ratio`` times its own.
+    """
+
+    rule: str = "ratio"
+    max_ratio: float = 0.8
+    min_score: float = 0.0
+    min_margin: float = 0.0
+    min_prob: float = 0.5
+    min_graph: float = 0.0
+    min_fraction: float = 0.0
+    min_inliers: int = 0
+    min_overlap: float = 0.0
+    min_covisible: float = 0.0
+    overlap_ratio: float = 1.0
+
+    def __post_init__(self) -> None:
+        check_choice("accept.rule", self.rule, ("ratio", "margin", "probability"))
+        for name in ("min_prob", "min_fraction", "min_overlap", "min_covisible"):
+            v = getattr(self, name)
+            check(0 <= v <= 1, f"accept.{name}={v!r} must lie in [0, 1]")
+        check(self.max_ratio >= 0, "accept.max_ratio must be >= 0")
+        check(self.overlap_ratio >= 0, "accept.overlap_ratio must be >= 0")
+        check(self.min_inliers >= 0, "accept.min_inliers must be >= 0")
+
+
+@dataclass(frozen=True)
+class MatchConfig:
+    """The whole decision: one config per stage (see the module doc)."""
+
+    rank: RankConfig = field(default_factory=RankConfig)
+    shortlist: ShortlistConfig = field(default_factory=ShortlistConfig)
+    verify: VerifyStageConfig = field(default_factory=VerifyStageConfig)
+    align: AlignConfig = field(default_factory=AlignConfig)
+    accept: AcceptConfig = field(default_factory=AcceptConfig)
+
+    @property
+    def needed(self) -> tuple[str, ...]:
+        return self.rank.needed
+
+    def updated(self, doc: dict[str, Any], source: str | None = None) -> MatchConfig:
+        """This tree with the fields of ``doc`` (a partial JSON object) set, e.g.
+        ``cfg.updated({"verify": {"top": 0}})``; see :func:`semloc.configs.updated`."""
+        return updated(self, doc, source)
 
     @classmethod
     def from_json(cls, doc: Any, source: str | None = None) -> MatchConfig:
-        """The config written by :meth:`to_json` (e.g. by ``semloc calibrate --out``)."""
-        import dataclasses
+        """The tree ``doc`` sets over the default one (:data:`DEFAULT`): what
+        ``--config FILE`` reads. A ``"preset"`` key names the tree to start from."""
+        base = DEFAULT
+        if isinstance(doc, dict) and "preset" in doc:
+            doc = dict(doc)
+            name = doc.pop("preset")
+            try:
+                base = get_preset(name) if isinstance(name, str) else None
+            except InputError:
+                base = None
+            if base is None:
+                from ..errors import FormatError
 
-        from ..errors import FormatError
-
-        known = {f.name for f in dataclasses.fields(cls)}
-        if not isinstance(doc, dict) or set(doc) - known:
-            extra = sorted(set(doc) - known) if isinstance(doc, dict) else []
-            raise FormatError(
-                f"not a match config (unknown keys: {', '.join(extra) or 'not an object'})",
-                source,
-            )
-        doc = dict(doc)
-        for key in ("descriptors", "weights"):
-            if key in doc:
-                doc[key] = tuple(doc[key])
-        try:
-            return cls(**doc)
-        except InputError as exc:
-            raise FormatError(exc.message, source) from None
-        except TypeError as exc:
-            raise FormatError(f"malformed match config ({exc})", source) from None
+                raise FormatError(
+                    f"preset: {name!r} is not one of {', '.join(PRESETS)}", source
+                ) from None
+        return updated(base, doc, source)
 
     def to_json(self) -> dict[str, Any]:
-        d = asdict(self)
-        d["descriptors"] = list(self.descriptors)
-        d["weights"] = list(self.weights)
-        return d
+        return to_json(self)
 
 
 # The paper's rule, exactly: Eq. 3 weights, cosine, Eq. 4/5 likelihoods, Eq. 6 product,
@@ -157,9 +245,9 @@ PAPER = MatchConfig()
 # cosine and standard score of BoSW, BoSWP and BoSWD; the 3 best places verified by
 # 4-DoF RANSAC over object centres (10 cm + 20% of the radius); a match needs >= 45% of
 # the objects (and >= 2) to agree. When the labelled clouds are at hand the clouds
-# decide instead (refine="dense"): the 4 places met first by graph similarity and by
-# score in turn, 2 scans each, are registered and ICP-refined; the best-overlapping one
-# needs 28% of its co-visible object points to agree, and no other place an object
+# decide instead (align.method="dense"): the 4 places met first by graph similarity and
+# by score in turn, 2 scans each, are registered and ICP-refined; the best-overlapping
+# one needs 28% of its co-visible object points to agree, and no other place an object
 # overlap above 0.6 times its own (chosen on the calibration seed and a rendered
 # calibration set, seed 100: docs/graph.md); the pose is the ICP one. Weights and
 # thresholds come from
@@ -167,55 +255,52 @@ PAPER = MatchConfig()
 # `semloc calibrate cal --verify-tol 0.1 --max-false-accept 0.01`, and are tested on
 # other seeds.
 DEFAULT = MatchConfig(
-    weighting="idf",
-    tf="sqrt",
-    fusion="logistic",
-    acceptance="probability",
-    weights=(-0.2702, 0.1811, 0.6010, -1.2298, 0.1470, 1.6620),
-    bias=-3.4454,
-    min_prob=0.0,
-    min_margin=0.0,
-    verify_top=3,
-    verify_tol=0.1,
-    min_fraction=0.45,
-    min_inliers=2,
-    refine="dense",
-    icp_top=4,
-    min_covisible=0.28,
-    overlap_ratio=0.6,
+    rank=RankConfig(
+        weighting="idf",
+        tf="sqrt",
+        fusion="logistic",
+        weights=(-0.2702, 0.1811, 0.6010, -1.2298, 0.1470, 1.6620),
+        bias=-3.4454,
+    ),
+    verify=VerifyStageConfig(top=3, ransac=VerifyConfig(tol=0.1)),
+    align=AlignConfig(method="dense", top=4),
+    accept=AcceptConfig(
+        rule="probability",
+        min_prob=0.0,
+        min_fraction=0.45,
+        min_inliers=2,
+        min_covisible=0.28,
+        overlap_ratio=0.6,
+    ),
 )
 
 # The object graph as a descriptor of its own: the default ranking shortlists 10 places,
 # graph matching re-ranks them, and a ratio test on the graph similarity decides (no
 # geometric verification, no pose refinement).
-GRAPH = DEFAULT.with_(
-    graph_top=10,
-    acceptance="ratio",
-    max_ratio=0.8,
-    min_graph=0.2,
-    verify_top=0,
-    min_fraction=0.0,
-    min_inliers=0,
-    refine="none",
+GRAPH = DEFAULT.updated(
+    {
+        "shortlist": {"graph_top": 10},
+        "verify": {"top": 0},
+        "align": {"method": "none"},
+        "accept": {
+            "rule": "ratio",
+            "max_ratio": 0.8,
+            "min_graph": 0.2,
+            "min_fraction": 0.0,
+            "min_inliers": 0,
+            "min_covisible": 0.0,
+            "overlap_ratio": 1.0,
+        },
+    }
 )
 
 PRESETS: dict[str, MatchConfig] = {"paper": PAPER, "graph": GRAPH, "default": DEFAULT}
 
 
 def load_config(path: str) -> MatchConfig:
-    """Read a match config JSON file (as written by ``semloc calibrate --out``)."""
-    import json
-    from pathlib import Path
-
-    from ..errors import FormatError
-
-    try:
-        doc = json.loads(Path(path).read_text())
-    except FileNotFoundError:
-        raise FormatError("file not found", path) from None
-    except (OSError, json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise FormatError(f"not a readable JSON file ({exc})", path) from None
-    return MatchConfig.from_json(doc, str(path))
+    """Read a match config JSON file: any part of the tree, over the default (or over
+    the tree its ``"preset"`` names); ``semloc calibrate --out`` writes whole trees."""
+    return MatchConfig.from_json(load_json(path), str(path))
 
 
 def get_preset(name: str) -> MatchConfig:
@@ -223,3 +308,8 @@ def get_preset(name: str) -> MatchConfig:
         return PRESETS[name]
     except KeyError:
         raise InputError(f"unknown match preset {name!r} (known: {', '.join(PRESETS)})") from None
+
+
+def preset_name(config: MatchConfig) -> str | None:
+    """The name of the preset ``config`` equals, else None."""
+    return next((name for name, c in PRESETS.items() if c == config), None)

@@ -28,6 +28,7 @@ import numpy as np
 
 from ..errors import check_shape
 from ..geometry import estimate_normals, rigid, so3_exp, transform, voxel_indices
+from ..labels import STRUCTURE_IDS
 
 _LABEL_SCALE = 1.0e4  # metres per label unit in the 4-D search space
 
@@ -55,7 +56,7 @@ class IcpConfig:
     inlier_dist: float = 0.05
     dof: int = 6
     min_pairs: int = 30
-    structure: tuple[int, ...] = (1, 2, 22)
+    structure: tuple[int, ...] = STRUCTURE_IDS
     covisible_dist: float = 0.25
     seed: int = 0
 

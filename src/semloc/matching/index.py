@@ -19,7 +19,8 @@ import scipy.sparse as sp
 from ..labels import N_WORDS
 from ..labels.vocab import BOSWD_DIM
 from ..types import Place
-from .config import ALL_DESCRIPTORS, MatchConfig
+from .calibrate import logit_of, sigmoid
+from .config import ALL_DESCRIPTORS, MatchConfig, RankConfig
 from .likelihood import best_two_by_group, joint_likelihood, likelihood, ratio_test, zscore
 from .tfidf import idf_weights
 
@@ -246,14 +247,19 @@ class PlaceIndex:
         return self._desc[descriptor].counts
 
     def scores(
-        self, query: Place | dict[str, np.ndarray], config: MatchConfig, exclude: int | None = None
+        self,
+        query: Place | dict[str, np.ndarray],
+        config: RankConfig | MatchConfig,
+        exclude: int | None = None,
     ) -> Scores:
         """Similarities and likelihoods of ``query`` against every row but ``exclude``.
 
         With ``exclude`` the statistics (n_w, df_w, N, M) are those of the index without
         that row, so a leave-one-out evaluation equals querying a database built without
-        it.
+        it. config: the rank stage's config (or a whole :class:`MatchConfig`).
         """
+        if isinstance(config, MatchConfig):
+            config = config.rank
         vecs = place_vectors(query, config.needed) if isinstance(query, Place) else query
         m = len(self)
         rows = np.arange(m) if exclude is None else np.delete(np.arange(m), exclude)
@@ -283,7 +289,7 @@ class PlaceIndex:
         return s, self.decide(s, config, top_k)
 
 
-def fused_score(scores: Scores, config: MatchConfig) -> np.ndarray:
+def fused_score(scores: Scores, config: RankConfig) -> np.ndarray:
     """The score candidates are ranked by (M,): product of likelihoods, sum of standard
     scores, or the calibrated logit."""
     if config.fusion == "product":
@@ -292,13 +298,11 @@ def fused_score(scores: Scores, config: MatchConfig) -> np.ndarray:
             out = out * scores.L[d]
         return out
     if config.fusion == "logistic":
-        from .calibrate import logit_of
-
         return logit_of(scores.z, scores.zs, config.weights, config.bias)
     return sum(scores.zs[d] for d in config.descriptors)
 
 
-def missing_runner_up(config: MatchConfig) -> float:
+def missing_runner_up(config: RankConfig) -> float:
     """The score a missing runner-up place counts as: likelihood 1, standard score 0, or
     the logit of a candidate with all-zero features."""
     return {"product": 1.0, "zsum": 0.0, "logistic": config.bias}[config.fusion]
@@ -313,25 +317,24 @@ def decide(scores: Scores, groups: np.ndarray, config: MatchConfig, top_k: int =
     ``probability`` rule iff sigmoid(best logit) >= ``min_prob`` and best - runner-up >=
     ``min_margin``.
     """
-    score = fused_score(scores, config)
+    rank, accept = config.rank, config.accept
+    score = fused_score(scores, rank)
     if score.size == 0:
         return Decision(None, None, False, 1.0, 0.0, score, np.empty(0, np.int64))
     best, second = best_two_by_group(score, groups)
     l_best = scores.L_joint[best]
     l_second = scores.L_joint[second] if second is not None else 1.0
     joint_ratio = float(l_second / l_best) if l_best > 0 else 1.0
-    s2 = float(score[second]) if second is not None else missing_runner_up(config)
+    s2 = float(score[second]) if second is not None else missing_runner_up(rank)
     margin = float(score[best] - s2)
-    if config.acceptance == "ratio":
-        accepted, ratio = ratio_test(float(score[best]), s2, config.max_ratio)
-    elif config.acceptance == "probability":
-        from .calibrate import sigmoid
-
+    if accept.rule == "ratio":
+        accepted, ratio = ratio_test(float(score[best]), s2, accept.max_ratio)
+    elif accept.rule == "probability":
         prob = float(sigmoid(score[best]))
-        accepted = bool(prob >= config.min_prob and margin >= config.min_margin)
+        accepted = bool(prob >= accept.min_prob and margin >= accept.min_margin)
         ratio = joint_ratio
     else:
-        accepted = bool(score[best] >= config.min_score and margin >= config.min_margin)
+        accepted = bool(score[best] >= accept.min_score and margin >= accept.min_margin)
         ratio = joint_ratio
     order = top_k_order(score, top_k)
     return Decision(best, second, accepted, ratio, margin, score, order)

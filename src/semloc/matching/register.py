@@ -31,8 +31,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..errors import check_shape
-
-_WALL, _FLOOR, _CEILING = 1, 2, 22
+from ..labels import CEILING, FLOOR, WALL
 
 
 @dataclass(frozen=True)
@@ -74,7 +73,7 @@ def plane_frame(up: np.ndarray | None) -> np.ndarray:
 
 
 def _floor_height(h: np.ndarray, labels: np.ndarray) -> float:
-    floor = h[labels == _FLOOR]
+    floor = h[labels == FLOOR]
     if len(floor) >= 50:
         return float(np.median(floor))
     return float(np.percentile(h, 2)) if len(h) else 0.0
@@ -113,8 +112,8 @@ def _rasterise(
     out = np.zeros((2, *shape), np.complex64)
     ok = (idx[:, 0] >= 0) & (idx[:, 0] < shape[0]) & (idx[:, 1] >= 0) & (idx[:, 1] < shape[1])
     r, c, lab = idx[ok, 0], idx[ok, 1], labels[ok]
-    wall = lab == _WALL
-    obj = ~np.isin(lab, (_WALL, _FLOOR, _CEILING)) & (lab > 0)
+    wall = lab == WALL
+    obj = ~np.isin(lab, (WALL, FLOOR, CEILING)) & (lab > 0)
     out[0, r[wall], c[wall]] = wall_weight
     out[0, r[obj], c[obj]] += 1j * object_weight
     np.add.at(out[1], (r[obj], c[obj]), phases[lab[obj] % len(phases)].astype(np.complex64))
@@ -208,7 +207,7 @@ _SPECTRA_KEPT = 2
 
 def _useful(labels: np.ndarray) -> np.ndarray:
     """Points registration uses: walls and objects (not floor, ceiling, unlabelled)."""
-    return ((labels > 0) & ~np.isin(labels, (_FLOOR, _CEILING))) | (labels == _WALL)
+    return ((labels > 0) & ~np.isin(labels, (FLOOR, CEILING))) | (labels == WALL)
 
 
 def _grid_len(n: int) -> int:

@@ -1,0 +1,545 @@
+"""The match decision as one explicit pipeline: rank -> shortlist -> verify -> align -> accept.
+
+:class:`Matcher` runs the stages of a :class:`semloc.matching.config.MatchConfig` over
+any :class:`CandidateStore` (the place database, the leave-one-out evaluation, the loop
+closer's submaps: the same code path for all of them):
+
+1. **rank** every stored scan by its descriptors (:meth:`PlaceIndex.scores`, the fused
+   score of ``config.rank``) and pick the best place and its runner-up (``decide``);
+2. **shortlist** the places the costly stages look at, re-ranked by graph similarity
+   when ``shortlist.graph_top`` > 0; the store is asked for all of them in one read;
+3. **verify** the best ``verify.top`` places by RANSAC over object centres;
+4. **align** the candidates on the labelled clouds when both are at hand
+   (``align.method``: ``icp`` from the RANSAC pose, or ``dense``: global registration,
+   a coarse screen, one full ICP);
+5. **accept** the winner or call the query a new place (every threshold lives in
+   ``config.accept``).
+
+Candidate rows are the store's (and the index's) rows ``0..M-1``; inside the stages a
+candidate is its position in ``scores.rows`` (the rows left after an excluded one).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, replace
+from typing import Any, Protocol, runtime_checkable
+
+import numpy as np
+
+from ..geometry import rigid, rotation_between
+from ..types import Place
+from .calibrate import sigmoid
+from .config import DEFAULT, MatchConfig, get_preset
+from .graph import match_graphs
+from .icp import IcpResult, LabelledCloud, icp
+from .index import Decision, PlaceIndex, Scores, decide, missing_runner_up, top_k_order
+from .likelihood import best_two_by_group
+from .register import Source, register_source
+from .verify import Verification, verify
+
+# top_places sorts only the best (factor * k + slack) scores before it falls back to a
+# full sort: enough rows for k distinct places whenever places have a few scans each.
+_PARTIAL_SORT_FACTOR, _PARTIAL_SORT_SLACK = 4, 8
+
+
+@runtime_checkable
+class CandidateStore(Protocol):
+    """What the matcher reads of the stored scans, by row (the index's rows).
+
+    row(i): (scan, place, condition) names; place(i): the stored :class:`Place`
+    (objects, up; graph edges need not be set); cloud(i): its labelled cloud prepared
+    for ICP, or None when the store holds none; prefetch(rows): a hint that these rows
+    are about to be read (a store may read them in one go; may do nothing).
+    """
+
+    def row(self, i: int) -> tuple[str, str, str | None]: ...
+
+    def place(self, i: int) -> Place: ...
+
+    def cloud(self, i: int) -> LabelledCloud | None: ...
+
+    def prefetch(self, rows: Sequence[int]) -> None: ...
+
+
+class ListStore:
+    """A :class:`CandidateStore` over places in memory (``places[i]`` is row i) and an
+    optional cloud getter (``clouds(i)``: row i's labelled cloud or None)."""
+
+    def __init__(
+        self,
+        places: Sequence[Place],
+        clouds: Callable[[int], LabelledCloud | None] | None = None,
+    ) -> None:
+        self.places = places
+        self.clouds = clouds
+
+    def row(self, i: int) -> tuple[str, str, str | None]:
+        p = self.places[i]
+        return p.scan, p.place_id, p.condition
+
+    def place(self, i: int) -> Place:
+        return self.places[i]
+
+    def cloud(self, i: int) -> LabelledCloud | None:
+        return None if self.clouds is None else self.clouds(i)
+
+    def prefetch(self, rows: Sequence[int]) -> None:
+        return None
+
+
+@dataclass
+class Match:
+    """One query's answer: its scores against the candidate rows, the decision (in
+    candidate positions, see the module doc) and the config that decided."""
+
+    query: str
+    scores: Scores
+    decision: Decision
+    config: MatchConfig
+    names: dict[int, tuple[str, str, str | None]]  # candidate -> (scan, place, condition)
+
+    @property
+    def accepted(self) -> bool:
+        return bool(self.decision.accepted and self.decision.best is not None)
+
+    @property
+    def place(self) -> str | None:
+        """The matched place, None for a new place."""
+        return self.names[int(self.decision.best)][1] if self.accepted else None
+
+    @property
+    def scan(self) -> str | None:
+        """The matched scan, None for a new place."""
+        return self.names[int(self.decision.best)][0] if self.accepted else None
+
+    @property
+    def pose(self) -> np.ndarray | None:
+        """(4, 4) query -> matched scan when accepted with a pose, else None."""
+        v = self.decision.verification
+        if not self.accepted or v is None or v.pose is None:
+            return None
+        return np.asarray(v.pose, dtype=np.float64)
+
+    def to_json(self) -> dict[str, Any]:
+        """The ``db query --json`` document (docs/formats.md)."""
+        from .document import query_document
+
+        return query_document(self)
+
+
+class Matcher:
+    """The decision of ``config`` (a :class:`MatchConfig`, or a preset's name).
+
+    >>> Matcher("default").config.align.method
+    'dense'
+    """
+
+    def __init__(self, config: MatchConfig | str = DEFAULT) -> None:
+        self.config = get_preset(config) if isinstance(config, str) else config
+
+    def match(
+        self,
+        query: Place,
+        index: PlaceIndex,
+        store: CandidateStore,
+        *,
+        query_cloud: LabelledCloud | None = None,
+        exclude: int | None = None,
+        top_k: int = 5,
+        scores: Scores | None = None,
+    ) -> Match:
+        """Match ``query`` against every row of ``index`` (but ``exclude``), reading
+        candidates from ``store``; ``query_cloud`` lets the align stage run.
+        scores: the rank stage's result when the caller has it already (methods that
+        share a ranking)."""
+        if scores is None:
+            scores = self.rank(query, index, exclude)
+        rows = scores.rows
+        groups = index.groups if rows.size == len(index) else index.groups[rows]
+        view = _Candidates(store, rows)
+        clouds = query_cloud is not None
+        base, d = self.shortlist(query, scores, groups, view, top_k, clouds=clouds)
+        d = self.verify(query, scores, groups, view, d, top_k, clouds=clouds)
+        if d.best is not None and self.config.verify.top > 0 and clouds:
+            d = self.align(query, scores, groups, view, d, base, query_cloud, top_k)
+        names = {i: store.row(int(rows[i])) for i in _positions(d)}
+        return Match(query.scan, scores, d, self.config, names)
+
+    # -- the stages
+
+    def rank(self, query: Place, index: PlaceIndex, exclude: int | None = None) -> Scores:
+        """Stage 1: similarities and likelihoods of ``query`` against every row."""
+        return index.scores(query, self.config.rank, exclude)
+
+    def shortlist(
+        self,
+        query: Place,
+        scores: Scores,
+        groups: np.ndarray,
+        cands: _Candidates,
+        top_k: int,
+        *,
+        clouds: bool = False,
+    ) -> tuple[Decision, Decision]:
+        """Stage 2: the ranking's decision (``base``) and the one the next stages start
+        from (re-ranked by graph similarity when ``shortlist.graph_top`` > 0). The
+        candidates any later stage may read are prefetched in one go."""
+        cfg = self.config
+        base = decide(scores, groups, cfg, top_k)
+        if base.best is None:
+            return base, base
+        need = max(cfg.verify.top, cfg.shortlist.graph_top)
+        if clouds and cfg.align.method == "dense" and cfg.verify.top > 0:
+            need = max(need, cfg.align.graph_top)
+        if need > 0:
+            cands.prefetch(self._top_places(base.score, groups, need))
+        if cfg.shortlist.graph_top <= 0:
+            return base, base
+        score, matches = self._graph_scores(
+            query, base.score, groups, cands, cfg.shortlist.graph_top
+        )
+        order_all = sorted(matches, key=lambda i: (-score[i], -base.score[i], i))
+        best = order_all[0]
+        others = [i for i in order_all if groups[i] != groups[best]]
+        second = others[0] if others else None
+        s1 = float(score[best])
+        s2 = float(score[second]) if second is not None else 0.0
+        ratio = s2 / s1 if s1 > 0 else 1.0
+        accepted = s1 >= cfg.accept.min_graph and s1 > 0
+        if cfg.accept.rule == "ratio":
+            accepted = accepted and ratio <= cfg.accept.max_ratio
+        order = np.asarray(order_all[: max(top_k, 1)], dtype=np.int64)
+        d = Decision(best, second, bool(accepted), ratio, s1 - s2, score, order, graph=matches)
+        return base, d
+
+    def verify(
+        self,
+        query: Place,
+        scores: Scores,
+        groups: np.ndarray,
+        cands: _Candidates,
+        d: Decision,
+        top_k: int,
+        *,
+        clouds: bool = False,
+    ) -> Decision:
+        """Stage 3: RANSAC over object centres on the best ``verify.top`` places; the
+        one with the highest inlier fraction (ties: higher score) becomes the best.
+        Accepted iff plausible by its score and its objects agree enough
+        (``accept.min_fraction``; with clouds and ``align.method`` icp,
+        ``align.admit_fraction`` admits it to ICP; dense: the clouds decide)."""
+        cfg = self.config
+        if cfg.verify.top <= 0 or d.best is None:
+            return d
+        checks: list[tuple[int, Verification]] = []
+        for i in self._top_places(d.score, groups, cfg.verify.top):
+            c = cands.place(i)
+            v = verify(
+                query.objects, c.objects, cfg.verify.ransac, up_query=query.up, up_candidate=c.up
+            )
+            checks.append((i, v))
+        best_i, best_v = max(checks, key=lambda iv: (iv[1].fraction, d.score[iv[0]]))
+        acc = cfg.accept
+        if cfg.shortlist.graph_top > 0:
+            plausible = float(d.score[best_i]) >= acc.min_graph
+        elif cfg.rank.fusion == "logistic":
+            plausible = float(sigmoid(d.score[best_i])) >= acc.min_prob
+        else:
+            plausible = float(d.score[best_i]) >= acc.min_score
+        least = acc.min_fraction
+        if clouds and cfg.align.method == "icp":
+            least = min(cfg.align.admit_fraction, acc.min_fraction)
+        elif clouds and cfg.align.method == "dense":
+            least = 0.0  # the clouds decide
+        accepted = plausible and best_v.fraction >= least and best_v.inliers >= acc.min_inliers
+        return replace(
+            self._promote(d, best_i, scores, groups, top_k),
+            accepted=bool(accepted),
+            verification=best_v,
+            verified={int(i): v for i, v in checks},
+        )
+
+    def align(
+        self,
+        query: Place,
+        scores: Scores,
+        groups: np.ndarray,
+        cands: _Candidates,
+        d: Decision,
+        base: Decision,
+        query_cloud: LabelledCloud,
+        top_k: int,
+    ) -> Decision:
+        """Stage 4 (and its acceptance): ``align.method`` on the labelled clouds."""
+        method = self.config.align.method
+        if method == "icp":
+            return self._icp(scores, groups, cands, d, query_cloud, top_k)
+        if method == "dense":
+            return self._dense(query, scores, groups, cands, d, base, query_cloud, top_k)
+        return d
+
+    # -- align: ICP from the RANSAC pose
+
+    def _icp(self, scores, groups, cands, d: Decision, query_cloud, top_k) -> Decision:
+        """Every verified candidate that passed the loose object check is refined from
+        its RANSAC pose (the ``align.top`` with the highest inlier fraction); the one
+        whose query object points overlap it most wins, and is kept iff that overlap
+        >= ``accept.min_overlap``. No candidate cloud: the strict object check decides."""
+        cfg, acc = self.config, self.config.accept
+        v = d.verification
+        if not d.accepted or v is None or v.pose is None or d.best is None:
+            return d
+        least = min(cfg.align.admit_fraction, acc.min_fraction)
+        passed = [
+            (i, w)
+            for i, w in d.verified.items()
+            if w.pose is not None and w.fraction >= least and w.inliers >= acc.min_inliers
+        ]
+        passed.sort(key=lambda iw: (-iw[1].fraction, -d.score[iw[0]], iw[0]))
+        tried: list[tuple[float, int, Verification, IcpResult]] = []
+        for i, w in passed[: cfg.align.top]:
+            target = cands.cloud(i)
+            if target is None:
+                continue
+            r = icp(query_cloud, target, w.pose, cfg.align.icp)
+            tried.append((_overlap(r), i, w, r))
+        if not tried:
+            return replace(d, accepted=bool(v.fraction >= acc.min_fraction))
+        overlap, best_i, w, r = max(tried, key=lambda t: (t[0], -t[1]))
+        return replace(
+            self._promote(d, best_i, scores, groups, top_k),
+            accepted=bool(overlap >= acc.min_overlap),
+            verification=replace(w, pose=r.pose),
+            refinement=r,
+        )
+
+    # -- align: dense (global registration, screen, one full ICP)
+
+    def _dense(self, query, scores, groups, cands, d: Decision, base, query_cloud, top_k):
+        """Candidates: the first ``align.top`` places met walking down the graph
+        ranking (over the base ranking's ``align.graph_top`` best places; the decision's
+        own score when it is a graph decision) and the base ranking in turn. Each is
+        aligned (:meth:`align_clouds`, seeded also by its RANSAC pose); the
+        best-overlapping one is refined by a full ICP and accepted iff its object
+        overlap >= ``accept.min_overlap``, its co-visible overlap >=
+        ``accept.min_covisible`` and every other place's best screened overlap <=
+        ``accept.overlap_ratio`` times its own. No candidate cloud: the object check."""
+        cfg, acc = self.config, self.config.accept
+        if cfg.shortlist.graph_top > 0:
+            graph = d.score
+        else:
+            graph, _ = self._graph_scores(query, base.score, groups, cands, cfg.align.graph_top)
+        chosen = interleaved_places(
+            (graph, base.score), groups, cfg.align.top, cfg.align.per_place, base.score
+        )
+        screened: dict[int, IcpResult] = {}
+        prepared: dict = {}  # the query's registration maps, shared by the candidates
+        for i in chosen:
+            target = cands.cloud(i)
+            if target is None:
+                continue
+            v = d.verified.get(i)
+            seeds = [v.pose] if v is not None and v.pose is not None else []
+            r = self.align_clouds(
+                query_cloud, target, query.up, cands.place(i).up, seeds, prepared=prepared
+            )
+            if r is not None:
+                screened[i] = r
+        if not screened:
+            v = d.verification
+            ok = v is not None and v.fraction >= acc.min_fraction
+            return replace(d, accepted=bool(d.accepted and ok))
+        best_i = max(screened, key=lambda i: (_overlap(screened[i]), -i))
+        up = cands.place(best_i).up
+        final = icp(query_cloud, cands.cloud(best_i), screened[best_i].pose, cfg.align.icp, up=up)
+        if not _overlap(final) >= _overlap(screened[best_i]) - cfg.align.max_drop:
+            final = screened[best_i]  # the full ICP drifted off: keep the screen
+        overlap = _overlap(final)
+        rival = max(
+            (_overlap(r) for i, r in screened.items() if groups[i] != groups[best_i]),
+            default=0.0,
+        )
+        accepted = (
+            overlap >= acc.min_overlap
+            and _covisible(final) >= acc.min_covisible
+            and rival <= acc.overlap_ratio * overlap
+        )
+        v = d.verified.get(best_i)
+        if v is None:
+            v = Verification(0, 0.0, final.pose, np.zeros((0, 2), np.int64), float("nan"))
+        return replace(
+            self._promote(d, best_i, scores, groups, top_k),
+            accepted=bool(accepted),
+            verification=replace(v, pose=final.pose),
+            refinement=final,
+            screened=screened,
+        )
+
+    def align_clouds(
+        self,
+        source: LabelledCloud,
+        target: LabelledCloud,
+        up_source: np.ndarray | None,
+        up_target: np.ndarray | None,
+        seeds: Sequence[np.ndarray] = (),
+        *,
+        prepared: dict | None = None,
+    ) -> IcpResult | None:
+        """The best coarse alignment of ``source`` onto ``target``: global registration
+        hypotheses (the source first turned so that its up meets the target's) plus
+        ``seeds`` ((4, 4) poses source -> target), each refined by ``align.screen`` about
+        the target's up; the one whose object points overlap most (None: nothing to
+        align). prepared: a dict kept across calls with one source (its registration
+        maps, one per target up)."""
+        cfg = self.config.align
+        ut = np.array([0.0, 0.0, 1.0]) if up_target is None else np.asarray(up_target, float)
+        us = ut if up_source is None else np.asarray(up_source, float)
+        R0 = rotation_between(us, ut)
+        key = tuple(np.round(ut / np.linalg.norm(ut), 9))
+        cache = prepared if prepared is not None else {}
+        if key not in cache:
+            cache[key] = Source(source.points @ R0.T, source.labels, ut, cfg.register)
+        hyps = register_source(cache[key], target.points, target.labels)
+        inits = [h.pose @ rigid(R0, np.zeros(3)) for h in hyps]
+        inits.extend(np.asarray(T, float) for T in seeds)
+        best: IcpResult | None = None
+        for T0 in inits:
+            r = icp(source, target, T0, cfg.screen, up=ut)
+            if best is None or _overlap(r) > _overlap(best):
+                best = r
+        return best
+
+    # -- helpers
+
+    def _top_places(self, score: np.ndarray, groups: np.ndarray, k: int) -> list[int]:
+        return top_places(score, groups, k, self.config.shortlist.per_place)
+
+    def _graph_scores(self, query, base_score, groups, cands, k: int):
+        """Graph similarity of the ``k`` best places by ``base_score`` (``shortlist``
+        scans each; -inf elsewhere) and the graph matches by candidate."""
+        matches = {}
+        for i in self._top_places(base_score, groups, k):
+            c = cands.place(i)
+            matches[i] = match_graphs(
+                query.objects,
+                c.objects,
+                self.config.shortlist.graph,
+                up_query=query.up,
+                up_candidate=c.up,
+            )
+        score = np.full(base_score.shape, -np.inf)
+        for i, m in matches.items():
+            score[i] = m.similarity
+        return score, matches
+
+    def _promote(self, d: Decision, best_i: int, scores: Scores, groups, top_k: int) -> Decision:
+        """``d`` with candidate ``best_i`` as its best: the runner-up (the best candidate
+        of another place), margin, joint-likelihood ratio and order follow."""
+        if best_i != d.best:
+            masked = np.where(groups == groups[best_i], -np.inf, d.score)
+            second = best_two_by_group(masked, groups)[0] if np.isfinite(masked).any() else None
+        else:
+            second = d.second
+        s2 = float(d.score[second]) if second is not None else missing_runner_up(self.config.rank)
+        l2 = float(scores.L_joint[second]) if second is not None else 1.0
+        lb = float(scores.L_joint[best_i])
+        order = [best_i] + [int(i) for i in d.order if i != best_i]
+        return replace(
+            d,
+            best=best_i,
+            second=second,
+            margin=float(d.score[best_i] - s2),
+            ratio=l2 / lb if lb > 0 else 1.0,
+            order=np.asarray(order[: max(top_k, 1)], dtype=np.int64),
+        )
+
+
+class _Candidates:
+    """The store seen by candidate position (an index into ``scores.rows``); each
+    place is read once per query."""
+
+    def __init__(self, store: CandidateStore, rows: np.ndarray) -> None:
+        self.store = store
+        self.rows = rows
+        self._places: dict[int, Place] = {}
+
+    def prefetch(self, positions: Sequence[int]) -> None:
+        self.store.prefetch([int(self.rows[i]) for i in positions])
+
+    def place(self, i: int) -> Place:
+        if i not in self._places:
+            self._places[i] = self.store.place(int(self.rows[i]))
+        return self._places[i]
+
+    def cloud(self, i: int) -> LabelledCloud | None:
+        return self.store.cloud(int(self.rows[i]))
+
+
+def _positions(d: Decision) -> list[int]:
+    """The candidate positions a :class:`Match` reports: the order, best, runner-up,
+    and every verified, graph-matched or aligned candidate."""
+    out = [int(i) for i in d.order]
+    for extra in ([d.best, d.second], d.verified, d.graph, d.screened):
+        out.extend(int(i) for i in extra if i is not None)
+    return list(dict.fromkeys(out))
+
+
+def _overlap(r: IcpResult) -> float:
+    return r.object_overlap if np.isfinite(r.object_overlap) else r.overlap
+
+
+def _covisible(r: IcpResult) -> float:
+    return r.covisible_overlap if np.isfinite(r.covisible_overlap) else _overlap(r)
+
+
+def top_places(score: np.ndarray, groups: np.ndarray, k: int, per_place: int = 3) -> list[int]:
+    """Candidate indices of the ``k`` best places with up to ``per_place`` best scans of
+    each (a place scanned several times is verified against each), best score first
+    (ties by index). score, groups: (M,)."""
+    if score.size == 0 or k <= 0:
+        return []
+    order = top_k_order(score, min(len(score), _PARTIAL_SORT_FACTOR * k + _PARTIAL_SORT_SLACK))
+    if len(order) < len(score) and len({int(g) for g in groups[order]}) < k:
+        order = np.argsort(-score, kind="stable")
+    chosen: list[int] = []
+    for i in order:
+        g = int(groups[i])
+        if g not in chosen:
+            chosen.append(g)
+            if len(chosen) == k:
+                break
+    out = _best_scans(chosen, groups, score, per_place)
+    return sorted(out, key=lambda i: (-score[i], i))
+
+
+def interleaved_places(
+    rankings: Sequence[np.ndarray],
+    groups: np.ndarray,
+    k: int,
+    per_place: int,
+    score: np.ndarray,
+) -> list[int]:
+    """Candidates of the ``k`` places met first when walking down several rankings in
+    turn (the best place of each, then the second of each, ...), with up to
+    ``per_place`` scans of each place, best ``score`` first. rankings: (M,) scores each
+    (-inf: unranked); groups, score: (M,)."""
+    orders = [
+        [int(groups[i]) for i in top_places(r, groups, k, per_place=1) if np.isfinite(r[i])]
+        for r in rankings
+    ]
+    chosen: list[int] = []
+    for depth in range(max((len(o) for o in orders), default=0)):
+        for o in orders:
+            if depth < len(o) and o[depth] not in chosen and len(chosen) < k:
+                chosen.append(o[depth])
+    return _best_scans(chosen, groups, score, per_place)
+
+
+def _best_scans(chosen: list[int], groups: np.ndarray, score: np.ndarray, per_place: int):
+    """The ``per_place`` best-scoring rows of each place in ``chosen``, place by place."""
+    out: list[int] = []
+    for g in chosen:
+        rows = np.flatnonzero(groups == g)
+        out.extend(rows[np.argsort(-score[rows], kind="stable")][:per_place].tolist())
+    return out

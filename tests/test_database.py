@@ -10,6 +10,7 @@ import subprocess
 import sys
 import threading
 import time
+import zlib
 from pathlib import Path
 
 import numpy as np
@@ -19,21 +20,22 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from semloc.bench.synth import synthetic_places
-from semloc.database import (
-    FORMAT,
-    PlaceArrays,
-    PlaceDatabase,
-    boswd_rows,
+from semloc.database import CLOUD_VOXEL, FORMAT, PlaceArrays, PlaceDatabase
+from semloc.database.codec import (
+    decode_cloud,
     decode_objects,
     decode_sparse,
+    encode_cloud,
     encode_objects,
     encode_sparse,
 )
+from semloc.descriptors.pairs import boswd_many
 from semloc.errors import DatabaseError, InputError
+from semloc.geometry import voxel_indices
 from semloc.labels import N_WORDS
-from semloc.matching.config import DEFAULT, PAPER, MatchConfig
+from semloc.matching.config import DEFAULT, PAPER, MatchConfig, RankConfig
 from semloc.matching.index import DIMS, PlaceIndex
-from semloc.matching.match import verified_decision
+from semloc.matching.matcher import ListStore, Matcher
 from semloc.types import Objects, Place
 
 DESIGN_KEYS = {"query", "match", "accepted", "ratio", "candidates", "pose"}
@@ -125,14 +127,14 @@ def test_damaged_record_is_a_database_error(db_path, blob):
     conn.commit()
     conn.close()
     with PlaceDatabase.open(db_path) as db:
-        with pytest.raises(DatabaseError, match="damaged place record") as err:
+        with pytest.raises(DatabaseError, match=r"damaged|undecodable") as err:
             db.index()
         assert str(err.value).startswith(str(db_path))
-        with pytest.raises(DatabaseError, match="damaged place record"):
+        with pytest.raises(DatabaseError, match=r"damaged|undecodable"):
             db.get("p1")
 
 
-def test_boswd_rows_equal_boswd_of_each_place():
+def test_boswd_many_equals_boswd_of_each_place():
     from semloc.descriptors import boswd
 
     rng = np.random.default_rng(11)
@@ -145,7 +147,7 @@ def test_boswd_rows_equal_boswd_of_each_place():
     )
     places.append(_place("edge", objects=edge))
     batch = PlaceArrays.from_places(places)
-    m = boswd_rows(batch.obj_indptr, batch.obj_words, batch.obj_centers)
+    m = boswd_many(batch.obj_indptr, batch.obj_words, batch.obj_centers)
     for i, p in enumerate(places):
         np.testing.assert_array_equal(m[i].toarray().ravel(), boswd(p.objects))
 
@@ -289,7 +291,9 @@ def test_stats_that_disagree_with_rows_are_reported(db_path):
 # ---------------------------------------------------------------------------- queries
 
 
-@pytest.mark.parametrize("config", [DEFAULT, PAPER, MatchConfig(tf="sqrt", weighting="none")])
+@pytest.mark.parametrize(
+    "config", [DEFAULT, PAPER, MatchConfig(rank=RankConfig(tf="sqrt", weighting="none"))]
+)
 def test_query_equals_place_index(db_path, config):
     batch = synthetic_places(40, seed=2)
     places = list(batch)  # float32 centres: stored exactly, so verification agrees too
@@ -299,10 +303,8 @@ def test_query_equals_place_index(db_path, config):
         reference = PlaceIndex.from_places(places)
         for q in queries:
             doc = db.query(q, config, top_k=4)
-            scores = reference.scores(q, config)
-            dec = verified_decision(
-                q, scores, reference.groups, config, lambda i: places[i], top_k=4
-            )
+            m = Matcher(config).match(q, reference, ListStore(places), top_k=4)
+            scores, dec = m.scores, m.decision
             assert DESIGN_KEYS <= doc.keys()
             assert doc["query"] == q.scan
             assert doc["accepted"] == dec.accepted
@@ -358,7 +360,7 @@ def test_query_document_details(db_path):
         assert doc["candidates"][0]["scan"] == places[0].scan  # itself
         loo = db.query(places[0], PAPER, top_k=3, exclude_self=True)
         assert places[0].scan not in [c["scan"] for c in loo["candidates"]]
-        assert loo["places"] == 19
+        assert loo["scans"] == 19
         scores = [c["score"] for c in doc["candidates"]]
         assert scores == sorted(scores, reverse=True)
 
@@ -475,8 +477,8 @@ def _set_meta(path, key, value):
 
 def test_other_format_versions_and_vocabularies(db_path):
     PlaceDatabase.open(db_path, create=True).close()
-    _set_meta(db_path, "format", "semloc-db/2")
-    with pytest.raises(DatabaseError, match="format semloc-db/2, this semloc reads semloc-db/1"):
+    _set_meta(db_path, "format", "semloc-db/3")
+    with pytest.raises(DatabaseError, match="format semloc-db/3, this semloc reads semloc-db/2"):
         PlaceDatabase.open(db_path)
     _set_meta(db_path, "format", "elsewhere/1")
     with pytest.raises(DatabaseError, match="not a semloc database"):
@@ -510,7 +512,7 @@ def test_new_database_layout(db_path):
 
 _SLOW_ADD = """
 import sys, time
-import semloc.database as D
+import semloc.database.store as D
 from semloc.bench.synth import synthetic_places
 
 path, n = sys.argv[1], int(sys.argv[2])
@@ -609,21 +611,124 @@ def test_writers_are_serialised_within_the_timeout(db_path):
         holder.close()
 
 
-def test_sources_are_recorded_and_replaced(tmp_path):
+def _assert_same_voxels(back, back_labels, pts, labs, voxel):
+    """A decoded cloud keeps the first point of every voxel (its label too), within 1/16
+    of a voxel per axis."""
+    keep = voxel_indices(pts, voxel)
+    assert len(back) == len(keep)
+    order = np.lexsort(np.floor(pts[keep] / voxel).T)
+    back_order = np.lexsort(np.floor(back / voxel).T)
+    np.testing.assert_array_equal(
+        np.floor(back[back_order] / voxel), np.floor(pts[keep][order] / voxel)
+    )
+    assert np.abs(back[back_order] - pts[keep][order]).max() <= voxel / 16 + 1e-7
+    np.testing.assert_array_equal(back_labels[back_order], labs[keep][order])
+
+
+def test_clouds_are_stored_replaced_and_removed(tmp_path, box_room):
+    pts, labs = box_room()
     places = list(synthetic_places(3, seed=1))
     path = tmp_path / "s.db"
     with PlaceDatabase.open(path, create=True) as db:
-        db.add(places[:2], sources={places[0].scan: tmp_path / "a"})
-        assert db.source(places[0].scan) == (tmp_path / "a").resolve()
-        assert db.source(places[1].scan) is None  # added without a folder
-        db.add(places[:1], replace=True, sources={places[0].scan: tmp_path / "b"})
-        assert db.source(places[0].scan) == (tmp_path / "b").resolve()
-    with sqlite3.connect(path) as conn:  # a database from before sources existed
-        conn.execute("DROP TABLE sources")
+        db.add(places[:2], clouds={places[0].scan: (pts, labs)})
+        c = db.cloud(places[0].scan)
+        assert db.cloud(places[1].scan) is None and db.has_clouds()
+        # one point per 4 cm voxel, each within 1/16 voxel per axis of a kept point
+        _assert_same_voxels(c.points, c.labels, pts, labs, CLOUD_VOXEL)
+        info = db.info()
+        assert info["clouds"] == 1 and info["cloud_bytes_per_scan"] < 64 * 1024
+        moved = pts + np.array([1.0, 0.0, 0.0])
+        db.add(places[:1], replace=True, clouds={places[0].scan: (moved, labs)})
+        assert db.cloud(places[0].scan).points[:, 0].min() > pts[:, 0].min() + 0.9
+        db.remove([places[0].scan])
+        assert db.cloud(places[0].scan) is None and not db.has_clouds()
+        with pytest.raises(DatabaseError, match="not added"):
+            db.add(places[2:], clouds={"elsewhere": (pts, labs)})
+        with pytest.raises(DatabaseError, match="cannot store a cloud"):
+            db.add(places[2:], clouds={places[2].scan: (pts, labs + 300)})
+        assert places[2].scan not in db  # nothing of a failed add lands
+
+
+def test_cloud_codec_round_trip_and_damage():
+    rng = np.random.default_rng(3)
+    pts = rng.uniform(-3, 3, (5000, 3))
+    labs = rng.integers(0, 38, 5000)
+    blob = encode_cloud(pts, labs, 0.05)
+    back, lab, voxel = decode_cloud(blob)
+    assert voxel == pytest.approx(0.05)
+    _assert_same_voxels(back, lab, pts, labs, 0.05)
+    empty = decode_cloud(encode_cloud(np.empty((0, 3)), np.empty(0, np.int64), 0.04))
+    assert empty[0].shape == (0, 3)
+    for bad in (blob[:10], b"XXXX" + blob[4:], blob[:-3], blob[:40] + bytes(len(blob) - 40)):
+        with pytest.raises((ValueError, zlib.error)):
+            decode_cloud(bad)
+
+
+def test_a_database_of_the_earlier_format_opens_read_only(tmp_path, caplog):
+    path = tmp_path / "v1.db"
+    places = list(synthetic_places(6, seed=1))
+    with PlaceDatabase.open(path, create=True) as db:
+        db.add(places[:5])
+        answer = db.query(places[5], DEFAULT)
+    with sqlite3.connect(path) as conn:  # as an earlier semloc wrote it
+        conn.execute("UPDATE meta SET value = 'semloc-db/1' WHERE key = 'format'")
+        conn.execute("DELETE FROM meta WHERE key = 'generation'")
+        conn.execute("DROP TABLE clouds")
+        conn.execute("DROP TABLE index_cache")
+    with caplog.at_level("WARNING"), PlaceDatabase.open(path) as db:
+        assert db.read_only and "read-only" in caplog.text
+        assert db.query(places[5], DEFAULT)["candidates"] == answer["candidates"]
+        with pytest.raises(DatabaseError, match=r"read-only.*semloc db add"):
+            db.add(places[5:])
+    with sqlite3.connect(path) as conn:
+        conn.execute("UPDATE meta SET value = 'semloc-db/0' WHERE key = 'format'")
+    with pytest.raises(DatabaseError, match=r"semloc-db/0.*rebuild"):
+        PlaceDatabase.open(path)
+
+
+def test_index_cache_is_written_once_and_follows_changes(tmp_path):
+    path = tmp_path / "c.db"
+    batch = synthetic_places(30, seed=4)
+    with PlaceDatabase.open(path, create=True) as db:
+        db.add_arrays(batch.take(range(20)))
+    with PlaceDatabase.open(path) as db:  # a fresh process: builds and caches
+        built = db.index()
+    with sqlite3.connect(path) as conn:
+        assert conn.execute("SELECT COUNT(*) FROM index_cache").fetchone()[0] == 1
     with PlaceDatabase.open(path) as db:
-        assert db.source(places[0].scan) is None
-        db.add(places[2:], sources={places[2].scan: tmp_path / "c"})  # creates the table
-        assert db.source(places[2].scan) == (tmp_path / "c").resolve()
+        cached = db.index()
+        assert db._cached_index(db._generation()) is not None
+    assert cached.scans == built.scans and cached.places == built.places
+    for d in DIMS:
+        assert (cached.counts(d) != built.counts(d)).nnz == 0
+    q = batch.place(25)
+    with PlaceDatabase.open(path) as db:
+        before = db.query(q, DEFAULT)
+        db.add_arrays(batch.take(range(20, 30)))  # a change makes the cache stale
+    with PlaceDatabase.open(path) as db:
+        assert db._cached_index(db._generation()) is None
+        after = db.query(q, DEFAULT)
+        assert len(db.index()) == 30
+    assert after["scans"] == 30 and before["scans"] == 20
+
+
+def test_check_lists_every_damaged_row(tmp_path):
+    path = tmp_path / "d.db"
+    places = list(synthetic_places(6, seed=2))
+    with PlaceDatabase.open(path, create=True) as db:
+        db.add(places)
+        assert db.check() == []
+    with sqlite3.connect(path) as conn:
+        conn.execute("UPDATE places SET bosw = 7 WHERE scan = ?", (places[1].scan,))
+        conn.execute("UPDATE places SET objects = x'00ff' WHERE scan = ?", (places[3].scan,))
+        conn.execute("UPDATE places SET scan = x'ff00' WHERE id = 6")
+    with PlaceDatabase.open(path) as db:
+        problems = db.check()
+        assert any(repr(places[1].scan) in p and "bosw is a int" in p for p in problems)
+        assert any(repr(places[3].scan) in p and "undecodable" in p for p in problems)
+        assert any("row id 6: scan name is a bytes" in p for p in problems)
+        with pytest.raises(DatabaseError, match=r"row .*semloc db check"):
+            db.query(places[0], DEFAULT)
 
 
 def test_graph_sizes_and_up_round_trip(tmp_path):

@@ -30,18 +30,39 @@ def load_or_describe(scan_dir: str | os.PathLike[str], *, write: bool = True) ->
     return describe_scan(scan_dir, write=write)
 
 
+def scan_cloud(scan_dir: str | os.PathLike[str]) -> tuple[np.ndarray, np.ndarray] | None:
+    """The labelled cloud of a scan folder (fused.ply, else cloud.ply) as (points (N, 3),
+    labels (N,) sunrgbd37 ids), or None when the folder has no labelled cloud (a place
+    known from place.json alone)."""
+    from .describe import labelled_cloud
+    from .io.ply import read_ply
+    from .labels import get_label_set
+
+    scan_dir = Path(scan_dir)
+    if not (scan_dir / "scan.json").exists():
+        return None
+    path, label_set = labelled_cloud(scan_dir)
+    if not path.exists():
+        return None
+    cloud = read_ply(path)
+    if "label" not in cloud.properties:
+        return None
+    table = get_label_set(label_set).to_sunrgbd37
+    raw = cloud.properties["label"].astype(np.int64)
+    labels = table[np.where((raw >= 0) & (raw < len(table)), raw, 0)]
+    return cloud.points, labels
+
+
 class CloudCache:
     """Labelled clouds of scan folders prepared for ICP, each read once and kept.
 
-    ``get(scan_dir)`` returns the :class:`semloc.matching.icp.LabelledCloud` of the
-    folder's labelled cloud (fused.ply, else cloud.ply), labels in sunrgbd37 ids, or None
-    when the folder has no labelled cloud (a place known from place.json alone).
+    ``get(scan_dir)`` returns the :class:`semloc.matching.icp.LabelledCloud` of
+    :func:`scan_cloud`, reduced as the database stores it
+    (:func:`semloc.database.prepared_cloud`: a query from a folder sees what a stored
+    scan does), or None when the folder has no labelled cloud.
     """
 
-    def __init__(self, voxel: float | None = None) -> None:
-        from .matching.icp import IcpConfig
-
-        self.voxel = IcpConfig().voxel if voxel is None else voxel
+    def __init__(self) -> None:
         self._clouds: dict[Path, object] = {}
 
     def get(self, scan_dir: str | os.PathLike[str] | None):
@@ -49,27 +70,11 @@ class CloudCache:
             return None
         key = Path(scan_dir).resolve()
         if key not in self._clouds:
-            self._clouds[key] = self._load(key)
+            from .database import prepared_cloud
+
+            arrays = scan_cloud(key)
+            self._clouds[key] = None if arrays is None else prepared_cloud(*arrays)
         return self._clouds[key]
-
-    def _load(self, scan_dir: Path):
-        from .describe import labelled_cloud
-        from .io.ply import read_ply
-        from .labels import get_label_set
-        from .matching.icp import LabelledCloud
-
-        if not (scan_dir / "scan.json").exists():
-            return None
-        path, label_set = labelled_cloud(scan_dir)
-        if not path.exists():
-            return None
-        cloud = read_ply(path)
-        if "label" not in cloud.properties:
-            return None
-        table = get_label_set(label_set).to_sunrgbd37
-        raw = cloud.properties["label"].astype(np.int64)
-        labels = table[np.where((raw >= 0) & (raw < len(table)), raw, 0)]
-        return LabelledCloud(cloud.points, labels, self.voxel)
 
 
 def fuse_scan(

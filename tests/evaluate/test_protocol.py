@@ -19,9 +19,16 @@ from semloc.evaluate.protocol import (
     summarise,
 )
 from semloc.labels import N_WORDS, WORDS
-from semloc.matching.config import ALL_DESCRIPTORS, DEFAULT, PAPER, MatchConfig
+from semloc.matching.config import (
+    ALL_DESCRIPTORS,
+    DEFAULT,
+    PAPER,
+    AcceptConfig,
+    MatchConfig,
+    RankConfig,
+)
 from semloc.matching.index import PlaceIndex
-from semloc.matching.match import verified_decision
+from semloc.matching.matcher import ListStore, Matcher
 from semloc.sim.dataset import SimConfig, simulate
 from semloc.types import Objects, Place
 
@@ -81,9 +88,9 @@ def _hand_places() -> list[Place]:
 
 # accept whatever ranks first: a new place is then always wrong
 ACCEPT_ALL = MatchConfig(
-    weighting="idf", tf="sqrt", fusion="zsum", descriptors=ALL_DESCRIPTORS,
-    acceptance="margin", min_score=-1e9, min_margin=-1e9,
-)  # fmt: skip
+    rank=RankConfig(weighting="idf", tf="sqrt", fusion="zsum", descriptors=ALL_DESCRIPTORS),
+    accept=AcceptConfig(rule="margin", min_score=-1e9, min_margin=-1e9),
+)
 
 
 def test_query_outcome_correct():
@@ -155,7 +162,7 @@ def test_summarise_keys_per_design():
 
 def test_methods_sharing_a_weighting_need_not_share_descriptors():
     places = _hand_places()
-    idf = MatchConfig(weighting="idf", tf="sqrt")  # same weighting and tf as DEFAULT
+    idf = MatchConfig(rank=RankConfig(weighting="idf", tf="sqrt"))  # DEFAULT's weighting, tf
     both = evaluate_places(places, {"idf": idf, "default": DEFAULT})
     for name, cfg in (("idf", idf), ("default", DEFAULT)):
         alone = evaluate_places(places, {name: cfg}).outcomes[name]
@@ -190,8 +197,7 @@ def test_leave_one_out_equals_a_database_without_the_query(sim_places):
     for i, q in enumerate(sim_places):
         db = sim_places[:i] + sim_places[i + 1 :]
         index = PlaceIndex.from_places(db)
-        s = index.scores(q, DEFAULT)
-        d = verified_decision(q, s, index.groups, DEFAULT, lambda c, db=db: db[c])
+        d = Matcher(DEFAULT).match(q, index, ListStore(db)).decision
         o = ev.outcomes["default"][i]
         assert o.accepted == d.accepted
         assert o.best_place == db[d.best].place_id

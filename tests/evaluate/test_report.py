@@ -20,7 +20,7 @@ from semloc.evaluate.report import (
     topdown_png,
 )
 from semloc.labels import N_WORDS, WORDS
-from semloc.matching.config import ALL_DESCRIPTORS, DEFAULT, MatchConfig
+from semloc.matching.config import ALL_DESCRIPTORS, DEFAULT, AcceptConfig, MatchConfig, RankConfig
 from semloc.types import Objects, Place
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
@@ -57,9 +57,9 @@ def evaluation():
         _place(c, "c1", "C", "partial"),
     ]  # fmt: skip
     zsum = MatchConfig(
-        weighting="idf", tf="sqrt", fusion="zsum", descriptors=ALL_DESCRIPTORS,
-        acceptance="margin", min_score=-1e9, min_margin=-1e9,
-    )  # fmt: skip
+        rank=RankConfig(weighting="idf", tf="sqrt", fusion="zsum", descriptors=ALL_DESCRIPTORS),
+        accept=AcceptConfig(rule="margin", min_score=-1e9, min_margin=-1e9),
+    )
     return evaluate_places(places, {"default": DEFAULT, "zsum <all>": zsum})
 
 

@@ -22,7 +22,7 @@ from semloc.matching.calibrate import (
     sigmoid,
     training_pairs,
 )
-from semloc.matching.config import DEFAULT, MatchConfig
+from semloc.matching.config import DEFAULT, MatchConfig, RankConfig
 from semloc.types import Objects, Place
 
 
@@ -238,9 +238,9 @@ def test_calibrate_places_hand_counts_and_a_consistent_config():
     # 5 queries x 4 candidates, all kept (fewer than 10 negatives each); 4 same-place pairs
     assert (report["queries"], report["pairs"], report["positives"]) == (5, 20, 4)
     assert list(report["features"]) == list(FEATURES)
-    assert cfg.fusion == "logistic" and cfg.acceptance == "probability"
-    assert len(cfg.weights) == 6 and cfg.verify_top == DEFAULT.verify_top
-    assert cfg.weights != DEFAULT.weights
+    assert cfg.rank.fusion == "logistic" and cfg.accept.rule == "probability"
+    assert len(cfg.rank.weights) == 6 and cfg.verify.top == DEFAULT.verify.top
+    assert cfg.rank.weights != DEFAULT.rank.weights
     assert report["accuracy"] == 1.0 and report["false_accept_new"] == 0.0
     # the calibrated config scores what the report says on the same places
     s = summarise(evaluate_places(places, {"cal": cfg}))["descriptors"]["cal"]
@@ -248,16 +248,17 @@ def test_calibrate_places_hand_counts_and_a_consistent_config():
 
 
 def test_calibrate_places_without_verification_sets_probability_thresholds():
-    cfg, report = calibrate_places(_places(), DEFAULT.with_(verify_top=0))
-    assert cfg.verify_top == 0
-    assert cfg.min_prob == report["min_prob"] and cfg.min_margin == report["min_margin"]
+    cfg, report = calibrate_places(_places(), DEFAULT.updated({"verify": {"top": 0}}))
+    assert cfg.verify.top == 0
+    acc = cfg.accept
+    assert acc.min_prob == report["min_prob"] and acc.min_margin == report["min_margin"]
     assert report["min_prob"] in PROB_GRID and report["min_margin"] in MARGIN_GRID
 
 
 def test_calibrate_places_with_a_non_logistic_base():
-    base = MatchConfig(weighting="idf", tf="sqrt")  # "base fixes the weighting, tf ..."
+    base = MatchConfig(rank=RankConfig(weighting="idf", tf="sqrt"))  # "base fixes ... tf"
     cfg, report = calibrate_places(_places(), base)
-    assert cfg.fusion == "logistic" and len(cfg.weights) == 6
+    assert cfg.rank.fusion == "logistic" and len(cfg.rank.weights) == 6
     assert (report["pairs"], report["positives"]) == (20, 4)
 
 

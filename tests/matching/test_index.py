@@ -11,14 +11,24 @@ from hypothesis import strategies as st
 from semloc.errors import InputError
 from semloc.labels import N_WORDS
 from semloc.labels.vocab import BOSWD_DIM
-from semloc.matching.config import DEFAULT, PAPER, MatchConfig, get_preset
+from semloc.errors import FormatError
+from semloc.matching.config import (
+    DEFAULT,
+    PAPER,
+    AcceptConfig,
+    MatchConfig,
+    RankConfig,
+    get_preset,
+)
 from semloc.matching.index import PlaceIndex, Scores, decide, fused_score, place_vectors
 from semloc.matching.likelihood import likelihood
 from semloc.matching.tfidf import cosine, idf_weights, tfidf
 from semloc.types import Objects, Place
 
 CONFIGS = [
-    MatchConfig(weighting=w, tf=t) for w in ("paper", "idf", "none") for t in ("linear", "sqrt")
+    MatchConfig(rank=RankConfig(weighting=w, tf=t))
+    for w in ("paper", "idf", "none")
+    for t in ("linear", "sqrt")
 ]
 
 
@@ -52,8 +62,8 @@ def _dense_z(db: list[Place], query: Place, cfg: MatchConfig) -> dict[str, np.nd
         if not db:
             out[d] = np.zeros(0)
             continue
-        idf = idf_weights(counts.sum(0), (counts > 0).sum(0), len(db), cfg.weighting)
-        out[d] = cosine(tfidf(q, idf, cfg.tf), tfidf(counts, idf, cfg.tf))
+        idf = idf_weights(counts.sum(0), (counts > 0).sum(0), len(db), cfg.rank.weighting)
+        out[d] = cosine(tfidf(q, idf, cfg.rank.tf), tfidf(counts, idf, cfg.rank.tf))
     return out
 
 
@@ -209,7 +219,7 @@ def test_ratio_rule_threshold_and_nothing_remarkable():
     s = _scores([5.0, 4.0], [1.0, 1.0])
     d = decide(s, np.array([0, 1]), PAPER)
     assert d.accepted and d.ratio == pytest.approx(0.8)  # inclusive
-    d = decide(s, np.array([0, 1]), PAPER.with_(max_ratio=0.79))
+    d = decide(s, np.array([0, 1]), PAPER.updated({"accept": {"max_ratio": 0.79}}))
     assert not d.accepted
     d = decide(_scores([1.0, 1.0], [1.0, 1.0]), np.array([0, 1]), PAPER)
     assert not d.accepted and d.ratio == 1.0
@@ -219,14 +229,15 @@ def test_ratio_rule_threshold_and_nothing_remarkable():
 
 def test_ratio_rule_single_descriptor():
     s = _scores([1.0, 1.0], [4.0, 1.0])  # boswp alone is decisive, bosw is not
-    cfg = PAPER.with_(descriptors=("bosw",))
-    np.testing.assert_array_equal(fused_score(s, cfg), [1.0, 1.0])
+    cfg = PAPER.updated({"rank": {"descriptors": ["bosw"]}})
+    np.testing.assert_array_equal(fused_score(s, cfg.rank), [1.0, 1.0])
     assert not decide(s, np.array([0, 1]), cfg).accepted
-    assert decide(s, np.array([0, 1]), PAPER.with_(descriptors=("boswp",))).accepted
+    assert decide(s, np.array([0, 1]), PAPER.updated({"rank": {"descriptors": ["boswp"]}})).accepted
 
 
 ZSUM = MatchConfig(
-    weighting="idf", tf="sqrt", fusion="zsum", acceptance="margin", min_score=4.0, min_margin=1.5
+    rank=RankConfig(weighting="idf", tf="sqrt", fusion="zsum"),
+    accept=AcceptConfig(rule="margin", min_score=4.0, min_margin=1.5),
 )
 
 
@@ -255,7 +266,7 @@ def test_margin_rule_without_runner_up():
     s = _scores([1.0], [1.0], [2.5], [2.0])
     d = decide(s, np.array([3]), ZSUM)
     assert d.second is None and d.margin == pytest.approx(4.5) and d.accepted
-    d = decide(s, np.array([3]), ZSUM.with_(min_score=5.0))
+    d = decide(s, np.array([3]), ZSUM.updated({"accept": {"min_score": 5.0}}))
     assert not d.accepted
 
 
@@ -307,7 +318,7 @@ def test_explicit_zeros_in_csr_do_not_count_as_places():
         shape=(2, w),
     )
     assert stored.nnz == 4
-    cfg = MatchConfig(weighting="idf")  # df = [1, 2] for words 3, 5: idf = [log 2, 0]
+    cfg = RankConfig(weighting="idf")  # df = [1, 2] for words 3, 5: idf = [log 2, 0]
     za, zb = _bosw_similarities(stored, stored.toarray(), cfg)
     np.testing.assert_allclose(za, zb)
     np.testing.assert_allclose(za, [0.0, 1.0])
@@ -320,25 +331,55 @@ def test_doc_freq_counts_places_not_stored_entries():
         (np.array([1.0, 1.0, 4.0]), np.array([3, 3, 5]), np.array([0, 2, 3])), shape=(2, w)
     )
     canon = sp.csr_matrix(dup.toarray())
-    za, zb = _bosw_similarities(dup, canon, MatchConfig(weighting="idf"))
+    za, zb = _bosw_similarities(dup, canon, RankConfig(weighting="idf"))
     np.testing.assert_allclose(za, zb)
 
 
 def test_match_config_validation_and_presets():
     with pytest.raises(InputError, match="weighting"):
-        MatchConfig(weighting="bm25")
+        RankConfig(weighting="bm25")
     with pytest.raises(InputError, match="tf"):
-        MatchConfig(tf="log")
+        RankConfig(tf="log")
     with pytest.raises(InputError, match="descriptors"):
-        MatchConfig(descriptors=())
+        RankConfig(descriptors=())
     with pytest.raises(InputError, match="descriptors"):
-        MatchConfig(descriptors=("graph",))
+        RankConfig(descriptors=("graph",))
     with pytest.raises(InputError, match="paper"):
         get_preset("nope")
     assert get_preset("paper") == PAPER == MatchConfig()
     assert get_preset("default") is DEFAULT
-    assert PAPER.to_json()["descriptors"] == ["bosw", "boswp"]
-    assert PAPER.with_(max_ratio=0.5).max_ratio == 0.5 and PAPER.max_ratio == 0.8
+    assert PAPER.to_json()["rank"]["descriptors"] == ["bosw", "boswp"]
+    half = PAPER.updated({"accept": {"max_ratio": 0.5}})
+    assert half.accept.max_ratio == 0.5 and PAPER.accept.max_ratio == 0.8
+
+
+def test_match_config_tree_round_trips_through_json():
+    for cfg in (PAPER, DEFAULT, get_preset("graph")):
+        assert MatchConfig.from_json(cfg.to_json()) == cfg
+    assert MatchConfig.from_json({"preset": "paper"}) == PAPER
+    deep = DEFAULT.updated({"align": {"screen": {"samples": 700}}})
+    assert deep.align.screen.samples == 700 and deep.align.icp == DEFAULT.align.icp
+
+
+@pytest.mark.parametrize(
+    "doc,message",
+    [
+        ({"verify": {"tops": 2}}, "'verify.tops'"),
+        ({"align": {"icp": {"radius": 1}}}, "'align.icp.radius'"),
+        ({"nope": 1}, "'nope'"),
+        ({"verify": {"top": "3"}}, "verify.top: expected an integer"),
+        ({"verify": {"top": 2.5}}, "verify.top: expected an integer"),
+        ({"accept": {"min_prob": True}}, "accept.min_prob: expected a number"),
+        ({"accept": {"min_prob": 2.0}}, "min_prob"),
+        ({"rank": {"descriptors": "bosw"}}, "rank.descriptors: expected a list"),
+        ({"align": []}, "align: expected an object"),
+        ({"preset": "nope"}, "preset"),
+        ([1, 2], "expected an object"),
+    ],
+)
+def test_match_config_errors_name_the_key(doc, message):
+    with pytest.raises(FormatError, match=message.replace(".", r"\.").replace("[", r"\[")):
+        MatchConfig.from_json(doc, "cfg.json")
 
 
 @pytest.mark.parametrize("k", [1, 3, 7, 40, 100])

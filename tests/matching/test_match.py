@@ -1,4 +1,4 @@
-"""The full decision: top places to verify, and verified_decision on simulated places."""
+"""The full decision: top places to verify, and the Matcher on simulated places."""
 
 from __future__ import annotations
 
@@ -8,9 +8,15 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from semloc.describe import describe_cloud
-from semloc.matching.config import DEFAULT, MatchConfig
+from semloc.matching.config import (
+    DEFAULT,
+    AcceptConfig,
+    MatchConfig,
+    RankConfig,
+    VerifyStageConfig,
+)
 from semloc.matching.index import PlaceIndex, decide
-from semloc.matching.match import top_places, verified_decision
+from semloc.matching.matcher import CandidateStore, ListStore, Matcher, top_places
 from semloc.matching.verify import VerifyConfig, verify
 from semloc.sim.dataset import SimConfig, simulate
 
@@ -78,7 +84,7 @@ def test_top_places_takes_every_scan_of_a_chosen_place_up_to_per_place():
     assert top_places(score, groups, 2, per_place=3) == [0, 1, 31]
 
 
-# --- verified_decision on a small simulated dataset ---------------------------------------
+# --- the Matcher on a small simulated dataset ---------------------------------------
 # SimConfig(rooms=4, scans=2, seed=0, density=300): living_room-01, bedroom-02,
 # classroom-03, bathroom-04, two scans each.
 
@@ -96,10 +102,9 @@ def sim():
 
 def _loo(places, i, config):
     index = PlaceIndex.from_places(places)
-    s = index.scores(places[i], config, exclude=i)
-    groups = index.groups[s.rows]
-    d = verified_decision(places[i], s, groups, config, lambda c: places[s.rows[c]])
-    return index, s, groups, d
+    m = Matcher(config).match(places[i], index, ListStore(places), exclude=i)
+    s = m.scores
+    return index, s, index.groups[s.rows], m.decision
 
 
 def _yaw(pose):
@@ -115,17 +120,40 @@ def test_sim_fixture_is_what_the_tests_assume(sim):
     assert all(len(p.objects) >= 5 for p in places)
 
 
-@pytest.mark.parametrize("i", range(8))
-def test_verify_top_zero_equals_decide(sim, i):
+def test_list_store_is_a_candidate_store(sim):
     places, _ = sim
-    cfg = DEFAULT.with_(verify_top=0)
-    _, s, groups, d = _loo(places, i, cfg)
-    ref = decide(s, groups, cfg)
-    assert (d.best, d.second, d.accepted) == (ref.best, ref.second, ref.accepted)
-    assert d.ratio == ref.ratio and d.margin == ref.margin
-    np.testing.assert_array_equal(d.order, ref.order)
-    np.testing.assert_array_equal(d.score, ref.score)
-    assert d.verification is None and d.verified == {}
+    store = ListStore(places)
+    assert isinstance(store, CandidateStore)
+    assert store.row(2) == ("bedroom-02-a", "bedroom-02", places[2].condition)
+    assert store.place(3) is places[3] and store.cloud(3) is None
+
+
+def test_a_candidate_store_reads_only_the_shortlist(sim):
+    # the matcher asks the store for the places its stages need, never for the rest
+    places, _ = sim
+
+    class Counting(ListStore):
+        def __init__(self, places):
+            super().__init__(places)
+            self.read, self.prefetched = set(), []
+
+        def place(self, i):
+            self.read.add(i)
+            return super().place(i)
+
+        def prefetch(self, rows):
+            self.prefetched.append(list(rows))
+
+    store = Counting(places)
+    index = PlaceIndex.from_places(places[:7])
+    m = Matcher(DEFAULT).match(places[7], index, store)
+    cands = {int(m.scores.rows[i]) for i in m.decision.verified}
+    assert store.read == cands and len(cands) <= 3 * DEFAULT.verify.top
+    assert len(store.prefetched) == 1 and cands <= set(store.prefetched[0])
+    # no verification: the ranking decides and no place is read
+    store = Counting(places)
+    Matcher(DEFAULT.updated({"verify": {"top": 0}})).match(places[7], index, store)
+    assert store.read == set() and store.prefetched == []
 
 
 @pytest.mark.parametrize("i", [4, 5])  # classroom-03-a, classroom-03-b
@@ -135,7 +163,7 @@ def test_revisit_is_accepted_with_its_place_and_pose(sim, i):
     j = int(s.rows[d.best])
     assert d.accepted and places[j].place_id == places[i].place_id
     v = d.verification
-    assert v.fraction >= DEFAULT.min_fraction and v.inliers >= DEFAULT.min_inliers
+    assert v.fraction >= DEFAULT.accept.min_fraction and v.inliers >= DEFAULT.accept.min_inliers
     assert v is d.verified[d.best]
     # p_match = pose @ p_query; the truth: scan j's frame from scan i's, via the room
     truth = poses[j] @ np.linalg.inv(poses[i])
@@ -143,7 +171,7 @@ def test_revisit_is_accepted_with_its_place_and_pose(sim, i):
     assert abs(np.degrees(dyaw)) < 2.0
     np.testing.assert_allclose(v.pose[:3, 3], truth[:3, 3], atol=0.1)
     # the verified candidates are the top places of the ranking; best has the top fraction
-    assert sorted(d.verified) == sorted(top_places(d.score, groups, DEFAULT.verify_top))
+    assert sorted(d.verified) == sorted(top_places(d.score, groups, DEFAULT.verify.top))
     assert v.fraction == max(w.fraction for w in d.verified.values())
     assert d.order[0] == d.best
     assert d.second is not None and groups[d.second] != groups[d.best]
@@ -178,32 +206,39 @@ def test_query_of_a_place_not_in_the_index_is_rejected(sim, held_out):
     db = [p for p in places if p.place_id != held_out]
     index = PlaceIndex.from_places(db)
     for q in (p for p in places if p.place_id == held_out):
-        s = index.scores(q, DEFAULT)
-        d = verified_decision(q, s, index.groups, DEFAULT, lambda c: db[c])
+        m = Matcher().match(q, index, ListStore(db))
+        d = m.decision
         assert d.best is not None and d.verified  # a best candidate was verified...
-        assert not d.accepted  # ...and failed
-        assert d.verification.fraction < DEFAULT.min_fraction
+        assert not d.accepted and not m.accepted and m.place is None  # ...and failed
+        assert d.verification.fraction < DEFAULT.accept.min_fraction
 
 
 def test_the_plausibility_gates_apply(sim):
     places, _ = sim
+
     # the logistic probability of the classroom match is about 0.2: a 0.5 gate rejects it
-    _, _, _, d = _loo(places, 4, DEFAULT.with_(min_prob=0.5))
-    assert not d.accepted and d.verification.fraction >= DEFAULT.min_fraction
+    def accept(**kw):
+        return DEFAULT.updated({"accept": kw})
+
+    _, _, _, d = _loo(places, 4, accept(min_prob=0.5))
+    assert not d.accepted and d.verification.fraction >= DEFAULT.accept.min_fraction
     # inlier and fraction gates
     _, _, _, d = _loo(places, 4, DEFAULT)
     v = d.verification
-    assert not _loo(places, 4, DEFAULT.with_(min_inliers=v.inliers + 1))[3].accepted
-    assert not _loo(places, 4, DEFAULT.with_(min_fraction=v.fraction + 1e-9))[3].accepted
-    assert _loo(places, 4, DEFAULT.with_(min_fraction=v.fraction))[3].accepted
+    assert not _loo(places, 4, accept(min_inliers=v.inliers + 1))[3].accepted
+    assert not _loo(places, 4, accept(min_fraction=v.fraction + 1e-9))[3].accepted
+    assert _loo(places, 4, accept(min_fraction=v.fraction))[3].accepted
     # non-logistic fusion: the score gate is min_score
     zsum = MatchConfig(
-        weighting="idf", tf="sqrt", fusion="zsum", descriptors=("bosw", "boswp", "boswd"),
-        acceptance="margin", verify_top=3, verify_tol=0.1, min_fraction=0.45, min_inliers=2,
+        rank=RankConfig(weighting="idf", tf="sqrt", fusion="zsum",
+                        descriptors=("bosw", "boswp", "boswd")),
+        verify=VerifyStageConfig(top=3, ransac=VerifyConfig(tol=0.1)),
+        accept=AcceptConfig(rule="margin", min_fraction=0.45, min_inliers=2),
     )  # fmt: skip
     d = _loo(places, 4, zsum)[3]
     assert d.accepted
-    assert not _loo(places, 4, zsum.with_(min_score=float(d.score[d.best]) + 1e-9))[3].accepted
+    higher = zsum.updated({"accept": {"min_score": float(d.score[d.best]) + 1e-9}})
+    assert not _loo(places, 4, higher)[3].accepted
 
 
 def test_verified_decision_uses_the_configured_tolerance(sim):
@@ -213,11 +248,11 @@ def test_verified_decision_uses_the_configured_tolerance(sim):
     expected = verify(
         places[4].objects,
         cand.objects,
-        VerifyConfig(tol=DEFAULT.verify_tol),
+        VerifyConfig(tol=DEFAULT.verify.ransac.tol),
         up_query=places[4].up,
         up_candidate=cand.up,
     )
     assert d.verification.inliers == expected.inliers
     np.testing.assert_allclose(d.verification.pose, expected.pose)
-    loose = _loo(places, 4, DEFAULT.with_(verify_tol=0.5))[3]
+    loose = _loo(places, 4, DEFAULT.updated({"verify": {"ransac": {"tol": 0.5}}}))[3]
     assert loose.verification.inliers > expected.inliers

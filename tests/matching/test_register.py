@@ -13,7 +13,7 @@ from semloc.errors import ShapeError
 from semloc.geometry import pose_error, rigid, so3_exp, transform
 from semloc.matching.config import DEFAULT
 from semloc.matching.icp import LabelledCloud
-from semloc.matching.match import align_clouds
+from semloc.matching.matcher import ListStore, Matcher, interleaved_places
 from semloc.matching.register import (
     RegisterConfig,
     _unique_cells,
@@ -102,7 +102,8 @@ def test_align_clouds_refines_to_centimetres(box_room):
     truth = rigid(_yaw(100.0), np.array([1.5, -2.0, 0.1]))
     keep = pts[:, 0] < 3.0  # the source saw part of the room
     src = transform(np.linalg.inv(truth), pts[keep])
-    r = align_clouds(LabelledCloud(src, labs[keep]), LabelledCloud(pts, labs), None, None)
+    src_cloud = LabelledCloud(src, labs[keep])
+    r = Matcher().align_clouds(src_cloud, LabelledCloud(pts, labs), None, None)
     assert r is not None
     rot, tr = pose_error(r.pose, truth)
     assert rot <= 0.5 and tr <= 0.02
@@ -114,7 +115,6 @@ def test_dense_decision_accepts_the_room_and_rejects_another(box_room, make_plac
     furniture stand in each other's place. The query, the room moved, is matched to the
     first with its pose; against the other alone it is a new place."""
     from semloc.matching.index import PlaceIndex
-    from semloc.matching.match import verified_decision
 
     pts, labs = box_room()
     other_pts = pts
@@ -127,18 +127,17 @@ def test_dense_decision_accepts_the_room_and_rejects_another(box_room, make_plac
     db = [make_place(bosw, scan="a", place="A"), make_place(bosw, scan="b", place="B")]
     query = make_place(bosw, scan="q", place="A")
     clouds = [LabelledCloud(pts, labs), LabelledCloud(other_pts, other_labs)]
-    cfg = DEFAULT.with_(refine="dense", min_overlap=0.3, overlap_ratio=0.5)
+    cfg = DEFAULT.updated(
+        {"align": {"method": "dense"}, "accept": {"min_overlap": 0.3, "overlap_ratio": 0.5}}
+    )
     index = PlaceIndex.from_places(db)
     scores = index.scores(query, cfg)
 
     def run(rows):
         sub = PlaceIndex.from_places([db[r] for r in rows])
-        sc = sub.scores(query, cfg)
-        return verified_decision(
-            query, sc, sub.groups[sc.rows], cfg, lambda c: db[rows[c]],
-            query_cloud=LabelledCloud(q_pts, labs),
-            get_cloud=lambda c: clouds[rows[c]],
-        )  # fmt: skip
+        store = ListStore([db[r] for r in rows], lambda c: clouds[rows[c]])
+        m = Matcher(cfg).match(query, sub, store, query_cloud=LabelledCloud(q_pts, labs))
+        return m.decision
 
     assert scores.rows.size == 2
     both = run([0, 1])
@@ -152,8 +151,6 @@ def test_dense_decision_accepts_the_room_and_rejects_another(box_room, make_plac
 
 
 def test_interleaved_places_hand_case():
-    from semloc.matching.match import interleaved_places
-
     groups = np.array([0, 0, 1, 2, 2, 3])
     score = np.array([0.9, 0.5, 0.8, 0.1, 0.3, 0.7])
     graph = np.array([-np.inf, -np.inf, 0.2, 0.9, 0.1, -np.inf])

@@ -92,9 +92,9 @@ def reference_scores(db_path: str | os.PathLike[str], query: Place, config: Matc
                     df += v > 0
                     m += 1
             stats[d] = (total, df, m)
-        idf = {d: idf_weights(*stats[d], config.weighting) for d in names}
+        idf = {d: idf_weights(*stats[d], config.rank.weighting) for d in names}
         qvec = place_vectors(query)
-        qw = {d: term_frequency(qvec[d], config.tf) * idf[d] for d in names}
+        qw = {d: term_frequency(qvec[d], config.rank.tf) * idf[d] for d in names}
         sims: dict[str, list[float]] = {d: [] for d in names}
         scans, places = [], []
         for chunk, dense, objects in _rows(conn, columns):
@@ -103,7 +103,7 @@ def reference_scores(db_path: str | os.PathLike[str], query: Place, config: Matc
                 places.append(row[1] or row[0])
                 for d in names:
                     counts = dense[d][i] if d in dense else _derived_row(d, objects, i)
-                    v = term_frequency(counts, config.tf) * idf[d]
+                    v = term_frequency(counts, config.rank.tf) * idf[d]
                     sims[d].append(float(cosine(qw[d], v[None, :])[0]))
     finally:
         conn.close()
@@ -119,16 +119,15 @@ def reference_scores(db_path: str | os.PathLike[str], query: Place, config: Matc
 def _reference(db: PlaceDatabase, path: Path, queries: Sequence[Place]) -> dict[str, Any]:
     """Time the reference on ``queries`` (default preset, geometric verification on top
     as :meth:`PlaceDatabase.query` does) and compare it with the database's answers."""
-    from ..matching.match import verified_decision
+    from ..matching.matcher import Matcher
 
     index = db.index()
+    matcher = Matcher(DEFAULT)
     times, diff, same = [], 0.0, 0
     for q in queries:
         t = time.perf_counter()
         scores, groups, scans = reference_scores(path, q, DEFAULT)
-        ref = verified_decision(
-            q, scores, groups, DEFAULT, lambda i, scans=scans: db.get(scans[i]), top_k=5
-        )
+        ref = matcher.decide(q, scores, groups, _ByName(db, scans)).decision
         times.append(time.perf_counter() - t)
         fast = index.scores(q, DEFAULT)
         for d in scores.z:
@@ -143,6 +142,25 @@ def _reference(db: PlaceDatabase, path: Path, queries: Sequence[Place]) -> dict[
         "reference_max_abs_diff": diff,
         "reference_same_decision": same == len(queries),
     }
+
+
+class _ByName:
+    """The reference's candidate store: each place read by its scan name."""
+
+    def __init__(self, db: PlaceDatabase, scans: Sequence[str]) -> None:
+        self.db, self.scans = db, scans
+
+    def row(self, i: int) -> tuple[str, str, str | None]:
+        return self.scans[i], self.scans[i], None
+
+    def place(self, i: int) -> Place:
+        return self.db.get(self.scans[i])
+
+    def cloud(self, i: int) -> None:
+        return None
+
+    def prefetch(self, rows: Sequence[int]) -> None:
+        return None
 
 
 def _ms(seconds: Sequence[float], q: float) -> float:
@@ -216,7 +234,7 @@ def bench_size(
     try:
         presets = (
             ("", DEFAULT),  # the default decision: ranking + geometric verification
-            ("_ranking", DEFAULT.with_(verify_top=0)),  # the default's ranking alone
+            ("_ranking", DEFAULT.updated({"verify": {"top": 0}})),  # the default's ranking alone
             ("_paper", PAPER),
             ("_graph", GRAPH),  # ranking, then graph matching of the 10 best places
         )

@@ -48,13 +48,24 @@ def add(
             "an error and nothing is added).",
         ),
     ] = False,
+    no_clouds: Annotated[
+        bool,
+        typer.Option(
+            "--no-clouds",
+            help="Store the descriptors only (under 1 KB per scan), not each scan's "
+            "labelled cloud (about 20 KB at 4 cm); queries then decide by the object "
+            "check alone. Off by default.",
+        ),
+    ] = False,
     json_out: JsonOpt = False,
 ) -> None:
-    """Describe scans (or read their place.json) and add them in one transaction."""
+    """Describe scans (or read their place.json) and add them in one transaction, with
+    each scan's labelled cloud reduced to 4 cm voxels (what the dense decision aligns):
+    a query never reads the scan folders again."""
     from ..database import PlaceDatabase
     from ..errors import DatabaseError, InputError
     from ..io.scan import read_scan_info
-    from ..pipeline import load_or_describe
+    from ..pipeline import load_or_describe, scan_cloud
 
     if db.exists():  # a bad database file fails before any scan is described
         with PlaceDatabase.open(db) as database:
@@ -71,20 +82,23 @@ def add(
         if name in seen:
             raise InputError(f"scan name {name!r} also used by {seen[name]}", s)
         seen[name] = s
-    places = []
+    places, clouds = [], {}
     with progress(len(scans), "describe") as (bar, task):
         for s in scans:
             places.append(load_or_describe(s))
+            cloud = None if no_clouds else scan_cloud(s)
+            if cloud is not None:
+                clouds[places[-1].scan] = cloud
             bar.advance(task)
     with PlaceDatabase.open(db, create=True) as database:
-        sources = {p.scan: s for p, s in zip(places, scans)}
-        added = database.add(places, replace=replace, sources=sources)
+        added = database.add(places, replace=replace, clouds=clouds)
         total = len(database)
-    doc = {"db": str(db), "added": added, "places": total}
+    doc = {"db": str(db), "added": added, "clouds": len(clouds), "scans": total}
     if json_out:
         print_json(doc)
     else:
-        print(f"{db}: added {added} place{'s' * (added != 1)}, {total} in total")
+        with_clouds = f" ({len(clouds)} with clouds)" if not no_clouds else ""
+        print(f"{db}: added {added} scan{'s' * (added != 1)}{with_clouds}, {total} in total")
 
 
 @db_app.command("query")
@@ -108,7 +122,9 @@ def query(
         Path | None,
         typer.Option(
             "--config",
-            help="Match config JSON (from `semloc calibrate --out`); overrides --preset.",
+            help="Match config JSON: any part of the config tree (docs/matching.md), over "
+            "--preset's tree (or the one its \"preset\" key names); unknown keys are an "
+            "error.",
         ),
     ] = None,
     exclude_self: Annotated[
@@ -121,32 +137,39 @@ def query(
     ] = False,
     json_out: JsonOpt = False,
 ) -> None:
-    """Which known place is this scan? Rank the database's places, accept one or say new.
+    """Which known place is this scan? Rank the database's scans, accept a place or say new.
 
-    With the default rule, when the candidates' scan folders (recorded by `db add`) are
-    still there, their labelled clouds decide: each of the best places is aligned to
-    the query (global registration, then ICP) and the one that overlaps it most, if it
-    overlaps enough, is the match, with the ICP pose. Without them the object check
-    decides.
+    With the default rule, when the database holds the scans' labelled clouds (`db add`
+    stores them) and the query has one, the clouds decide: each of the best places is
+    aligned to the query (global registration, then ICP) and the one that overlaps it
+    most, if it overlaps enough, is the match, with the ICP pose. Without them the
+    object check decides. The database alone answers: the folders it was built from are
+    never read.
 
     Prints a table of the best candidates and the verdict, or with --json the document
-    {"query", "match", "accepted", "ratio", "candidates": [...], "pose", ...}.
+    {"format", "query", "match", "accepted", "ratio", "candidates": [...], "pose", ...,
+    "config": the whole config tree that decided}.
     """
     from ..database import PlaceDatabase
-    from ..matching.config import get_preset, load_config
+    from ..matching.config import MatchConfig, get_preset
     from ..pipeline import CloudCache, load_or_describe
 
-    cfg = load_config(str(config)) if config else get_preset(preset.value)
+    cfg = get_preset(preset.value)
+    if config is not None:
+        from ..configs import load_json
+
+        doc = load_json(config)
+        if isinstance(doc, dict) and "preset" not in doc:
+            cfg = cfg.updated(doc, str(config))
+        else:
+            cfg = MatchConfig.from_json(doc, str(config))
     with PlaceDatabase.open(db) as database:
         place = load_or_describe(scan)
-        clouds = CloudCache() if cfg.refine in ("icp", "dense") else None
+        query_cloud = None
+        if cfg.align.method != "none" and database.has_clouds():
+            query_cloud = CloudCache().get(scan)
         doc = database.query(
-            place,
-            cfg,
-            top_k=top_k,
-            exclude_self=exclude_self,
-            query_cloud=clouds.get(scan) if clouds is not None else None,
-            clouds=clouds,
+            place, cfg, top_k=top_k, exclude_self=exclude_self, query_cloud=query_cloud
         )
     if json_out:
         print_json(doc)
@@ -159,7 +182,8 @@ def print_query(doc: dict[str, Any]) -> None:
     from rich.console import Console
     from rich.table import Table
 
-    table = Table(title=f"{doc['query']} against {doc['places']} places ({doc['preset']})")
+    title = f"{doc['query']} against {doc['scans']} scans ({doc['preset'] or 'config'})"
+    table = Table(title=title)
     numeric = ("z_sw", "z_swp", "L_sw", "L_swp", "L", "score")
     table.add_column("#", justify="right")
     table.add_column("scan", overflow="fold")
@@ -199,7 +223,8 @@ def print_query(doc: dict[str, Any]) -> None:
 
 @db_app.command("info")
 def info(db: DbArg, json_out: JsonOpt = False) -> None:
-    """What a database holds: format, places, distinct places, conditions, bytes, scans."""
+    """What a database holds: format, scans, places, conditions, bytes (descriptors and
+    clouds), scan names."""
     from ..database import PlaceDatabase
 
     with PlaceDatabase.open(db) as database:
@@ -210,18 +235,42 @@ def info(db: DbArg, json_out: JsonOpt = False) -> None:
     from rich.console import Console
 
     console = Console(highlight=False)
-    per = doc["bytes_per_place"]
+    per = doc["bytes_per_scan"]
+    ro = " (read-only)" if doc["read_only"] else ""
+    clouds = ""
+    if doc["clouds"]:
+        clouds = f"; {doc['clouds']} clouds, {doc['cloud_bytes_per_scan']:.0f} bytes each"
     console.print(
-        f"{doc['db']}: {doc['format']}, created {doc['created']}\n"
-        f"places: {doc['places']} scans of {doc['distinct_places']} distinct places\n"
-        f"bytes: {doc['bytes']}" + (f" ({per:.0f} per place)" if per else "")
+        f"{doc['db']}: {doc['format']}{ro}, created {doc['created']}\n"
+        f"scans: {doc['scans']} of {doc['places']} places\n"
+        f"bytes: {doc['bytes']}" + (f" ({per:.0f} per scan)" if per else "") + clouds
     )
     if doc["conditions"]:
         conds = ", ".join(f"{c or '(none)'}: {n}" for c, n in doc["conditions"].items())
         console.print(f"conditions: {conds}")
-    scans = doc["scans"]
+    scans = doc["names"]
     shown = ", ".join(scans[:20]) + (f", ... ({len(scans) - 20} more)" if len(scans) > 20 else "")
     if scans:
         console.print(f"scans: {shown}")
     if len(scans) > 20:
         err_console.print("(--json lists every scan)")
+
+
+@db_app.command("check")
+def check(db: DbArg, json_out: JsonOpt = False) -> None:
+    """Check a database: SQLite's integrity check, every damaged row (by scan), every
+    damaged cloud, and statistics that disagree with the rows. Exit 1 when any problem
+    is found (one line each on stderr)."""
+    from ..database import PlaceDatabase
+
+    with PlaceDatabase.open(db) as database:
+        problems = database.check()
+        n = len(database)
+    if json_out:
+        print_json({"db": str(db), "scans": n, "problems": problems, "ok": not problems})
+    elif not problems:
+        print(f"{db}: ok ({n} scans)")
+    for p in problems if not json_out else ():
+        err_console.print(f"{db}: {p}", markup=False, highlight=False)
+    if problems:
+        raise typer.Exit(1)

@@ -173,7 +173,7 @@ def calibrate_cmd(
     with progress(len(scans), "calibrate") as (bar, task):
         cfg, report = calibrate_places(
             places,
-            DEFAULT.with_(verify_top=verify_top, verify_tol=verify_tol),
+            DEFAULT.updated({"verify": {"top": verify_top, "ransac": {"tol": verify_tol}}}),
             max_false_accept=max_false_accept,
             on_query=lambda i: bar.advance(task),
         )

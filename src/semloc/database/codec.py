@@ -242,7 +242,7 @@ def decode_objects(blobs: Sequence[bytes]) -> tuple[np.ndarray, list[np.ndarray]
 # ------------------------------------------------------------------ labelled clouds
 
 _CLOUD_MAGIC = b"SLC1"
-_CLOUD_HEADER = struct.Struct("<4sfI3q")  # magic, voxel, points, origin voxel (i, j, k)
+_CLOUD_HEADER = struct.Struct("<4sdI3q")  # magic, voxel, points, origin voxel (i, j, k)
 _SUBCELL = 8  # a point's place inside its voxel, per axis, in 1/8 of the voxel
 
 

@@ -404,7 +404,7 @@ class PlaceDatabase:
                     if up is not None:
                         ups[i] = up
         except (zlib.error, ValueError) as exc:
-            raise DatabaseError(f"damaged place record ({exc})", self.path) from None
+            raise DatabaseError(f"damaged scan record ({exc})", self.path) from None
         return PlaceArrays(
             list(cols[0]), list(cols[1]), list(cols[2]), bosw, boswp, indptr,
             words.astype(np.int16), centers.astype(np.float64).reshape(-1, 3),
@@ -558,9 +558,12 @@ class PlaceDatabase:
             indptr, (words, centers, _, _) = decode_objects(cols[6])
             counts.update(derived_counts(indptr, words, centers.reshape(-1, 3)))
         except (zlib.error, ValueError, TypeError) as exc:
+            bad = next(
+                (f"row {_row_name(r)}: {p}" for r in rows if (p := _row_problem((*r, None)))),
+                f"damaged scan record ({exc})",
+            )
             raise DatabaseError(
-                f"damaged scan record ({exc}; semloc db check lists every damaged row)",
-                self.path,
+                f"{bad} (semloc db check lists every damaged row)", self.path
             ) from None
         for d in DESCRIPTORS:
             problems = _stats_problems(d, stored.get(d), counts[d])

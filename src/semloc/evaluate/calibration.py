@@ -19,7 +19,7 @@ from ..matching.calibrate import (
 )
 from ..matching.config import ALL_DESCRIPTORS, DEFAULT, MatchConfig
 from ..matching.index import PlaceIndex, decide
-from ..matching.match import verified_decision
+from ..matching.matcher import ListStore, Matcher
 from ..types import Place
 
 FRACTION_GRID = np.round(np.arange(0.1, 0.801, 0.025), 3)
@@ -56,7 +56,8 @@ def calibrate_places(
         )
     index = PlaceIndex.from_places(places)
     feats, same, all_scores = [], [], []
-    scoring = base.with_(descriptors=ALL_DESCRIPTORS)  # the features need every descriptor
+    # the features need every descriptor
+    scoring = base.updated({"rank": {"descriptors": list(ALL_DESCRIPTORS)}})
     for i, q in enumerate(places):
         s = index.scores(q, scoring, exclude=i)
         feats.append(candidate_features(s.z, s.zs))
@@ -66,10 +67,11 @@ def calibrate_places(
             on_query(i)
     x, y = training_pairs(feats, same)
     weights, bias = fit(x, y, l2=l2)
-    cfg = base.with_(
-        fusion="logistic", acceptance="probability", weights=tuple(float(w) for w in weights),
-        bias=float(bias), min_prob=0.5, min_margin=0.0,
-    )  # fmt: skip
+    cfg = base.updated({
+        "rank": {"fusion": "logistic", "weights": [float(w) for w in weights],
+                 "bias": float(bias)},
+        "accept": {"rule": "probability", "min_prob": 0.5, "min_margin": 0.0},
+    })  # fmt: skip
     groups = index.groups
     best_logit, margin, top_right, revisit = [], [], [], []
     for q, s in zip(places, all_scores):
@@ -78,7 +80,7 @@ def calibrate_places(
         margin.append(d.margin)
         top_right.append(bool(ids[s.rows[d.best]] == q.place_id))
         revisit.append(per_place[q.place_id] > 1)
-    if base.verify_top > 0:
+    if base.verify.top > 0:
         cfg, th = _calibrate_verification(
             places, all_scores, cfg, ids, per_place, groups, max_false_accept
         )
@@ -91,7 +93,9 @@ def calibrate_places(
             raise InputError(
                 f"no thresholds accept at most {max_false_accept:.1%} of the new places"
             )
-        cfg = cfg.with_(min_prob=th["min_prob"], min_margin=th["min_margin"])
+        cfg = cfg.updated(
+            {"accept": {"min_prob": th["min_prob"], "min_margin": th["min_margin"]}}
+        )
     report = {
         "queries": len(places),
         "pairs": len(y),
@@ -107,10 +111,12 @@ def calibrate_places(
 def _calibrate_verification(places, all_scores, cfg, ids, per_place, groups, max_fa):
     """Sweep min_fraction x min_inliers x min_prob for the verified decision: the most
     accurate thresholds whose false acceptance of new places is at most ``max_fa``."""
-    vcfg = cfg.with_(min_prob=0.0, min_margin=0.0, min_fraction=0.0, min_inliers=0)
+    loose = {"min_prob": 0.0, "min_margin": 0.0, "min_fraction": 0.0, "min_inliers": 0}
+    matcher = Matcher(cfg.updated({"accept": loose}))
+    index, store = PlaceIndex.from_places(places), ListStore(places)
     rows = []
-    for q, s in zip(places, all_scores):
-        d = verified_decision(q, s, groups[s.rows], vcfg, lambda c, s=s: places[s.rows[c]])
+    for i, (q, s) in enumerate(zip(places, all_scores)):
+        d = matcher.match(q, index, store, exclude=i, scores=s).decision
         v = d.verification
         rows.append(
             (
@@ -134,8 +140,8 @@ def _calibrate_verification(places, all_scores, cfg, ids, per_place, groups, max
                             "min_prob": float(p), "false_accept_new": fa}  # fmt: skip
     if "min_fraction" not in best:
         raise InputError(f"no thresholds accept at most {max_fa:.1%} of the new places")
-    out = cfg.with_(
-        min_fraction=best["min_fraction"], min_inliers=best["min_inliers"],
-        min_prob=best["min_prob"], min_margin=0.0,
-    )  # fmt: skip
+    out = cfg.updated({"accept": {
+        "min_fraction": best["min_fraction"], "min_inliers": best["min_inliers"],
+        "min_prob": best["min_prob"], "min_margin": 0.0,
+    }})  # fmt: skip
     return out, best

@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 
 from ..matching.calibrate import MARGIN_GRID
-from ..matching.config import MatchConfig
+from ..matching.config import AcceptConfig, MatchConfig, RankConfig
 from ..matching.index import PlaceIndex, decide
 from ..types import Place
 
@@ -48,7 +48,7 @@ def collect(places: Sequence[Place], config: MatchConfig) -> Sweepable:
         cols["top_right"].append(d.best is not None and ids[s.rows[d.best]] == q.place_id)
         cols["revisit"].append(per_place[q.place_id] > 1)
         cols["best"].append(float(d.score[d.best]) if d.best is not None else 0.0)
-        if config.fusion == "product":
+        if config.rank.fusion == "product":
             sb = float(d.score[d.best]) if d.best is not None else 1.0
             s2 = float(d.score[d.second]) if d.second is not None else 1.0
             cols["ratio"].append(s2 / sb if sb > 1 else np.inf)
@@ -67,7 +67,7 @@ def accuracy(sw: Sweepable, accept: np.ndarray) -> float:
 def sweep(sw: Sweepable, config: MatchConfig) -> dict[str, Any]:
     """Best thresholds for ``config``'s acceptance rule on these statistics."""
     best: dict[str, Any] = {"accuracy": -1.0}
-    if config.acceptance == "ratio":
+    if config.accept.rule == "ratio":
         for r in RATIO_GRID:
             acc = accuracy(sw, (sw.best > 1) & (sw.ratio <= r))
             if acc > best["accuracy"]:
@@ -82,9 +82,10 @@ def sweep(sw: Sweepable, config: MatchConfig) -> dict[str, Any]:
 
 def at_config(sw: Sweepable, config: MatchConfig) -> float:
     """Accuracy with ``config``'s own thresholds."""
-    if config.acceptance == "ratio":
-        return accuracy(sw, (sw.best > 1) & (sw.ratio <= config.max_ratio))
-    return accuracy(sw, (sw.best >= config.min_score) & (sw.margin >= config.min_margin))
+    acc = config.accept
+    if acc.rule == "ratio":
+        return accuracy(sw, (sw.best > 1) & (sw.ratio <= acc.max_ratio))
+    return accuracy(sw, (sw.best >= acc.min_score) & (sw.margin >= acc.min_margin))
 
 
 def variants() -> dict[str, MatchConfig]:
@@ -95,7 +96,8 @@ def variants() -> dict[str, MatchConfig]:
     ):
         acceptance = "ratio" if fusion == "product" else "margin"
         out[f"{weighting}/{tf}/{fusion}"] = MatchConfig(
-            weighting=weighting, tf=tf, fusion=fusion, acceptance=acceptance
+            rank=RankConfig(weighting=weighting, tf=tf, fusion=fusion),
+            accept=AcceptConfig(rule=acceptance),
         )
     return out
 

@@ -20,14 +20,14 @@ from ..geometry import pose_error
 from ..matching.config import DEFAULT, GRAPH, PAPER, MatchConfig
 from ..matching.icp import LabelledCloud
 from ..matching.index import Decision, PlaceIndex, Scores
-from ..matching.match import verified_decision
+from ..matching.matcher import ListStore, Matcher
 from ..types import Place
 
 # The methods of Table I: each descriptor alone and jointly under the paper's rule, and
 # the default decision of `db query`.
 METHODS: dict[str, MatchConfig] = {
-    "bosw": PAPER.with_(descriptors=("bosw",)),
-    "boswp": PAPER.with_(descriptors=("boswp",)),
+    "bosw": PAPER.updated({"rank": {"descriptors": ["bosw"]}}),
+    "boswp": PAPER.updated({"rank": {"descriptors": ["boswp"]}}),
     "joint": PAPER,
     "graph": GRAPH,
     "default": DEFAULT,
@@ -151,7 +151,7 @@ class _LeaveOneOut:
         # methods sharing weighting and tf share one similarity computation
         self.by_scoring: dict[tuple, list[str]] = defaultdict(list)
         for name, cfg in methods.items():
-            self.by_scoring[(cfg.weighting, cfg.tf, cfg.needed)].append(name)
+            self.by_scoring[(cfg.rank.weighting, cfg.rank.tf, cfg.needed)].append(name)
         self._index: PlaceIndex | None = None
 
     def __getstate__(self) -> dict[str, Any]:
@@ -160,31 +160,23 @@ class _LeaveOneOut:
     def __call__(self, i: int) -> dict[str, QueryOutcome]:
         if self._index is None:
             self._index = PlaceIndex.from_places(self.places)
-        index, places, clouds = self._index, self.places, self.clouds
+        index, places = self._index, self.places
+        store = ListStore(places, self.clouds)
+        query_cloud = store.cloud(i)
         place_ids = self.place_ids
         q = places[i]
         case = "revisit" if self.scans_per_place[q.place_id] > 1 else "new"
         out: dict[str, QueryOutcome] = {}
         for names in self.by_scoring.values():
-            scores = index.scores(q, self.methods[names[0]], exclude=i)
+            matcher = Matcher(self.methods[names[0]])
+            scores = matcher.rank(q, index, exclude=i)
             rows = scores.rows
             cand_places = [place_ids[r] for r in rows]
             for name in names:
                 cfg = self.methods[name]
-                cloud_kw = {}
-                if clouds is not None:
-                    cloud_kw = {
-                        "query_cloud": clouds(i),
-                        "get_cloud": lambda c, rows=rows: clouds(rows[c]),
-                    }
-                d = verified_decision(
-                    q,
-                    scores,
-                    index.groups[rows],
-                    cfg,
-                    lambda c, rows=rows: places[rows[c]],
-                    **cloud_kw,
-                )
+                d = Matcher(cfg).match(
+                    q, index, store, query_cloud=query_cloud, exclude=i, scores=scores
+                ).decision
                 o = _outcome(q, case, scores, d, cand_places, cfg)
                 if self.truth_poses is not None and d.best is not None:
                     _pose_errors(o, d, self.truth_poses[i], self.truth_poses[rows[d.best]])

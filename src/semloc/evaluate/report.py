@@ -34,11 +34,11 @@ def _png(fig) -> bytes:
 def acceptance_statistic(config) -> str:
     """What a method's acceptance thresholds: the verified inlier fraction, the score
     margin, or the paper's likelihood ratio."""
-    if config.verify_top > 0:
+    if config.verify.top > 0:
         return "fraction"
-    if config.acceptance == "margin":
+    if config.accept.rule == "margin":
         return "margin"
-    return "graph" if config.graph_top > 0 else "ratio"
+    return "graph" if config.shortlist.graph_top > 0 else "ratio"
 
 
 def pr_curve_png(ev: Evaluation) -> bytes:

@@ -157,6 +157,21 @@ class Matcher:
             scores = self.rank(query, index, exclude)
         rows = scores.rows
         groups = index.groups if rows.size == len(index) else index.groups[rows]
+        return self.decide(query, scores, groups, store, query_cloud=query_cloud, top_k=top_k)
+
+    def decide(
+        self,
+        query: Place,
+        scores: Scores,
+        groups: np.ndarray,
+        store: CandidateStore,
+        *,
+        query_cloud: LabelledCloud | None = None,
+        top_k: int = 5,
+    ) -> Match:
+        """Stages 2-5 on a ranking: ``scores`` of the candidate rows ``scores.rows`` and
+        their place codes ``groups`` (M,)."""
+        rows = scores.rows
         view = _Candidates(store, rows)
         clouds = query_cloud is not None
         base, d = self.shortlist(query, scores, groups, view, top_k, clouds=clouds)

@@ -41,7 +41,7 @@ def test_add_query_info(tmp_path, scans, capsys):
     # every scan of rooms 0-2 and the first of room 3; room 3's second scan is the query
     code, out, _ = _run(capsys, "db", "add", db, *scans[:7], "--json")
     assert code == 0
-    assert json.loads(out) == {"db": str(db), "added": 7, "places": 7}
+    assert json.loads(out) == {"db": str(db), "added": 7, "clouds": 0, "scans": 7}
 
     code, out, _ = _run(capsys, "db", "query", db, scans[7], "--json")
     assert code == 0
@@ -77,11 +77,11 @@ def test_add_query_info(tmp_path, scans, capsys):
     code, out, _ = _run(capsys, "db", "info", db, "--json")
     info = json.loads(out)
     assert code == 0
-    assert info["places"] == 7 and info["format"] == "semloc-db/1"
-    assert info["scans"] == [s.name for s in scans[:7]]
-    assert info["bytes"] == db.stat().st_size and info["distinct_places"] == 4
+    assert info["scans"] == 7 and info["format"] == "semloc-db/2"
+    assert info["names"] == [s.name for s in scans[:7]]
+    assert info["bytes"] == db.stat().st_size and info["places"] == 4
     code, out, _ = _run(capsys, "db", "info", db)
-    assert code == 0 and "7 scans of 4 distinct places" in out
+    assert code == 0 and "scans: 7 of 4 places" in out
 
 
 def test_add_existing_scan_needs_replace(tmp_path, scans, capsys):
@@ -92,7 +92,7 @@ def test_add_existing_scan_needs_replace(tmp_path, scans, capsys):
     lines = err.strip().splitlines()
     assert len(lines) == 1 and str(db) in lines[0] and "already in the database" in lines[0]
     code, out, _ = _run(capsys, "db", "add", db, scans[1], scans[0], "--replace", "--json")
-    assert code == 0 and json.loads(out)["places"] == 2
+    assert code == 0 and json.loads(out)["scans"] == 2
 
 
 @pytest.mark.parametrize("content", [b"not a database at all" * 100, b""])

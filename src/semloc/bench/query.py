@@ -219,9 +219,13 @@ def bench_size(
     report(f"{n} places: synthesised in {synth_s:.1f} s, built in {build_s:.1f} s")
 
     t = time.perf_counter()
-    db = PlaceDatabase.open(path)
-    db.index()
+    with PlaceDatabase.open(path) as first:
+        first.index()  # decodes every row, then writes the index cache
     load_s = time.perf_counter() - t
+    t = time.perf_counter()
+    db = PlaceDatabase.open(path)  # as a fresh process: reads the cache
+    db.index()
+    open_s = time.perf_counter() - t
     row: dict[str, Any] = {
         "places": n,
         "queries": queries,
@@ -229,7 +233,8 @@ def bench_size(
         "build_s": round(build_s, 3),
         "bytes": size,
         "bytes_per_place": round(size / n, 1),
-        "index_load_s": round(load_s, 3),
+        "index_load_s": round(load_s, 3),  # decoding every row (no cache yet)
+        "index_open_s": round(open_s, 3),  # from the index cache
     }
     try:
         presets = (

@@ -1,11 +1,15 @@
-"""Small rigid-geometry helpers shared by the stages (pure numpy, no I/O).
+"""Small rigid-geometry helpers shared by the stages (numpy and scipy, no I/O).
 
 Poses are (4, 4) float64 homogeneous matrices; ``p_b = T @ p_a`` maps frame a into b.
+Rotations go through :class:`scipy.spatial.transform.Rotation`.
 """
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 from .errors import check_shape
 
@@ -25,8 +29,7 @@ def transform(T: np.ndarray, points: np.ndarray) -> np.ndarray:
 
 def rotation_angle(R: np.ndarray) -> float:
     """Angle of a rotation (3, 3) in radians, in [0, pi]."""
-    c = (np.trace(R) - 1.0) / 2.0
-    return float(np.arccos(np.clip(c, -1.0, 1.0)))
+    return float(Rotation.from_matrix(np.asarray(R, dtype=np.float64)).magnitude())
 
 
 def pose_error(T_est: np.ndarray, T_true: np.ndarray) -> tuple[float, float]:
@@ -37,13 +40,8 @@ def pose_error(T_est: np.ndarray, T_true: np.ndarray) -> tuple[float, float]:
 
 
 def so3_exp(w: np.ndarray) -> np.ndarray:
-    """Rotation (3, 3) of the axis-angle vector ``w`` (3,) (Rodrigues)."""
-    theta = float(np.linalg.norm(w))
-    if theta < 1e-12:
-        return np.eye(3)
-    k = w / theta
-    K = np.array([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]])
-    return np.eye(3) + np.sin(theta) * K + (1.0 - np.cos(theta)) * (K @ K)
+    """Rotation (3, 3) of the axis-angle vector ``w`` (3,)."""
+    return Rotation.from_rotvec(np.asarray(w, dtype=np.float64)).as_matrix()
 
 
 def kabsch(p: np.ndarray, q: np.ndarray, w: np.ndarray | None = None) -> np.ndarray:
@@ -59,10 +57,10 @@ def kabsch(p: np.ndarray, q: np.ndarray, w: np.ndarray | None = None) -> np.ndar
     w = np.ones(len(p)) if w is None else np.asarray(w, dtype=np.float64)
     sw = w.sum()
     mp, mq = (w[:, None] * p).sum(0) / sw, (w[:, None] * q).sum(0) / sw
-    H = ((p - mp) * w[:, None]).T @ (q - mq)
-    U, _, Vt = np.linalg.svd(H)
-    d = np.sign(np.linalg.det(Vt.T @ U.T)) or 1.0
-    R = Vt.T @ np.diag([1.0, 1.0, d]) @ U.T
+    with warnings.catch_warnings():  # degenerate sets (collinear points) are allowed
+        warnings.simplefilter("ignore", UserWarning)
+        rot, _ = Rotation.align_vectors(q - mq, p - mp, weights=w)
+    R = rot.as_matrix()
     return rigid(R, mq - R @ mp)
 
 

@@ -8,7 +8,8 @@ from semloc.bench.query import run_query_bench
 from semloc.cli.app import main
 
 KEYS = {"places", "p50_ms", "p99_ms", "p50_ms_paper", "p99_ms_paper", "bytes_per_place",
-        "build_s", "index_load_s", "index_open_s", "reference_p50_ms", "speedup_vs_reference"}  # fmt: skip
+        "build_s", "index_load_s", "index_open_s", "reference_p50_ms",
+        "speedup_vs_reference"}  # fmt: skip
 
 
 def test_run_query_bench_small(tmp_path):

@@ -8,10 +8,9 @@ import scipy.sparse as sp
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
-from semloc.errors import InputError
+from semloc.errors import FormatError, InputError
 from semloc.labels import N_WORDS
 from semloc.labels.vocab import BOSWD_DIM
-from semloc.errors import FormatError
 from semloc.matching.config import (
     DEFAULT,
     PAPER,

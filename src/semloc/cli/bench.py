@@ -38,11 +38,19 @@ def _sizes(text: str) -> list[int]:
 @bench_app.command("query")
 def query(
     sizes: Annotated[
-        str, typer.Option("--sizes", help="Database sizes (places), comma-separated.")
-    ] = "10000,100000",
+        str | None,
+        typer.Option(
+            "--sizes",
+            help="Database sizes (scans), comma-separated (default 10000,100000; with "
+            "--dense 1000,10000).",
+        ),
+    ] = None,
     queries: Annotated[
-        int, typer.Option("--queries", min=1, help="Queries per size (revisits of rooms).")
-    ] = 200,
+        int | None,
+        typer.Option(
+            "--queries", min=1, help="Queries per size (revisits; default 200, --dense 20)."
+        ),
+    ] = None,
     reference_queries: Annotated[
         int,
         typer.Option(
@@ -53,18 +61,45 @@ def query(
         ),
     ] = 1,
     seed: Annotated[int, typer.Option("--seed", help="Seed of the synthetic places.")] = 0,
+    dense: Annotated[
+        bool,
+        typer.Option(
+            "--dense",
+            help="Time the decision the labelled clouds make instead: simulated rooms "
+            "with stored clouds, filled up to each size with descriptor-only scans, "
+            "against the earlier path (clouds prepared again per query, full screen) in "
+            "the same run. Off by default.",
+        ),
+    ] = False,
+    rooms: Annotated[
+        int, typer.Option("--rooms", min=2, help="With --dense: simulated rooms (3 scans each).")
+    ] = 30,
     json_out: JsonDoc = False,
 ) -> None:
-    """Database build time, bytes per place, index load and query latency p50/p99.
+    """Database build time, bytes per place, index load (from the index cache:
+    index_open_s) and query latency p50/p99.
 
     Builds databases of synthetic places in a temporary folder and times queries
-    (default and paper preset) against a straightforward row-by-row reference.
+    (default and paper preset) against a straightforward row-by-row reference; with
+    --dense, the decision on labelled clouds against the earlier path.
     """
+    if dense:
+        from ..bench.dense import run_dense_bench
+
+        doc = run_dense_bench(
+            _sizes(sizes or "1000,10000"),
+            queries or 20,
+            rooms,
+            seed,
+            report=lambda line: err_console.print(f"[dim]{line}[/dim]"),
+        )
+        print_json(doc) if json_out else print_dense_table(doc)
+        return
     from ..bench.query import run_query_bench
 
     doc = run_query_bench(
-        _sizes(sizes),
-        queries,
+        _sizes(sizes or "10000,100000"),
+        queries or 200,
         seed,
         reference_queries=reference_queries,
         report=lambda line: err_console.print(f"[dim]{line}[/dim]"),
@@ -73,6 +108,24 @@ def query(
         print_json(doc)
     else:
         print_query_table(doc)
+
+
+def print_dense_table(doc: dict[str, Any]) -> None:
+    """The dense decision's latency per size, this path against the earlier one."""
+    from rich.console import Console
+    from rich.table import Table
+
+    table = Table(title="bench query --dense (simulated rooms with stored clouds)")
+    for h in ("scans", "clouds", "p50 ms", "p90 ms", "reference p50 ms", "speed-up",
+              "same decisions", "accepted right"):  # fmt: skip
+        table.add_column(h, justify="right")
+    for r in doc["results"]:
+        table.add_row(
+            str(r["scans"]), str(r["clouds"]), f"{r['p50_ms']:.0f}", f"{r['p90_ms']:.0f}",
+            f"{r['reference_p50_ms']:.0f}", f"{r['speedup_vs_reference']:.2f}x",
+            f"{r['same_decisions']}/{r['queries']}", f"{r['accepted_right']}/{r['queries']}",
+        )  # fmt: skip
+    Console().print(table)
 
 
 def print_query_table(doc: dict[str, Any]) -> None:

@@ -51,6 +51,16 @@ class GraphConfig:
     sigma: float = 0.12
     radius: float = LINK_RADIUS
 
+    def __post_init__(self) -> None:
+        from ..configs import check
+
+        check(self.size_sigma > 0 and self.sigma > 0 and self.radius > 0,
+              "graph size_sigma, sigma and radius must be > 0")  # fmt: skip
+        check(0 <= self.neighbourhood_floor <= 1, "graph.neighbourhood_floor must lie in [0, 1]")
+        check(self.color_weight >= 0, "graph.color_weight must be >= 0")
+        check(self.candidates >= 1, "graph.candidates must be >= 1")
+        check(0 <= self.min_node <= 1, "graph.min_node must lie in [0, 1]")
+
 
 @dataclass
 class GraphMatch:

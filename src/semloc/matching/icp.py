@@ -44,7 +44,10 @@ class IcpConfig:
     ``up`` plus translation); min_pairs: fewer correspondences than this stop ICP;
     structure: labels of the room's structure (sunrgbd37 wall, floor, ceiling), left out
     of ``object_overlap``; covisible_dist: a source point with any target point this
-    close (metres) lies where the target scan saw the room (``covisible_overlap``)."""
+    close (metres) lies where the target scan saw the room (``covisible_overlap``);
+    abandon: after the first stage, a start whose share of sampled points with a
+    same-label partner within that stage's radius is below this stops there (a hopeless
+    start is not refined further; 0: never)."""
 
     voxel: float = 0.04
     samples: int = 3000
@@ -58,7 +61,19 @@ class IcpConfig:
     min_pairs: int = 30
     structure: tuple[int, ...] = STRUCTURE_IDS
     covisible_dist: float = 0.25
+    abandon: float = 0.0
     seed: int = 0
+
+    def __post_init__(self) -> None:
+        from ..configs import check
+
+        check(self.voxel >= 0, "icp.voxel must be >= 0")
+        check(self.samples >= 1 and self.overlap_samples >= 1, "icp samples must be >= 1")
+        check(bool(self.radii) and all(r > 0 for r in self.radii), "icp.radii must be > 0")
+        check(self.iterations >= 1, "icp.iterations must be >= 1")
+        check(self.dof in (4, 6), f"icp.dof={self.dof!r} not one of 4, 6")
+        check(self.inlier_dist > 0 and self.covisible_dist > 0, "icp distances must be > 0")
+        check(0 <= self.abandon <= 1, "icp.abandon must lie in [0, 1]")
 
 
 @dataclass
@@ -182,13 +197,15 @@ def icp(
     )
     sp, sl = source.points[pick], source.labels[pick]
     total, converged = 0, False
-    for radius in config.radii:
+    for stage, radius in enumerate(config.radii):
         converged = False
+        share = 1.0
         for _ in range(config.iterations):
             total += 1
             x = transform(T, sp)
             d, j = target.nearest(x, sl, radius)
             ok = np.isfinite(d)
+            share = ok.mean() if ok.size else 0.0
             if ok.sum() < config.min_pairs:
                 break
             x, q, n = x[ok], target.points[j[ok]], target.normals_at(j[ok])
@@ -199,6 +216,8 @@ def icp(
             if np.linalg.norm(delta) < config.tol:
                 converged = True
                 break
+        if stage == 0 and share < config.abandon:
+            break  # a hopeless start: measured as it is
     # overlap and residual on a fixed subset (its share estimates the whole cloud's
     # to about half a percent)
     check = (

@@ -51,6 +51,16 @@ class RegisterConfig:
     label_weight: float = 2.0
     seed: int = 0
 
+    def __post_init__(self) -> None:
+        from ..configs import check
+
+        check(self.cell > 0, "register.cell must be > 0")
+        check(0 < self.yaw_step <= 180, "register.yaw_step must lie in (0, 180]")
+        check(self.hypotheses >= 1, "register.hypotheses must be >= 1")
+        check(self.min_yaw >= 0 and self.min_shift >= 0, "register min_yaw, min_shift >= 0")
+        check(min(self.wall_weight, self.object_weight, self.label_weight) >= 0,
+              "register weights must be >= 0")  # fmt: skip
+
 
 @dataclass
 class Hypothesis:
@@ -202,7 +212,8 @@ class Source:
         return self._spectra[key]
 
 
-_SPECTRA_KEPT = 2
+# grid shapes whose source spectra are kept (a shortlist holds rooms of a few sizes)
+_SPECTRA_KEPT = 8
 
 
 def _useful(labels: np.ndarray) -> np.ndarray:

@@ -52,6 +52,15 @@ class VerifyConfig:
     dof: int = 4
     seed: int = 0
 
+    def __post_init__(self) -> None:
+        from ..configs import check
+
+        check(self.tol > 0, "verify.ransac.tol must be > 0")
+        check(self.hypotheses >= 1, "verify.ransac.hypotheses must be >= 1")
+        check(self.min_span >= 0 and self.size_ratio >= 0 and self.tol_radius >= 0,
+              "verify.ransac min_span, size_ratio and tol_radius must be >= 0")  # fmt: skip
+        check(self.dof in (4, 6), f"verify.ransac.dof={self.dof!r} not one of 4, 6")
+
 
 @dataclass
 class Verification:

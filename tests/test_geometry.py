@@ -1,0 +1,34 @@
+"""The rigid-geometry helpers, by hand."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from semloc.geometry import kabsch, pose_error, rigid, rotation_angle, rotation_between, so3_exp
+
+
+def test_so3_exp_quarter_turn_about_z_by_hand():
+    R = so3_exp(np.array([0.0, 0.0, np.pi / 2]))
+    np.testing.assert_allclose(R, [[0, -1, 0], [1, 0, 0], [0, 0, 1]], atol=1e-12)
+    np.testing.assert_allclose(so3_exp(np.zeros(3)), np.eye(3))
+    assert rotation_angle(R) == pytest.approx(np.pi / 2)
+
+
+def test_kabsch_recovers_a_motion_and_never_reflects():
+    rng = np.random.default_rng(0)
+    p = rng.normal(size=(20, 3))
+    T = rigid(so3_exp(np.array([0.3, -0.5, 1.2])), np.array([1.0, 2.0, -0.5]))
+    q = p @ T[:3, :3].T + T[:3, 3]
+    np.testing.assert_allclose(kabsch(p, q), T, atol=1e-9)
+    mirrored = p * [1, 1, -1]  # a reflection is not a rotation: the best proper one
+    assert np.linalg.det(kabsch(p, mirrored)[:3, :3]) == pytest.approx(1.0)
+    rot, tr = pose_error(kabsch(p, q), T)
+    assert rot < 1e-6 and tr < 1e-9
+
+
+def test_rotation_between_takes_a_onto_b_and_handles_opposites():
+    for a, b in (([0, 0, 1], [0, 1, 0]), ([1, 0, 0], [-1, 0, 0]), ([0, 0, 1], [0, 0, 1])):
+        R = rotation_between(np.array(a, float), np.array(b, float))
+        np.testing.assert_allclose(R @ a, b, atol=1e-12)
+        assert np.linalg.det(R) == pytest.approx(1.0)

@@ -99,7 +99,8 @@ def test_atomic_writes_get_the_usual_file_mode(tmp_path):
 
 def test_config_file_round_trip_and_use(tmp_path, place_scans, capsys):
     cfg_path = tmp_path / "cfg.json"
-    cfg = DEFAULT.with_(min_fraction=0.99)  # stricter than any of these places can meet
+    # stricter than any of these places can meet
+    cfg = DEFAULT.updated({"accept": {"min_fraction": 0.99}})
     write_json(cfg_path, cfg.to_json())
     assert MatchConfig.from_json(json.loads(cfg_path.read_text())) == cfg
     db = tmp_path / "p.db"
@@ -107,11 +108,26 @@ def test_config_file_round_trip_and_use(tmp_path, place_scans, capsys):
     code, out, err = _run(capsys, "db", "query", db, place_scans[0], "--json", "--config", cfg_path)
     assert code == 0, err
     doc = json.loads(out)
-    assert doc["config"]["min_fraction"] == 0.99 and doc["accepted"] is False
-    bad = tmp_path / "bad.json"
-    bad.write_text(json.dumps({**cfg.to_json(), "colour": "red"}))
-    code, _, err = _run(capsys, "db", "query", db, place_scans[0], "--config", bad)
-    assert code == 1 and "unknown keys: colour" in err and str(bad) in err
+    assert doc["config"]["accept"]["min_fraction"] == 0.99 and doc["accepted"] is False
+    assert doc["config"] == cfg.to_json()
+    # a partial document sets one field deep in the tree, over --preset's tree
+    part = tmp_path / "part.json"
+    part.write_text(json.dumps({"verify": {"ransac": {"tol": 0.2}}}))
+    code, out, err = _run(capsys, "db", "query", db, place_scans[0], "--json", "--config", part)
+    assert code == 0, err
+    echoed = json.loads(out)["config"]
+    assert echoed == DEFAULT.updated({"verify": {"ransac": {"tol": 0.2}}}).to_json()
+    for doc, key in (
+        ({**cfg.to_json(), "colour": "red"}, "'colour'"),
+        ({"align": {"icp": {"radiuss": [0.1]}}}, "'align.icp.radiuss'"),
+        ({"accept": {"min_covisible": "high"}}, "accept.min_covisible"),
+        ({"verify": {"top": -1}}, "verify.top must be >= 0"),
+    ):
+        bad = tmp_path / "bad.json"
+        bad.write_text(json.dumps(doc))
+        code, out, err = _run(capsys, "db", "query", db, place_scans[0], "--config", bad)
+        assert code == 1 and out == "" and key in err and str(bad) in err, err
+        assert err.count("\n") == 1 and "Traceback" not in err
 
 
 def test_calibrate_needs_a_revisited_place(tmp_path, capsys):

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import json
-import sqlite3
+import shutil
 
 import numpy as np
 import pytest
@@ -61,16 +61,50 @@ def test_query_refines_the_pose_on_the_added_folder(tmp_path, dataset, capsys):
     assert accepted >= 2
 
 
-def test_query_without_sources_keeps_the_ransac_pose(tmp_path, dataset, capsys):
-    """A database without recorded folders (older, or the folders are gone) still
-    answers, with the pose from the object centres and no refinement."""
+def test_query_without_clouds_keeps_the_ransac_pose(tmp_path, dataset, capsys):
+    """A database added with --no-clouds still answers, with the pose from the object
+    centres and no refinement."""
     db = tmp_path / "p.db"
-    assert main(["db", "add", str(db), str(dataset[2])]) == 0
-    with sqlite3.connect(db) as conn:
-        conn.execute("DROP TABLE sources")
+    assert main(["db", "add", str(db), str(dataset[2]), "--no-clouds"]) == 0
     capsys.readouterr()
     doc = _query(capsys, db, dataset[3])
     assert doc["accepted"] and doc["refinement"] is None and doc["pose"] is not None
+
+
+def test_answers_are_the_same_after_the_folders_are_deleted(tmp_path, dataset, capsys):
+    copies = []
+    for s in dataset[:4]:
+        copies.append(tmp_path / "scans" / s.name)
+        shutil.copytree(s, copies[-1])
+    db = tmp_path / "p.db"
+    assert main(["db", "add", str(db), *map(str, copies[:3])]) == 0
+    capsys.readouterr()
+    before = _query(capsys, db, dataset[3])
+    assert before["refinement"] is not None  # the stored clouds decided
+    for c in copies[:3]:
+        shutil.rmtree(c)
+    after = _query(capsys, db, dataset[3])
+    assert after == before
+
+
+def test_evaluate_decides_as_db_query_does(tmp_path, dataset, capsys):
+    """The leave-one-out evaluation and a database without the query run one code path:
+    the same candidate, acceptance and pose for every query."""
+    from semloc.evaluate.protocol import evaluate_places
+    from semloc.evaluate.run import cloud_source, load_places
+    from semloc.matching.config import DEFAULT
+
+    places = load_places(dataset)
+    ev = evaluate_places(places, {"default": DEFAULT}, clouds=cloud_source(dataset))
+    for i in (1, 4):
+        db = tmp_path / f"without-{i}.db"
+        others = [str(s) for k, s in enumerate(dataset) if k != i]
+        assert main(["db", "add", str(db), *others]) == 0
+        capsys.readouterr()
+        doc = _query(capsys, db, dataset[i])
+        o = ev.outcomes["default"][i]
+        assert doc["accepted"] == o.accepted and doc["candidates"][0]["place"] == o.best_place
+        assert doc["refinement"]["covisible_overlap"] == pytest.approx(o.covisible, abs=1e-4)
 
 
 def test_evaluate_reports_pose_errors(dataset, capsys):

@@ -95,12 +95,19 @@ def evaluate(
 
     scans = dataset_scans(dataset)
     places, ev, summary = leave_one_out(scans, config, workers)
+    if "default" in ev.outcomes:  # why each wrong query of the default decision failed
+        from ..evaluate.misses import classify_misses
+
+        summary["misses"] = classify_misses(ev.outcomes["default"], ev.configs["default"].icp_top)
     if out is not None:
         summary["files"] = write_outputs(ev, summary, out, places, scans)
     if json_out:
         print_json(summary)
     else:
         print_tables(summary)
+        if "misses" in summary:
+            counts = summary["misses"]["counts"]
+            err_console.print("default misses: " + ", ".join(f"{k} {v}" for k, v in counts.items()))
         if out is not None:
             err_console.print(f"report: {summary['files']['report']}")
 

@@ -8,15 +8,23 @@ from typing import Annotated
 import typer
 
 from ..sim.config import SimConfig
+from ..sim.sequence import DriftConfig, SequenceConfig
 
 _D = SimConfig()  # the defaults shown in --help are the library's
+_Q = SequenceConfig()
 
 
 def sim(
     out: Annotated[Path, typer.Argument(help="Folder to write the scan folders into.")],
     rooms: Annotated[
-        int, typer.Option("--rooms", help="Number of rooms (places), twins included.")
-    ] = _D.rooms,
+        int | None,
+        typer.Option(
+            "--rooms",
+            help=f"Number of rooms (places), twins included. Default: {_D.rooms}, or "
+            f"{_Q.rooms} with --trajectory.",
+            show_default=False,
+        ),
+    ] = None,
     scans: Annotated[
         int, typer.Option("--scans", help="Scans per room (rooms scanned once get one).")
     ] = _D.scans,
@@ -73,9 +81,68 @@ def sim(
             "random walk per frame (with --render).",
         ),
     ] = _D.drift,
+    trajectory: Annotated[
+        bool,
+        typer.Option(
+            "--trajectory",
+            help="Render ONE long RGB-D sequence through rooms along a corridor, revisiting "
+            "some under another lighting and the other way round, with drifting odometry "
+            "(poses.txt), ground truth (groundtruth.txt), timestamps.txt and sim.json "
+            "(docs/simulator.md, 'Trajectories through connected rooms').",
+        ),
+    ] = False,
+    revisits: Annotated[
+        int,
+        typer.Option("--revisits", help="Rooms visited a second time (with --trajectory)."),
+    ] = _Q.revisits,
+    twin_pairs: Annotated[
+        int,
+        typer.Option(
+            "--twin-pairs", help="Pairs of twin rooms along the corridor (with --trajectory)."
+        ),
+    ] = _Q.twins,
+    fps: Annotated[
+        float,
+        typer.Option("--fps", help="Frames per second of walk (with --trajectory)."),
+    ] = _Q.fps,
+    speed: Annotated[
+        float,
+        typer.Option(
+            "--speed",
+            help="Walking speed, metres per second (with --trajectory); frames per metre "
+            "= fps / speed.",
+        ),
+    ] = _Q.speed,
+    drift_translation: Annotated[
+        float,
+        typer.Option(
+            "--drift-translation",
+            help="Odometry scale error of every step, a fraction (with --trajectory).",
+        ),
+    ] = _Q.drift.translation,
+    drift_yaw: Annotated[
+        float,
+        typer.Option(
+            "--drift-yaw",
+            help="Odometry heading drift, degrees per metre travelled (with --trajectory).",
+        ),
+    ] = _Q.drift.yaw,
+    partial: Annotated[
+        str | None,
+        typer.Option(
+            "--partial",
+            help="LO,HI: every scan keeps only the part of its room on one side of a "
+            "vertical plane, a share of the floor area drawn per scan in [LO, HI] "
+            "(e.g. 0.4,0.6); recorded in scan.json as sim.partial. Default: off.",
+        ),
+    ] = None,
     workers: Annotated[
         int,
-        typer.Option("--workers", help="Scans rendered at once in worker processes."),
+        typer.Option(
+            "--workers",
+            help="Scans (with --trajectory: chunks of frames) rendered at once in worker "
+            "processes; the output is the same.",
+        ),
     ] = 1,
     json_out: Annotated[
         bool, typer.Option("--json", help="Print one JSON summary on stdout.")
@@ -96,6 +163,48 @@ def sim(
     from ..sim.dataset import generate_dataset, manifest, plan_dataset
     from .common import err_console, print_json, progress
 
+    if trajectory:
+        _trajectory(
+            out,
+            rooms,
+            seed,
+            conditions,
+            revisits,
+            twin_pairs,
+            fps,
+            speed,
+            drift_translation,
+            drift_yaw,
+            workers,
+            json_out,
+            {
+                "--render": render != _D.render,
+                "--scans": scans != _D.scans,
+                "--twins": twins != _D.twins,
+                "--once": once != _D.once,
+                "--density": density != _D.density,
+                "--frames": frames != _D.frames,
+                "--viewpoints": viewpoints != ",".join(_D.viewpoints),
+                "--drift": drift != _D.drift,
+                "--partial": partial is not None,
+            },
+        )
+        return
+    given = [
+        flag
+        for flag, value, default in (
+            ("--revisits", revisits, _Q.revisits),
+            ("--twin-pairs", twin_pairs, _Q.twins),
+            ("--fps", fps, _Q.fps),
+            ("--speed", speed, _Q.speed),
+            ("--drift-translation", drift_translation, _Q.drift.translation),
+            ("--drift-yaw", drift_yaw, _Q.drift.yaw),
+        )
+        if value != default
+    ]
+    if given:
+        raise InputError(f"{', '.join(given)} only apply with --trajectory")
+    rooms = _D.rooms if rooms is None else rooms
     problems = []
     if rooms < 1:
         problems.append(f"--rooms must be at least 1, found {rooms}")
@@ -114,6 +223,7 @@ def sim(
         problems.append(f"--workers must be at least 1, found {workers}")
     if not drift >= 0 or drift == float("inf"):
         problems.append(f"--drift must be a number >= 0, found {drift:g}")
+    span = _parse_partial(partial, problems) if partial is not None else None
     lightings = tuple(c.strip() for c in conditions.split(",") if c.strip())
     views = tuple(v.strip() for v in viewpoints.split(",") if v.strip())
     if not render:
@@ -143,6 +253,7 @@ def sim(
         conditions=lightings,
         viewpoints=views,
         drift=drift,
+        partial=span,
     ).validate()
     plans = plan_dataset(config)
     total = sum(len(p.scans) for p in plans)
@@ -184,6 +295,90 @@ def sim(
         f"{what} of {doc['rooms']} rooms to {out} "
         f"({len(doc['twins'])} twin pairs, {len(doc['new_places'])} scanned once)"
     )
+
+
+def _trajectory(
+    out: Path,
+    rooms: int | None,
+    seed: int,
+    conditions: str,
+    revisits: int,
+    twin_pairs: int,
+    fps: float,
+    speed: float,
+    drift_translation: float,
+    drift_yaw: float,
+    workers: int,
+    json_out: bool,
+    other: dict[str, bool],
+) -> None:
+    """``semloc sim OUT --trajectory``: validate, render the sequence, report."""
+    import time
+
+    from ..errors import InputError
+    from ..sim.sequence import generate_sequence
+    from .common import err_console, print_json, progress
+
+    wrong = [flag for flag, given in other.items() if given]
+    if wrong:
+        raise InputError(f"{', '.join(wrong)} do not apply with --trajectory")
+    if workers < 1:
+        raise InputError(f"--workers must be at least 1, found {workers}")
+    lightings = tuple(c.strip() for c in conditions.split(",") if c.strip())
+    config = SequenceConfig(
+        rooms=_Q.rooms if rooms is None else rooms,
+        twins=twin_pairs,
+        revisits=revisits,
+        seed=seed,
+        fps=fps,
+        speed=speed,
+        conditions=lightings,
+        drift=DriftConfig(translation=drift_translation, yaw=drift_yaw),
+    ).validate()
+    t0 = time.perf_counter()
+    with progress(None, "rendering frames") as (bar, task):
+        result = generate_sequence(
+            out,
+            config,
+            progress=lambda done, total: bar.update(task, completed=done, total=total),
+            workers=workers,
+        )
+    seconds = time.perf_counter() - t0
+    doc = result.sim
+    summary = {
+        "out": str(out),
+        "frames": result.frames,
+        "rooms": [r["id"] for r in doc["rooms"]],
+        "twins": [[r["twin_of"], r["id"]] for r in doc["rooms"] if r["twin_of"]],
+        "visits": len(doc["visits"]),
+        "revisits": doc["revisits"],
+        "odometry": doc["odometry"],
+        "seconds": round(seconds, 1),
+    }
+    if json_out:
+        print_json(summary)
+        return
+    od = doc["odometry"]
+    err_console.print(
+        f"rendered {result.frames} frames through {len(doc['rooms'])} rooms to {out} "
+        f"({len(doc['visits'])} visits, {len(doc['revisits'])} revisits, "
+        f"{len(summary['twins'])} twin pairs; path {od['path_length']:.1f} m, odometry ATE "
+        f"{od['ate']:.2f} m) in {seconds:.0f} s"
+    )
+
+
+def _parse_partial(text: str, problems: list[str]) -> tuple[float, float] | None:
+    """``"LO,HI"`` -> (lo, hi); a problem is appended (and None returned) when malformed."""
+    parts = [p.strip() for p in text.split(",")]
+    try:
+        lo, hi = (float(p) for p in parts)
+    except ValueError:
+        problems.append(f"--partial must be LO,HI (two numbers, e.g. 0.4,0.6), found {text!r}")
+        return None
+    if not 0.0 < lo <= hi <= 1.0:
+        problems.append(f"--partial must satisfy 0 < LO <= HI <= 1, found {text!r}")
+        return None
+    return lo, hi
 
 
 def register(app: typer.Typer) -> None:

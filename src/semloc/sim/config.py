@@ -62,6 +62,13 @@ class SimConfig:
         the recorded poses, metres (and radians of yaw) per frame. These fields are left
         out of :meth:`to_json` when ``render`` is False, so point-sampled datasets keep
         their manifest.
+
+    Partial views
+        ``partial`` (None): ``(lo, hi)`` makes every scan keep only the part of its room
+        on one side of a vertical plane, a share of the floor area drawn per scan in
+        ``[lo, hi]`` (:mod:`semloc.sim.partial`), in place of the ``coverage_range``
+        cut (point-sampled) or on top of the trajectory (rendered: depth beyond the
+        plane reads 0). Left out of :meth:`to_json` when None.
     """
 
     rooms: int = 12
@@ -95,6 +102,7 @@ class SimConfig:
     voxel: float = 0.02
     cloud_stride: int = 2
     drift: float = 0.0
+    partial: tuple[float, float] | None = None
 
     def __post_init__(self) -> None:
         # Accept lists (e.g. from JSON) for the tuple fields; keep the object hashable.
@@ -171,6 +179,19 @@ class SimConfig:
         span("coverage_range", 1e-6, 1.0)
         span("noise_range", 0.0, 1.0)
         span("mislabel_range", 0, 1000)
+        if self.partial is not None:
+            v = self.partial
+            ok = (
+                isinstance(v, tuple)
+                and len(v) == 2
+                and all(isinstance(x, int | float) and math.isfinite(x) for x in v)
+                and 0.0 < v[0] <= v[1] <= 1.0
+            )
+            if not ok:
+                problems.append(
+                    f"partial must be a range (lo, hi) of floor shares with 0 < lo <= hi <= 1, "
+                    f"found {v!r}"
+                )
         for name in ("translation", "translation_z", "clearance"):
             v = getattr(self, name)
             if not isinstance(v, int | float) or not math.isfinite(v) or v < 0:
@@ -195,6 +216,8 @@ class SimConfig:
         if not self.render:
             for k in RENDER_FIELDS:
                 doc.pop(k)
+        if self.partial is None:
+            doc.pop("partial")
         return doc
 
 

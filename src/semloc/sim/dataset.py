@@ -23,7 +23,7 @@ import logging
 import math
 import os
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -34,6 +34,7 @@ from ..io.atomic import write_json
 from ..io.ply import write_ply
 from ..io.scan import ScanInfo, find_scans, write_scan_info
 from .config import SimConfig
+from .partial import FloorCut, draw_floor_cut
 from .scan import ScanParams, draw_scan_params, render_scan
 from .scene import Room, RoomChanges, make_room, make_twin, perturb_room
 
@@ -273,6 +274,13 @@ def simulate(config: SimConfig | None = None) -> Iterator[SimScan]:
     config = (config or SimConfig()).validate()
     for plan, s, name, rng, room, changes in room_scans(config):
         params = draw_scan_params(rng, room, config)
+        extra: dict[str, Any] = {}
+        cut = partial_cut(config, plan.index, s, room)
+        if cut is not None:  # a share of the floor in place of the coverage cut
+            params = replace(
+                params, coverage=cut.share, cut="floor", cut_angle=cut.angle, cut_offset=cut.offset
+            )
+            extra["partial"] = cut.to_json()
         arrays = render_scan(room, params, rng, occlude_floor=config.occlude_floor)
         yield SimScan(
             name=name,
@@ -293,7 +301,18 @@ def simulate(config: SimConfig | None = None) -> Iterator[SimScan]:
             seed=config.seed,
             twin_of=plan.twin_of,
             new_place=plan.once,
+            extra=extra,
         )
+
+
+def partial_cut(config: SimConfig, room_index: int, scan_index: int, room: Room) -> FloorCut | None:
+    """The floor cut of scan ``scan_index`` of room ``room_index`` when ``config.partial``
+    is set (else None), drawn from ``default_rng([seed, room, scan + 1, 4])`` so the
+    scan's other random choices are those of the same dataset without ``partial``."""
+    if config.partial is None:
+        return None
+    rng = np.random.default_rng([config.seed, room_index, scan_index + 1, 4])
+    return draw_floor_cut(rng, room.size, config.partial)
 
 
 def write_sim_scan(scan: SimScan, folder: str | os.PathLike[str]) -> Path:
@@ -369,9 +388,9 @@ def generate_dataset(
     return written
 
 
-def bench_room_cloud(n_points: int, seed: int = 0, kind: str = "classroom") -> tuple[
-    np.ndarray, np.ndarray
-]:
+def bench_room_cloud(
+    n_points: int, seed: int = 0, kind: str = "classroom"
+) -> tuple[np.ndarray, np.ndarray]:
     """A densely sampled room of about ``n_points`` points, for benchmarks.
 
     Samples the surfaces of one room of ``kind`` at the density that yields ``n_points``

@@ -52,8 +52,18 @@ from ..io.ply import write_ply
 from ..io.png import FILTER_NONE, write_png
 from ..io.scan import ScanInfo, write_scan_info
 from .config import SimConfig
-from .dataset import MANIFEST, TRUTH, SimScan, check_out_dir, manifest, plan_dataset, room_scans
+from .dataset import (
+    MANIFEST,
+    TRUTH,
+    SimScan,
+    check_out_dir,
+    manifest,
+    partial_cut,
+    plan_dataset,
+    room_scans,
+)
 from .lighting import make_lighting, shade, tone_lut
+from .partial import FloorCut
 from .render import Camera, geometry, render
 from .scan import ScanParams, random_pose
 from .scene import Room, RoomChanges
@@ -90,6 +100,7 @@ class RgbdScan:
     room_index: int
     scan_index: int
     seed: int
+    cut: FloorCut | None = None  # with ``partial``: only this part of the room reads depth
 
 
 def plan_rgbd(config: SimConfig) -> Iterator[RgbdScan]:
@@ -117,6 +128,7 @@ def plan_rgbd(config: SimConfig) -> Iterator[RgbdScan]:
             room_index=plan.index,
             scan_index=s,
             seed=config.seed,
+            cut=partial_cut(config, plan.index, s, room),
         )
 
 
@@ -157,6 +169,8 @@ def render_frames(
             fr = render(geom, pose, cam)
             rgb = shade(fr, lighting, bank.normal(3), lut)
             depth = sense_depth(fr, bank, model)
+            if scan.cut is not None:  # a partial scan: nothing beyond the cut reads depth
+                depth[~scan.cut.keep(fr.points[..., :2])] = 0
             yield Frame(rgb, depth, fr.labels, fr.instances, pose)
 
     return true, recorded, frames(), lighting.to_json()
@@ -274,6 +288,7 @@ def write_rgbd_scan(
             "objects_seen": n_seen,
             "drift": config.drift,
             "voxel": config.voxel,
+            **({"partial": scan.cut.to_json()} if scan.cut is not None else {}),
             "render": {
                 "lighting": light_doc,
                 "depth_model": asdict(model),

@@ -49,7 +49,9 @@ class ScanParams:
 
     ``density``: points per m² actually sampled. ``coverage``: share of the points kept;
     ``cut``: ``"none"``, ``"half"`` (a half-space, normal at angle ``cut_angle``) or
-    ``"wedge"`` (a view wedge from ``cut_origin`` (2,), starting at ``cut_angle``).
+    ``"wedge"`` (a view wedge from ``cut_origin`` (2,), starting at ``cut_angle``) or
+    ``"floor"`` (keep ``x cos(cut_angle) + y sin(cut_angle) <= cut_offset``, room frame:
+    a share of the floor area, :mod:`semloc.sim.partial`).
     ``noise``: gaussian point noise std, metres. ``mislabels``: object uid -> the wrong
     sunrgbd37 id all its points get. ``label_noise`` / ``unknown_rate``: share of points
     given a random or confusable label / label 0. ``brightness``: colour gain.
@@ -61,6 +63,7 @@ class ScanParams:
     cut: str = "none"
     cut_angle: float = 0.0
     cut_origin: tuple[float, float] = (0.0, 0.0)
+    cut_offset: float = 0.0
     noise: float = 0.0
     mislabels: dict[int, int] = field(default_factory=dict)
     label_noise: float = 0.0
@@ -247,6 +250,9 @@ def _cut(points: np.ndarray, params: ScanParams) -> np.ndarray:
     n = len(points)
     if params.cut == "none" or n == 0:
         return np.ones(n, dtype=bool)
+    if params.cut == "floor":
+        key = points[:, 0] * math.cos(params.cut_angle) + points[:, 1] * math.sin(params.cut_angle)
+        return key <= params.cut_offset
     if params.cut == "half":
         key = points[:, 0] * math.cos(params.cut_angle) + points[:, 1] * math.sin(params.cut_angle)
     else:

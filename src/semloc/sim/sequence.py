@@ -134,9 +134,9 @@ class SequenceConfig:
             if not isinstance(v, int) or isinstance(v, bool) or v < lo:
                 problems.append(f"{name} must be an integer >= {lo}, found {v!r}")
         if not problems:
-            if 3 * self.twins - 1 > self.rooms:
+            if self.twins and 3 * self.twins > self.rooms:
                 problems.append(
-                    f"twins: {self.twins} twin pairs need at least {3 * self.twins - 1} rooms, "
+                    f"twins: {self.twins} twin pairs need at least {3 * self.twins} rooms, "
                     f"found {self.rooms}"
                 )
             if self.revisits > self.rooms:

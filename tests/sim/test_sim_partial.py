@@ -1,0 +1,134 @@
+"""Partial scans (``semloc sim --partial LO,HI``): a share of each room's floor area."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from scipy.spatial import ConvexHull
+
+from semloc.cli.app import main
+from semloc.errors import InputError
+from semloc.io.ply import read_ply
+from semloc.sim import SimConfig, simulate
+from semloc.sim.partial import floor_cut, kept_share
+from semloc.sim.scan import FLOOR
+
+
+def test_kept_share_hand_computed():
+    size = np.array([4.0, 2.0])
+    assert kept_share(size, 0.0, 2.0) == pytest.approx(0.5)  # x <= 2 of a 4 m wide room
+    assert kept_share(size, 0.0, 1.0) == pytest.approx(0.25)
+    assert kept_share(size, math.pi / 2, 0.5) == pytest.approx(0.25)  # y <= 0.5 of 2 m
+    assert kept_share(size, math.pi, -3.0) == pytest.approx(0.25)  # -x <= -3: x >= 3
+    assert kept_share(size, 0.0, -1.0) == 0.0
+    assert kept_share(size, 0.0, 9.0) == pytest.approx(1.0)
+    # x + y <= 0.5 in the unit square: a right triangle of area 0.125
+    unit = np.array([1.0, 1.0])
+    assert kept_share(unit, math.pi / 4, 0.5 / math.sqrt(2)) == pytest.approx(0.125)
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    w=st.floats(1.0, 10.0),
+    ln=st.floats(1.0, 10.0),
+    angle=st.floats(0.0, 2 * math.pi),
+    share=st.floats(0.05, 0.95),
+)
+def test_floor_cut_keeps_the_share_it_was_asked_for(w, ln, angle, share):
+    cut = floor_cut(np.array([w, ln, 2.5]), angle, share)
+    assert cut.share == pytest.approx(share, abs=1e-6)
+    # an independent check: the share of a fine grid of floor cells the cut keeps
+    n = 200
+    g = np.stack(np.meshgrid((np.arange(n) + 0.5) / n * w, (np.arange(n) + 0.5) / n * ln), -1)
+    assert cut.keep(g.reshape(-1, 2)).mean() == pytest.approx(share, abs=0.02)
+
+
+def test_config_rejects_a_bad_range():
+    for bad in ((0.7, 0.2), (0.0, 0.5), (0.5, 1.5), (0.5,)):
+        with pytest.raises(InputError, match="partial"):
+            SimConfig(partial=bad).validate()
+    assert "partial" not in SimConfig().to_json()
+    assert SimConfig(partial=(0.4, 0.6)).to_json()["partial"] == [0.4, 0.6]
+
+
+def _floor_share_of(points_scan: np.ndarray, gt: np.ndarray, instance, pose, room_size):
+    """Room-frame floor points of a scan and the share of the floor their hull covers."""
+    floor = (gt == FLOOR) & (instance == 0)
+    p = points_scan[floor].astype(np.float64)
+    inv = np.linalg.inv(np.asarray(pose))
+    room = p @ inv[:3, :3].T + inv[:3, 3]
+    hull = ConvexHull(room[:, :2])
+    return room, hull.volume / (room_size[0] * room_size[1])
+
+
+def test_point_sampled_scans_keep_a_floor_share_within_the_range():
+    lo, hi = 0.4, 0.6
+    cfg = SimConfig(rooms=3, scans=2, seed=11, density=300.0, partial=(lo, hi))
+    scans = list(simulate(cfg))
+    base = {s.name: s for s in simulate(SimConfig(rooms=3, scans=2, seed=11, density=300.0))}
+    shares = []
+    for s in scans:
+        meta = s.metadata()
+        share = meta["partial"]["share"]
+        assert lo <= share <= hi
+        assert s.condition == "partial"
+        room, hull_share = _floor_share_of(s.points, s.gt_labels, s.instance, s.pose, s.room.size)
+        # every kept floor point is on the kept side (within the point noise)
+        a, off = meta["partial"]["angle"], meta["partial"]["offset"]
+        key = room[:, 0] * math.cos(a) + room[:, 1] * math.sin(a)
+        assert key.max() <= off + 0.05
+        # and they cover about that share of the floor (furniture hides some of it)
+        assert share - 0.12 <= hull_share <= share + 0.03
+        shares.append(share)
+        # everything else about the scan is the scan without --partial
+        b = base[s.name]
+        np.testing.assert_array_equal(s.pose, b.pose)
+        assert s.params.mislabels == b.params.mislabels and s.params.noise == b.params.noise
+    assert len(set(shares)) == len(shares)  # drawn per scan
+
+
+def test_cli_partial_writes_the_share_into_scan_json(tmp_path, capsys):
+    out = tmp_path / "part"
+    assert main(["sim", str(out), "--rooms", "2", "--scans", "2", "--seed", "3",
+                 "--density", "200", "--partial", "0.4,0.6"]) == 0  # fmt: skip
+    capsys.readouterr()
+    docs = [json.loads(p.read_text()) for p in sorted(out.glob("*/scan.json"))]
+    assert len(docs) == 4
+    for d in docs:
+        assert 0.4 <= d["sim"]["partial"]["share"] <= 0.6
+    assert json.loads((out / "sim.json").read_text())["config"]["partial"] == [0.4, 0.6]
+    for bad in ("0.6,0.4", "0.4", "a,b", "0,0.5"):
+        assert main(["sim", str(tmp_path / "x"), "--partial", bad]) == 1
+        err = capsys.readouterr().err.strip()
+        assert err.count("\n") == 0 and "--partial" in err
+    assert not (tmp_path / "x").exists()
+
+
+@pytest.mark.slow
+def test_rendered_partial_scans_read_depth_only_on_the_kept_side(tmp_path):
+    from semloc.sim.rgbd import generate_rgbd_dataset
+
+    lo, hi = 0.4, 0.6
+    cfg = SimConfig(rooms=1, scans=2, seed=2, render=True, frames=4, kinds=("bedroom",),
+                    partial=(lo, hi))  # fmt: skip
+    for folder in generate_rgbd_dataset(tmp_path, cfg):
+        meta = json.loads((folder / "scan.json").read_text())["sim"]
+        part = meta["partial"]
+        assert lo <= part["share"] <= hi
+        cloud = read_ply(folder / "cloud.ply")
+        pts = np.stack([cloud[k] for k in ("x", "y", "z")], axis=1)
+        inv = np.linalg.inv(np.asarray(meta["pose"]))
+        room = pts @ inv[:3, :3].T + inv[:3, 3]
+        key = room[:, 0] * math.cos(part["angle"]) + room[:, 1] * math.sin(part["angle"])
+        assert len(pts) > 1000
+        assert key.max() <= part["offset"] + 0.05  # depth noise and 2 cm voxels
+        size = np.asarray(meta["room_size"])
+        floor = (np.asarray(cloud["gt_label"]) == FLOOR) & (np.asarray(cloud["instance"]) == 0)
+        if floor.sum() > 3:
+            hull = ConvexHull(room[floor, :2])
+            assert hull.volume / (size[0] * size[1]) <= hi + 0.03

@@ -121,14 +121,15 @@ def test_rendered_partial_scans_read_depth_only_on_the_kept_side(tmp_path):
         part = meta["partial"]
         assert lo <= part["share"] <= hi
         cloud = read_ply(folder / "cloud.ply")
-        pts = np.stack([cloud[k] for k in ("x", "y", "z")], axis=1)
+        pts = cloud.points
         inv = np.linalg.inv(np.asarray(meta["pose"]))
         room = pts @ inv[:3, :3].T + inv[:3, 3]
         key = room[:, 0] * math.cos(part["angle"]) + room[:, 1] * math.sin(part["angle"])
         assert len(pts) > 1000
         assert key.max() <= part["offset"] + 0.05  # depth noise and 2 cm voxels
         size = np.asarray(meta["room_size"])
-        floor = (np.asarray(cloud["gt_label"]) == FLOOR) & (np.asarray(cloud["instance"]) == 0)
+        props = cloud.properties
+        floor = (props["gt_label"] == FLOOR) & (props["instance"] == 0)
         if floor.sum() > 3:
             hull = ConvexHull(room[floor, :2])
             assert hull.volume / (size[0] * size[1]) <= hi + 0.03

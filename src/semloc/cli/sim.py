@@ -20,8 +20,8 @@ def sim(
         int | None,
         typer.Option(
             "--rooms",
-            help=f"Number of rooms (places), twins included. Default: {_D.rooms}, or "
-            f"{_Q.rooms} with --trajectory.",
+            help=f"Number of rooms (places), twins included (default: {_D.rooms}, or "
+            f"{_Q.rooms} with --trajectory).",
             show_default=False,
         ),
     ] = None,

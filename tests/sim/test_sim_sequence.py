@@ -196,13 +196,18 @@ def test_config_rejects_bad_values():
 def test_cli_rejects_options_of_the_other_mode(tmp_path, capsys):
     assert main(["sim", str(tmp_path / "a"), "--trajectory", "--scans", "2"]) == 1
     err = capsys.readouterr().err.strip()
-    assert err.count("\n") == 0 and "--scans" in err and "--trajectory" in err
+    assert err.count("\n") == 0 and "--scans cannot be used with --trajectory" in err
     assert main(["sim", str(tmp_path / "b"), "--revisits", "2"]) == 1
     err = capsys.readouterr().err.strip()
     assert "--revisits" in err and "only apply with --trajectory" in err
     assert main(["sim", str(tmp_path / "c"), "--trajectory", "--rooms", "1",
                  "--twin-pairs", "1"]) == 1  # fmt: skip
     assert "twins" in capsys.readouterr().err
+    assert (
+        main(["sim", str(tmp_path / "c"), "--trajectory", "--fps", "0", "--drift-yaw", "-1"]) == 1
+    )
+    err = capsys.readouterr().err
+    assert "--fps must be a positive number" in err and "--drift-yaw must be" in err
     assert not (tmp_path / "c").exists()
 
 

@@ -321,9 +321,25 @@ def _trajectory(
 
     wrong = [flag for flag, given in other.items() if given]
     if wrong:
-        raise InputError(f"{', '.join(wrong)} do not apply with --trajectory")
-    if workers < 1:
-        raise InputError(f"--workers must be at least 1, found {workers}")
+        raise InputError(f"{', '.join(wrong)} cannot be used with --trajectory")
+    problems = []
+    for flag, value, lo in (
+        ("--rooms", _Q.rooms if rooms is None else rooms, 1),
+        ("--revisits", revisits, 0),
+        ("--twin-pairs", twin_pairs, 0),
+        ("--seed", seed, 0),
+        ("--workers", workers, 1),
+    ):
+        if value < lo:
+            problems.append(f"{flag} must be at least {lo}, found {value}")
+    for flag, value in (("--fps", fps), ("--speed", speed)):
+        if not 0 < value < float("inf"):
+            problems.append(f"{flag} must be a positive number, found {value:g}")
+    for flag, value in (("--drift-translation", drift_translation), ("--drift-yaw", drift_yaw)):
+        if not 0 <= value < float("inf"):
+            problems.append(f"{flag} must be a number >= 0, found {value:g}")
+    if problems:
+        raise InputError("; ".join(problems))
     lightings = tuple(c.strip() for c in conditions.split(",") if c.strip())
     config = SequenceConfig(
         rooms=_Q.rooms if rooms is None else rooms,

@@ -64,6 +64,16 @@ def test_summary_counts_recall_and_false_acceptance():
                  "best_place": "b", "predicted": None, "covisible": 0.21}  # fmt: skip
 
 
+def test_shortlist_of_flat_and_nested_configs():
+    from types import SimpleNamespace
+
+    from semloc.evaluate.misses import shortlist_of
+    from semloc.matching.config import DEFAULT
+
+    assert shortlist_of(DEFAULT) == 4
+    assert shortlist_of(SimpleNamespace(align=SimpleNamespace(top=6))) == 6
+
+
 def test_no_outcomes():
     doc = classify_misses([], 4)
     assert doc["queries"] == 0 and doc["accuracy"] is None and doc["misses"] == []
@@ -85,4 +95,5 @@ def test_evaluate_json_reports_the_default_decisions_misses(tmp_path, capsys):
     assert misses["queries"] == summary["queries"]
     assert misses["correct"] == default["correct"]
     assert sum(misses["counts"].values()) == default["incorrect"] == len(misses["misses"])
-    assert misses["shortlist"] == default["config"]["icp_top"]
+    cfg = default["config"]
+    assert misses["shortlist"] == (cfg["icp_top"] if "icp_top" in cfg else cfg["align"]["top"])

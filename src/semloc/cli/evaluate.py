@@ -96,9 +96,11 @@ def evaluate(
     scans = dataset_scans(dataset)
     places, ev, summary = leave_one_out(scans, config, workers)
     if "default" in ev.outcomes:  # why each wrong query of the default decision failed
-        from ..evaluate.misses import classify_misses
+        from ..evaluate.misses import classify_misses, shortlist_of
 
-        summary["misses"] = classify_misses(ev.outcomes["default"], ev.configs["default"].icp_top)
+        summary["misses"] = classify_misses(
+            ev.outcomes["default"], shortlist_of(ev.configs["default"])
+        )
     if out is not None:
         summary["files"] = write_outputs(ev, summary, out, places, scans)
     if json_out:

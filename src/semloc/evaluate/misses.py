@@ -54,6 +54,14 @@ class Miss:
         }
 
 
+def shortlist_of(config: Any) -> int:
+    """How many places a match config's decision aligns on the clouds: ``icp_top`` of a
+    flat config, ``align.top`` of a nested one (both spellings of the same setting)."""
+    if hasattr(config, "icp_top"):
+        return int(config.icp_top)
+    return int(config.align.top)
+
+
 def classify_miss(o: QueryOutcome, shortlist: int) -> Miss | None:
     """The :class:`Miss` of outcome ``o``, or None when ``o`` is correct. ``shortlist``:
     how many best-ranked places the decision examines further (``icp_top`` of the

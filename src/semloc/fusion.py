@@ -569,8 +569,10 @@ class Fuser:
             self.frames_skipped += 1
             return False
         probs = np.asarray(probs)
-        if probs.ndim != 3 or probs.shape[2] != self.n_classes:
-            raise ShapeError(f"probs: expected (h, w, {self.n_classes}), found {probs.shape}")
+        if probs.ndim != 3 or probs.shape[2] != self.n_classes or 0 in probs.shape:
+            raise ShapeError(
+                f"probs: expected (h, w, {self.n_classes}) with h, w >= 1, found {probs.shape}"
+            )
         cfg = self.config
         view = (self.fx, self.fy, self.cx, self.cy, self.width, self.height, cfg.near)
         cand = None

@@ -59,8 +59,8 @@ def test_check_exits_1_on_problems_and_0_when_valid(tmp_path, capsys):
     [
         ("graph", [], "'graph' must be an object"),
         ("params", "x", "'params' must be an object"),
-        ("bosw", [-1] + [0] * 33, "non-negative whole numbers"),
-        ("bosw", [1.7] + [0] * 33, "non-negative whole numbers"),
+        ("bosw", [-1] + [0] * 33, "non-negative whole number"),
+        ("bosw", [1.7] + [0] * 33, "non-negative whole number"),
     ],
 )
 def test_malformed_place_json_is_one_line(tmp_path, place_scans, capsys, field, value, message):

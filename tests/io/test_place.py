@@ -163,10 +163,10 @@ def _doc(**changes):
             "unicorn",
         ),
         (_doc(objects=[{"id": 0, "word": "chair", "radius": 1, "points": 5}]), "center"),
-        (_doc(boswp=[[1, 2]]), "malformed"),
+        (_doc(boswp=[[1, 2]]), r"'boswp\[0\]' must hold 3 items"),
         (_doc(boswp=[[34, 0, 1]]), "0..33"),
         (_doc(boswp=[[0, -1, 1]]), "boswp"),
-        (_doc(bosw=["a"] * 34), "malformed"),
+        (_doc(bosw=["a"] * 34), r"'bosw\[0\]' must be a non-negative whole number"),
     ],
 )
 def test_malformed_documents(doc, match):
@@ -224,8 +224,8 @@ def test_graph_nodes_links_and_up_round_trip():
     ("edit", "match"),
     [
         (lambda d: d["objects"][0].pop("size"), "'size' must be on every object or on none"),
-        (lambda d: d["objects"][0].update(lab=[1, 2]), "'lab' must be 3 finite numbers"),
-        (lambda d: d["graph"].update(up=[0, 0, 0]), "graph.up must be 3 finite numbers"),
+        (lambda d: d["objects"][0].update(lab=[1, 2]), r"'objects\[0\].lab' must hold 3 items"),
+        (lambda d: d["graph"].update(up=[0, 0, 0]), "'graph.up' must not be all zero"),
     ],
 )
 def test_malformed_graph_fields(edit, match):

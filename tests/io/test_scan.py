@@ -213,7 +213,7 @@ def test_up_is_validated_and_read(tmp_path):
     for bad in ([0, 0, 0], [1, 2], "z", [1, None, 0]):
         doc["up"] = bad
         (folder / "scan.json").write_text(_json.dumps(doc))
-        assert any("'up'" in p.message for p in check_scan(folder)), bad
+        assert any(p.message.startswith("'up") for p in check_scan(folder)), bad
 
 
 def test_depth_intrinsics_read(write_scan_json, good_scan_doc):

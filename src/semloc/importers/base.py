@@ -23,6 +23,10 @@ import numpy as np
 from ..errors import FormatError, InputError
 from ..io.ply import write_ply
 from ..io.scan import ScanInfo, write_scan_info
+from ..io.text import read_lines
+
+#: pose translations beyond this many metres are not a room's camera path: rejected
+MAX_TRANSLATION = 1e6
 
 #: options every importer accepts (the CLI's shared flags)
 COMMON_OPTIONS = frozenset({"voxel", "stride", "link", "depth_scale"})
@@ -180,6 +184,12 @@ def check_pose(T: np.ndarray, path: Path, where: str = "", tol: float = 1e-3) ->
         raise FormatError(f"{prefix}expected a 4x4 matrix, found shape {T.shape}", path)
     if not np.isfinite(T).all():
         raise FormatError(f"{prefix}non-finite value in pose", path)
+    if np.abs(T[:3, 3]).max() > MAX_TRANSLATION:
+        raise FormatError(
+            f"{prefix}pose translation lies beyond {MAX_TRANSLATION:g} m "
+            f"({', '.join(f'{v:.4g}' for v in T[:3, 3])})",
+            path,
+        )
     R = T[:3, :3]
     err = float(np.abs(R.T @ R - np.eye(3)).max())
     if err > tol or np.linalg.det(R) <= 0:
@@ -210,14 +220,21 @@ def read_matrix_text(path: Path, shape: tuple[int, int]) -> np.ndarray:
     if not path.is_file():
         raise FormatError("file not found", path)
     vals: list[float] = []
-    for lineno, line in enumerate(path.read_text().splitlines(), start=1):
+    for lineno, line in read_lines(path):
         s = line.strip()
         if not s or s.startswith("#"):
             continue
         try:
-            vals += [float(v) for v in s.split()]
+            row = [float(v) for v in s.split()]
         except ValueError:
-            raise FormatError(f"line {lineno}: not a number in {s!r}", path) from None
+            raise FormatError(f"line {lineno}: not a number in {s[:80]!r}", path) from None
+        if len(vals) + len(row) > shape[0] * shape[1]:
+            raise FormatError(
+                f"line {lineno}: more than {shape[0] * shape[1]} numbers "
+                f"({shape[0]}x{shape[1]} expected)",
+                path,
+            )
+        vals += row
     if len(vals) != shape[0] * shape[1]:
         raise FormatError(
             f"expected {shape[0] * shape[1]} numbers ({shape[0]}x{shape[1]}), found {len(vals)}",
@@ -238,16 +255,10 @@ def load_rgb(path: Path) -> np.ndarray:
 
 def load_depth(path: Path) -> np.ndarray:
     """Decode a 16-bit depth PNG to (H, W) raw integer values; FormatError naming the file."""
-    from PIL import Image
+    from ..io.images import open_image
 
-    try:
-        with Image.open(path) as im:
-            im.load()
-            arr = np.asarray(im)
-    except FileNotFoundError:
-        raise FormatError("file not found", path) from None
-    except Exception as exc:
-        raise FormatError(f"cannot decode image ({type(exc).__name__})", path) from None
+    with open_image(path) as im:
+        arr = np.asarray(im)
     if arr.ndim != 2 or not np.issubdtype(arr.dtype, np.integer):
         raise FormatError(
             f"expected a single-channel 16-bit depth image, found {arr.dtype} {arr.shape}", path
@@ -257,16 +268,10 @@ def load_depth(path: Path) -> np.ndarray:
 
 def image_size(path: Path) -> tuple[int, int]:
     """(width, height) of an image, decoding it fully so a corrupt file is caught."""
-    from PIL import Image
+    from ..io.images import open_image
 
-    try:
-        with Image.open(path) as im:
-            im.load()
-            return im.size
-    except FileNotFoundError:
-        raise FormatError("file not found", path) from None
-    except Exception as exc:
-        raise FormatError(f"cannot decode image ({type(exc).__name__})", path) from None
+    with open_image(path) as im:
+        return im.size
 
 
 def place_file(src: Path, dst: Path, link: bool) -> None:

@@ -26,6 +26,7 @@ import numpy as np
 
 from ..errors import FormatError, InputError
 from ..io.ply import read_ply
+from ..io.text import read_lines
 from ..labels import LABEL_SETS
 from .base import (
     Frame,
@@ -53,8 +54,11 @@ def _by_index(folder: Path, suffixes: tuple[str, ...]) -> dict[int, Path]:
 
 
 def read_axis_alignment(path: Path) -> np.ndarray | None:
-    """The axisAlignment matrix of a ScanNet ``<scene>.txt``, or None when absent."""
-    for lineno, line in enumerate(path.read_text().splitlines(), start=1):
+    """The axisAlignment matrix of a ScanNet ``<scene>.txt``, or None when absent.
+
+    FormatError naming the file and line for bytes that are not UTF-8, a non-number,
+    another count than 16, or a matrix that is not a rigid motion."""
+    for lineno, line in read_lines(path):
         key, sep, value = line.partition("=")
         if sep and key.strip() == "axisAlignment":
             try:
@@ -69,6 +73,15 @@ def read_axis_alignment(path: Path) -> np.ndarray | None:
                 )
             return check_pose(np.reshape(vals, (4, 4)), path, f"line {lineno}")
     return None
+
+
+def _check_intrinsics(intr: dict[str, Any], path: Path) -> None:
+    """FormatError naming ``path`` unless fx, fy, cx, cy are positive, finite and in range."""
+    from ..io.scan import _intrinsics_problems
+
+    found = _intrinsics_problems("intrinsics", {k: float(v) for k, v in intr.items()})
+    if found:
+        raise FormatError(found[0].replace("'intrinsics.", "'") + " (read from K)", path)
 
 
 @register_importer
@@ -134,10 +147,7 @@ class ScanNetImporter(Importer):
             raise InputError("no frame with a valid pose", src / "pose")
         w, h = image_size(frames[0].rgb)
         intr = {"width": w, "height": h, "fx": K[0, 0], "fy": K[1, 1], "cx": K[0, 2], "cy": K[1, 2]}
-        if min(intr.values()) <= 0:
-            raise FormatError(
-                "intrinsics must be positive", src / "intrinsic" / "intrinsic_color.txt"
-            )
+        _check_intrinsics(intr, src / "intrinsic" / "intrinsic_color.txt")
         depth_intr = None
         kd_path = src / "intrinsic" / "intrinsic_depth.txt"
         if frames[0].depth is not None and kd_path.is_file():
@@ -145,8 +155,7 @@ class ScanNetImporter(Importer):
             dh, dw = load_depth(frames[0].depth).shape
             depth_intr = {"width": dw, "height": dh, "fx": Kd[0, 0], "fy": Kd[1, 1],
                           "cx": Kd[0, 2], "cy": Kd[1, 2]}  # fmt: skip
-            if not np.isfinite(Kd).all() or min(depth_intr.values()) <= 0:
-                raise FormatError("intrinsics must be positive", kd_path)
+            _check_intrinsics(depth_intr, kd_path)
         return write_scan(
             tmp,
             name=name,

@@ -19,6 +19,7 @@ import numpy as np
 from ..errors import FormatError, InputError
 from ..io.ply import read_ply
 from ..io.poses import quat_to_matrix, read_tum
+from ..io.text import read_lines
 from .base import Frame, Importer, ImportSummary, image_size, register_importer, write_scan
 
 DEFAULT_INTRINSICS = (525.0, 525.0, 319.5, 239.5)
@@ -30,7 +31,7 @@ def read_file_list(path: Path) -> tuple[np.ndarray, list[str]]:
     if not path.is_file():
         raise FormatError("file not found", path)
     stamps, names = [], []
-    for lineno, line in enumerate(path.read_text().splitlines(), start=1):
+    for lineno, line in read_lines(path):
         s = line.strip()
         if not s or s.startswith("#"):
             continue

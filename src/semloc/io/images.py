@@ -2,24 +2,51 @@
 
 from __future__ import annotations
 
+import warnings
 from pathlib import Path
 
 import numpy as np
 
 from ..errors import FormatError
 
+#: largest image accepted, in pixels (a 16k x 16k frame); larger headers are rejected
+#: before decoding (Pillow would warn, then allocate)
+MAX_PIXELS = 16384 * 16384
 
-def _open(path: Path):
+
+def open_image(path: str | Path, *, load: bool = True):
+    """Open an image with Pillow (decoded when ``load``); FormatError naming the file
+    when it is missing, not an image, truncated, or larger than :data:`MAX_PIXELS`.
+
+    Pillow's ``DecompressionBombWarning`` is turned into that error, so a hostile header
+    gives one line and no warning.
+    """
     from PIL import Image
 
+    path = Path(path)
     try:
-        im = Image.open(path)
-        im.load()
+        with warnings.catch_warnings():
+            warnings.simplefilter("error", Image.DecompressionBombWarning)
+            im = Image.open(path)
+            w, h = im.size
+            if w * h > MAX_PIXELS or w <= 0 or h <= 0:
+                im.close()
+                raise FormatError(f"image is {w}x{h} pixels (at most {MAX_PIXELS:,})", path)
+            if load:
+                im.load()
         return im
+    except FormatError:
+        raise
     except FileNotFoundError:
         raise FormatError("file not found", path) from None
+    except (Image.DecompressionBombWarning, Image.DecompressionBombError):
+        raise FormatError("image is too large to decode (decompression bomb)", path) from None
     except Exception as exc:
         raise FormatError(f"cannot decode image ({type(exc).__name__})", path) from None
+
+
+def _open(path: Path):
+    return open_image(path)
 
 
 def read_rgb(path: str | Path) -> np.ndarray:
@@ -43,4 +70,7 @@ def read_index_image(path: str | Path) -> np.ndarray:
 
 def read_depth(path: str | Path, scale: float) -> np.ndarray:
     """A 16-bit depth PNG as (H, W) float32 metres (``value / scale``, 0 = no depth)."""
-    return read_index_image(path).astype(np.float32) / np.float32(scale)
+    raw = read_index_image(path)
+    if raw.dtype.kind == "i" and raw.size and raw.min() < 0:
+        raise FormatError("depth image holds negative values", path)
+    return raw.astype(np.float32) / np.float32(scale)

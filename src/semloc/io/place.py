@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import os
 from pathlib import Path
 from typing import Any
@@ -13,13 +12,64 @@ from ..color import N_HIST
 from ..errors import FormatError
 from ..labels import N_WORDS, WORDS
 from ..types import Objects, Place
+from . import schema
 from .atomic import write_json
+from .text import read_json
 
 PLACE_FORMAT = "semloc-place/1"
 
+#: a count of points, objects or pairs
+_COUNT = schema.Num(0, 1e12, integer=True, what="a non-negative whole number")
+_COUNTS = "non-negative whole numbers"
+
+#: one entry of ``objects``
+OBJECT_SCHEMA = schema.Obj(
+    required={
+        "word": schema.Str(choices=tuple(WORDS), what="a word of the 34-word vocabulary"),
+        "center": schema.NumArray((3,), schema.coord()),
+        "radius": schema.Num(0, schema.MAX_COORD),
+        "points": _COUNT,
+    },
+    optional={
+        "id": schema.Num(0, 1e12, integer=True),
+        "size": schema.NumArray((3,), schema.Num(0, schema.MAX_COORD)),
+        "lab": schema.NumArray((3,), schema.Num(-1e3, 1e3)),
+        "hist": schema.NumArray((N_HIST,), schema.Num(0, 1)),
+    },
+)
+
+#: place.json (``semloc-place/1``)
+PLACE_SCHEMA = schema.Obj(
+    required={
+        "format": schema.Str(choices=(PLACE_FORMAT,)),
+        "scan": schema.Str(nonempty=True),
+        "bosw": schema.NumArray((N_WORDS,), _COUNT, what=f"{N_WORDS} {_COUNTS}"),
+        "boswp": schema.NumArray((None, 3), _COUNT, what=f"rows [i, j, count] of {_COUNTS}"),
+        "objects": schema.Arr(OBJECT_SCHEMA, max_len=10_000_000),
+    },
+    optional={
+        "place": schema.Optional(schema.Str()),
+        "condition": schema.Optional(schema.Str()),
+        "words": schema.Arr(schema.Str(), length=N_WORDS),
+        "boswd": schema.NumArray(
+            (None, 4), _COUNT, what=f"rows [i, j, bin, count] of {_COUNTS}"
+        ),
+        "graph": schema.Obj(
+            optional={
+                "edges": schema.NumArray((None, 3), schema.coord()),
+                "up": schema.NumArray(
+                    (3,), schema.coord(), check=schema.not_all_zero,
+                    what="3 finite numbers, not all zero",
+                ),  # fmt: skip
+            }
+        ),
+        "params": schema.Obj(),
+    },
+)
+
 
 def place_to_json(place: Place) -> dict[str, Any]:
-    """The JSON document for ``place`` (DESIGN.md's place file)."""
+    """The JSON document for ``place`` (the place file, docs/formats.md)."""
     i, j = np.nonzero(place.boswp)
     obj = place.objects
     return {
@@ -55,7 +105,7 @@ def _object_doc(obj: Objects, k: int) -> dict[str, Any]:
 
 
 def _graph_doc(place: Place) -> dict[str, Any]:
-    """DESIGN.md's pair edges, plus the object graph's links and the up direction."""
+    """The pair edges, plus the object graph's links and the up direction."""
     from ..descriptors.graph import object_graph
 
     doc: dict[str, Any] = {
@@ -102,10 +152,8 @@ def place_from_json(doc: Any, source: str | os.PathLike[str] | None = None) -> P
     if not isinstance(doc, dict):
         raise bad("place file must hold a JSON object")
     if doc.get("format") != PLACE_FORMAT:
-        raise bad(f"format must be {PLACE_FORMAT!r}, found {doc.get('format')!r}")
-    for key in ("scan", "bosw", "boswp", "objects"):
-        if key not in doc:
-            raise bad(f"missing field {key!r}")
+        raise bad(f"format must be {PLACE_FORMAT!r}, found {doc.get('format')!r}"[:200])
+    schema.check(doc, PLACE_SCHEMA, source)
     words = doc.get("words", list(WORDS))
     if list(words) != list(WORDS):
         raise bad("field 'words' does not match the 34-word vocabulary of this version")
@@ -198,13 +246,26 @@ def write_place(path: str | os.PathLike[str], place: Place) -> None:
 
 
 def read_place(path: str | os.PathLike[str]) -> Place:
+    """Read and validate a place file; :class:`FormatError` naming it and the first
+    problem (strict UTF-8, nesting, types, ranges: :data:`PLACE_SCHEMA`)."""
     path = Path(path)
+    return place_from_json(read_json(path), path)
+
+
+def place_problems(path: str | os.PathLike[str]) -> list[str]:
+    """Every problem with a place file (empty list: it reads), for ``semloc check``."""
+    from ..errors import SemlocError
+
     try:
-        doc = json.loads(path.read_text())
-    except FileNotFoundError:
-        raise FormatError("file not found", path) from None
-    except OSError as exc:
-        raise FormatError(f"cannot read ({exc.strerror})", path) from None
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise FormatError(f"not valid JSON ({exc})", path) from None
-    return place_from_json(doc, path)
+        doc = read_json(path)
+    except SemlocError as exc:
+        return [exc.message]
+    if isinstance(doc, dict) and doc.get("format") == PLACE_FORMAT:
+        found = schema.problems(doc, PLACE_SCHEMA)
+        if found:
+            return found
+    try:
+        place_from_json(doc, path)
+    except SemlocError as exc:
+        return [exc.message]
+    return []

@@ -13,6 +13,9 @@ from .atomic import atomic_open
 
 PathLike = str | os.PathLike[str]
 
+#: coordinates beyond this many metres from the origin are not a room: rejected
+MAX_COORD = 1e6
+
 
 @dataclass
 class Cloud:
@@ -66,7 +69,8 @@ def read_ply(path: PathLike, *, require: tuple[str, ...] = ()) -> Cloud:
         )
     if len(data) == 0:
         raise FormatError("PLY file has no vertices (empty cloud)", path)
-    points = np.column_stack([np.asarray(data[n], dtype=np.float64) for n in _XYZ])
+    with np.errstate(all="ignore"):  # e.g. float128 -> float64 overflow: caught below
+        points = np.column_stack([np.asarray(data[n], dtype=np.float64) for n in _XYZ])
     bad = ~np.isfinite(points).all(axis=1)
     if bad.any():
         raise FormatError(
@@ -74,10 +78,20 @@ def read_ply(path: PathLike, *, require: tuple[str, ...] = ()) -> Cloud:
             f"{int(np.flatnonzero(bad)[0])})",
             path,
         )
+    far = np.abs(points).max(axis=1) > MAX_COORD
+    if far.any():
+        k = int(np.flatnonzero(far)[0])
+        raise FormatError(
+            f"{int(far.sum())} vertices lie beyond {MAX_COORD:g} m of the origin (first at "
+            f"vertex {k}: {', '.join(f'{v:.4g}' for v in points[k])})",
+            path,
+        )
     colors = None
     if all(n in names for n in _RGB):
         colors = np.column_stack([np.asarray(data[n]) for n in _RGB])
         if colors.dtype != np.uint8:
+            if colors.dtype.kind == "f" and not np.isfinite(colors).all():
+                raise FormatError("vertex colours hold NaN/inf", path)
             colors = np.clip(colors, 0, 255).astype(np.uint8)
     props = {
         n: np.ascontiguousarray(data[n]) for n in names if n not in _XYZ and n not in _RGB

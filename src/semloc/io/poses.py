@@ -8,6 +8,10 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import FormatError
+from .text import read_lines
+
+#: translations beyond this many metres are not a room's camera path: rejected
+MAX_TRANSLATION = 1e6
 
 
 def read_tum(path: str | os.PathLike[str], *, unit_tol: float = 1e-2) -> np.ndarray:
@@ -15,14 +19,15 @@ def read_tum(path: str | os.PathLike[str], *, unit_tol: float = 1e-2) -> np.ndar
 
     Returns (P, 8) float64 rows ``t tx ty tz qx qy qz qw``. Lines starting with ``#`` and
     blank lines are skipped. Raises :class:`FormatError` naming the file and line for a
-    line without 8 numbers, a non-finite value, or a quaternion whose norm differs from 1
-    by more than ``unit_tol``.
+    line without 8 numbers, a non-finite value, a translation beyond
+    :data:`MAX_TRANSLATION` metres, or a quaternion whose norm differs from 1 by more
+    than ``unit_tol`` (the pose would not be rigid); also for a file that is not UTF-8.
     """
     path = Path(path)
     if not path.is_file():
         raise FormatError("file not found", path)
     rows = []
-    for lineno, line in enumerate(path.read_text().splitlines(), start=1):
+    for lineno, line in read_lines(path):
         s = line.strip()
         if not s or s.startswith("#"):
             continue
@@ -34,7 +39,16 @@ def read_tum(path: str | os.PathLike[str], *, unit_tol: float = 1e-2) -> np.ndar
         except ValueError:
             raise FormatError(f"line {lineno}: not a number in {s!r}", path) from None
         if not np.isfinite(row).all():
-            raise FormatError(f"line {lineno}: non-finite value", path)
+            names = ("timestamp", "tx", "ty", "tz", "qx", "qy", "qz", "qw")
+            bad = next(n for n, v in zip(names, row) if not np.isfinite(v))
+            raise FormatError(f"line {lineno}: non-finite value in {bad}", path)
+        far = [n for n, v in zip(("tx", "ty", "tz"), row[1:4]) if abs(v) > MAX_TRANSLATION]
+        if far:
+            raise FormatError(
+                f"line {lineno}: {far[0]} = {row[1 + ('tx', 'ty', 'tz').index(far[0])]:.4g} "
+                f"lies beyond {MAX_TRANSLATION:g} m",
+                path,
+            )
         qn = float(np.linalg.norm(row[4:8]))
         if abs(qn - 1.0) > unit_tol:
             raise FormatError(f"line {lineno}: quaternion norm is {qn:.4f}, expected 1", path)

@@ -3,8 +3,6 @@
 from __future__ import annotations
 
 import contextlib
-import json
-import math
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -14,7 +12,9 @@ import numpy as np
 
 from ..errors import FormatError, SemlocError
 from ..labels import LABEL_SETS
+from . import schema
 from .atomic import write_json
+from .text import read_json, read_lines
 
 SCAN_FORMAT = "semloc-scan/1"
 INTRINSIC_KEYS = ("width", "height", "fx", "fy", "cx", "cy")
@@ -75,15 +75,38 @@ class ScanInfo:
         return doc
 
 
+def _intrinsics_schema() -> schema.Obj:
+    """``width height fx fy cx cy``: a pinhole camera (pixels)."""
+    size = schema.Num(1, 100_000, integer=True)
+    focal = schema.Num(0, 1e7, lo_open=True)
+    centre = schema.Num(0, 1e6, lo_open=True)
+    return schema.Obj(
+        required={"width": size, "height": size, "fx": focal, "fy": focal,
+                  "cx": centre, "cy": centre}  # fmt: skip
+    )
+
+
+#: scan.json (``semloc-scan/1``); other keys (``sim``, ``source``, ``truth``) are kept
+SCAN_SCHEMA = schema.Obj(
+    required={"format": schema.Str(choices=(SCAN_FORMAT,)), "name": schema.Str(nonempty=True)},
+    optional={
+        "place": schema.Optional(schema.Str()),
+        "condition": schema.Optional(schema.Str()),
+        "label_set": schema.Str(choices=tuple(sorted(LABEL_SETS))),
+        "intrinsics": _intrinsics_schema(),
+        "depth_intrinsics": _intrinsics_schema(),
+        "depth_scale": schema.Num(0, 1e9, lo_open=True),
+        "up": schema.NumArray(
+            (3,), schema.coord(), check=schema.not_all_zero,
+            what="3 finite numbers, not all zero",
+        ),  # fmt: skip
+    },
+)
+
+
 def _intrinsics_problems(field_name: str, intr: Any) -> list[str]:
-    if not isinstance(intr, dict):
-        return [f"field {field_name!r} must be an object"]
-    out = []
-    for k in INTRINSIC_KEYS:
-        v = intr.get(k)
-        if not isinstance(v, int | float) or isinstance(v, bool) or not math.isfinite(v) or v <= 0:
-            out.append(f"{field_name}.{k} must be a positive number, found {v!r}")
-    return out
+    """Problems with an ``intrinsics``-like object (empty list if none)."""
+    return schema.problems({field_name: intr}, schema.Obj(required={field_name: _intrinsics_schema()}))
 
 
 def _truth_problems(truth: Any) -> list[str]:
@@ -96,7 +119,7 @@ def _truth_problems(truth: Any) -> list[str]:
     pose = truth.get("pose")
     try:
         T = np.asarray(pose, dtype=np.float64)
-    except (TypeError, ValueError):
+    except (TypeError, ValueError, OverflowError):
         T = np.zeros(0)
     if T.shape != (4, 4) or not np.isfinite(T).all():
         out.append(f"truth.pose must be a 4x4 matrix of finite numbers, found {pose!r}")
@@ -109,48 +132,13 @@ def _truth_problems(truth: Any) -> list[str]:
 
 def _meta_problems(doc: Any) -> list[str]:
     """Every problem with a parsed scan.json document (empty list if none)."""
-    if not isinstance(doc, dict):
-        return ["must hold a JSON object"]
-    out = []
-    if doc.get("format") != SCAN_FORMAT:
-        out.append(f"field 'format' must be {SCAN_FORMAT!r}, found {doc.get('format')!r}")
-    if not isinstance(doc.get("name"), str) or not doc.get("name"):
-        out.append(f"field 'name' must be a non-empty string, found {doc.get('name')!r}")
-    for key in ("place", "condition"):
-        if key in doc and doc[key] is not None and not isinstance(doc[key], str):
-            out.append(f"field {key!r} must be a string, found {doc[key]!r}")
-    ls = doc.get("label_set", "sunrgbd37")
-    if ls not in LABEL_SETS:
-        out.append(f"unknown label_set {ls!r} (known: {', '.join(sorted(LABEL_SETS))})")
-    for field_name in ("intrinsics", "depth_intrinsics"):
-        if field_name in doc:
-            out += _intrinsics_problems(field_name, doc[field_name])
-    ds = doc.get("depth_scale", 1000.0)
-    if not isinstance(ds, int | float) or isinstance(ds, bool) or not ds > 0:
-        out.append(f"field 'depth_scale' must be a positive number, found {ds!r}")
-    if "up" in doc:
-        up = doc["up"]
-        ok = (
-            isinstance(up, list)
-            and len(up) == 3
-            and all(isinstance(v, int | float) and not isinstance(v, bool) for v in up)
-            and math.isfinite(sum(float(v) ** 2 for v in up))
-            and sum(float(v) ** 2 for v in up) > 0
-        )
-        if not ok:
-            out.append(f"field 'up' must be 3 finite numbers, not all zero, found {up!r}")
-    return out
+    return schema.problems(doc, SCAN_SCHEMA)
 
 
 def _load_json(path: Path) -> Any:
-    try:
-        return json.loads(path.read_text())
-    except FileNotFoundError:
-        raise FormatError("scan.json not found (not a scan folder)", path) from None
-    except OSError as exc:
-        raise FormatError(f"cannot read ({exc.strerror})", path) from None
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise FormatError(f"not valid JSON ({exc})", path) from None
+    if not path.exists():
+        raise FormatError("scan.json not found (not a scan folder)", path)
+    return read_json(path)
 
 
 def read_scan_info(scan_dir: str | os.PathLike[str]) -> ScanInfo:
@@ -162,7 +150,7 @@ def read_scan_info(scan_dir: str | os.PathLike[str]) -> ScanInfo:
     doc = _load_json(path)
     problems = _meta_problems(doc)
     if problems:
-        raise FormatError(problems[0], path)
+        raise FormatError(schema.summary(problems), path)
     known = {"format", "name", "place", "condition", "label_set", "intrinsics", "depth_scale"}
     return ScanInfo(
         path=scan_dir,
@@ -210,16 +198,16 @@ def _images(folder: Path) -> list[Path]:
 
 def _depth_size_problems(files: list[Path], intr: dict[str, Any]) -> list[Problem]:
     """Depth images whose size (read from the header only) is not depth_intrinsics'."""
-    from PIL import Image
+    from .images import open_image
 
     want = (int(intr["width"]), int(intr["height"]))
     out = []
     for f in files:
         try:
-            with Image.open(f) as im:
+            with open_image(f, load=False) as im:
                 size = im.size
-        except Exception as exc:
-            out.append(Problem(f, f"not a readable image ({type(exc).__name__})"))
+        except SemlocError as exc:
+            out.append(Problem(f, f"not a readable image ({exc.message})"))
             continue
         if size != want:
             msg = f"depth image is {size[0]}x{size[1]}, depth_intrinsics say {want[0]}x{want[1]}"
@@ -235,7 +223,7 @@ def check_scan(scan_dir: str | os.PathLike[str]) -> list[Problem]:
     semantics/ and the simulator's ground-truth labels/ and instances/ hold one file per
     pose, and that place.json (if any) parses.
     """
-    from .place import read_place
+    from .place import place_problems
     from .ply import read_ply
 
     scan_dir = Path(scan_dir)
@@ -294,9 +282,9 @@ def check_scan(scan_dir: str | os.PathLike[str]) -> list[Problem]:
         except SemlocError as exc:
             problems.append(Problem(poses_path, exc.message))
             # still check the frame counts against the pose lines (bad ones included)
-            with contextlib.suppress(OSError, UnicodeDecodeError):
-                lines = poses_path.read_text().splitlines()
-                n_poses = sum(1 for s in lines if s.strip() and not s.strip().startswith("#"))
+            with contextlib.suppress(SemlocError):
+                lines = read_lines(poses_path)
+                n_poses = sum(1 for _, s in lines if s.strip() and not s.strip().startswith("#"))
     frame_dirs = (("rgb", None), ("depth", None), ("labels", None), ("instances", None),
                   ("semantics", ".npz"))  # fmt: skip
     for sub, pattern in frame_dirs:
@@ -312,8 +300,5 @@ def check_scan(scan_dir: str | os.PathLike[str]) -> list[Problem]:
             problems += _depth_size_problems(files, depth_intr)
     place_path = scan_dir / "place.json"
     if place_path.exists():
-        try:
-            read_place(place_path)
-        except SemlocError as exc:
-            problems.append(Problem(place_path, exc.message))
+        problems += [Problem(place_path, m) for m in place_problems(place_path)]
     return problems

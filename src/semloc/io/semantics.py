@@ -23,8 +23,12 @@ def read_probs(path: Path) -> np.ndarray:
         raise
     except Exception as exc:
         raise FormatError(f"not a readable .npz file ({type(exc).__name__})", path) from None
+    if not isinstance(probs, np.ndarray):
+        raise FormatError("'probs' is not an array", path)
     if probs.ndim != 3 or probs.shape[2] != N_CLASSES:
         raise FormatError(f"'probs' must have shape (H, W, {N_CLASSES}), found {probs.shape}", path)
+    if probs.shape[0] == 0 or probs.shape[1] == 0:
+        raise FormatError(f"'probs' is empty (shape {probs.shape})", path)
     if not np.issubdtype(probs.dtype, np.floating):
         raise FormatError(f"'probs' must be floating point, found {probs.dtype}", path)
     if not np.isfinite(probs).all():

@@ -20,7 +20,6 @@ Every key is optional (:class:`ModelConfig` has the defaults); ``scale`` and ``o
 
 from __future__ import annotations
 
-import json
 import logging
 from dataclasses import dataclass, fields, replace
 from pathlib import Path
@@ -105,16 +104,39 @@ def _triple(doc: dict, key: str, path: Path) -> tuple[float, float, float]:
     return float(v[0]), float(v[1]), float(v[2])
 
 
+def _sidecar_schema():
+    """Types and ranges of the sidecar's keys (:mod:`semloc.io.schema`)."""
+    from ..io import schema as S
+
+    def triple(el):
+        return S.Either((el, S.NumArray((3,), el)))
+
+    offset = S.Num(-1e6, 1e6)
+    scale = S.Either((S.Num(1e-6, 1e6), S.Num(-1e6, -1e-6)))
+    name = S.Str(max_len=100)
+    return S.Obj(
+        optional={
+            "label_set": name, "channel_order": name, "layout": name, "outputs": name,
+            "fit": name, "scores": name,
+            "input_size": S.NumArray((2,), S.Num(1, 16384, integer=True)),
+            "mean": triple(offset), "std": triple(scale),
+            "offset": triple(offset), "scale": triple(scale),
+            "temperature": S.Num(0, 1e6, lo_open=True),
+            "format": S.Anything(), "about": S.Anything(),
+        },  # fmt: skip
+        extra=None,
+    )
+
+
 def read_sidecar(path: Path) -> ModelConfig:
     """Parse a model sidecar; :class:`FormatError` naming the file and the key."""
-    try:
-        doc = json.loads(path.read_text())
-    except OSError as exc:
-        raise FormatError(f"cannot read ({exc.strerror})", path) from None
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise FormatError(f"not valid JSON ({exc})", path) from None
+    from ..io import schema
+    from ..io.text import read_json
+
+    doc = read_json(path)
     if not isinstance(doc, dict):
         raise FormatError("must hold a JSON object", path)
+    schema.check(doc, _sidecar_schema(), path)
     known = {f.name for f in fields(ModelConfig)} | {"scale", "offset", "format", "about"}
     unknown = sorted(set(doc) - known)
     if unknown:

@@ -31,11 +31,23 @@ def _register() -> None:
 
 _register()
 
+_command = None
+
+
+def _click_command():
+    """The click command typer builds from ``app``, built once per process: rebuilding it
+    (typer re-reads every command's signature) costs more than a small command's work."""
+    global _command
+    if _command is None:
+        _command = typer.main.get_command(app)
+    return _command
+
 
 def main(argv: list[str] | None = None) -> int:
     """Console entry point: run the app, turn SemlocError into one line and exit 1."""
     try:
-        rc = app(args=argv, standalone_mode=False)  # click returns typer.Exit's code here
+        # click returns typer.Exit's code here
+        rc = _click_command()(args=argv, standalone_mode=False, prog_name="semloc")
     except SemlocError as exc:
         print(f"semloc: error: {exc}", file=sys.stderr)
         return 1

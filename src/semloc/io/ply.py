@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -50,7 +51,10 @@ def read_ply(path: PathLike, *, require: tuple[str, ...] = ()) -> Cloud:
     if not path.is_file():
         raise FormatError("file not found", path)
     try:
-        with open(path, "rb") as fh:
+        # a value too large for its property's type (1e308 in a float) becomes inf with a
+        # RuntimeWarning; the finite-coordinate check below reports it instead
+        with open(path, "rb") as fh, np.errstate(all="ignore"), warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
             ply = PlyData.read(fh)
         vertex = ply["vertex"]
         data = vertex.data

@@ -239,8 +239,9 @@ def check_scan(scan_dir: str | os.PathLike[str]) -> list[Problem]:
         if isinstance(doc, dict) and "truth" in doc:
             # reported by check only: readers skip a malformed truth (evaluation has none)
             problems += [Problem(meta_path, m) for m in _truth_problems(doc["truth"])]
-        if isinstance(doc, dict) and doc.get("label_set", "sunrgbd37") in LABEL_SETS:
-            label_set = doc.get("label_set", "sunrgbd37")
+        ls = doc.get("label_set", "sunrgbd37") if isinstance(doc, dict) else None
+        if isinstance(ls, str) and ls in LABEL_SETS:
+            label_set = ls
     except SemlocError as exc:
         problems.append(Problem(meta_path, exc.message))
     depth_intr = doc.get("depth_intrinsics") if isinstance(doc, dict) else None

@@ -100,6 +100,8 @@ def _number_problem(value: Any, node: Num) -> str | None:
         return f"found {_show(value)}"
     if node.hi is not None and value > node.hi:
         return f"found {_show(value)}"
+    if node.min_abs is not None and abs(value) < node.min_abs:
+        return f"found {_show(value)}"
     return None
 
 
@@ -112,6 +114,7 @@ class Num(Node):
     integer: bool = False
     lo_open: bool = False
     what: str | None = None
+    min_abs: float | None = None
 
     def validate(self, value: Any, path: str, out: list[str]) -> None:
         why = _number_problem(value, self)
@@ -121,6 +124,8 @@ class Num(Node):
     def describe(self) -> str:
         if self.what is not None:
             return self.what
+        if self.min_abs is not None:
+            return f"a number with {self.min_abs:g} <= |x| <= {self.hi:g}"
         noun = "a whole number" if self.integer else "a number"
         if self.lo == 0 and self.lo_open and self.hi is None:
             return f"a positive {noun[2:]}" if not self.integer else "a positive whole number"
@@ -293,6 +298,8 @@ class NumArray(Node):
         if e.hi is not None and (f > e.hi).any():
             return None
         if e.integer and (f != np.floor(f)).any():
+            return None
+        if e.min_abs is not None and (np.abs(f) < e.min_abs).any():
             return None
         return f
 

@@ -112,7 +112,7 @@ def _sidecar_schema():
         return S.Either((el, S.NumArray((3,), el)))
 
     offset = S.Num(-1e6, 1e6)
-    scale = S.Either((S.Num(1e-6, 1e6), S.Num(-1e6, -1e-6)))
+    scale = S.Num(-1e6, 1e6, min_abs=1e-6)
     name = S.Str(max_len=100)
     return S.Obj(
         optional={

@@ -209,6 +209,8 @@ def test_label_png(seeds, data):
 @FUZZ
 @given(data=st.data())
 def test_model_sidecar(seeds, data):
+    pytest.importorskip("onnx", reason="building the test model needs onnx (dev extra)")
+    pytest.importorskip("onnxruntime", reason="semloc[onnx] not installed")
     model = seeds.onnx_model()
     sidecar = Path(f"{model}.json")
     good = json.loads(sidecar.read_text())

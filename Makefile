@@ -4,7 +4,7 @@ VENV ?= .venv
 BIN := $(VENV)/bin
 DEMO_OUT ?= demo-out
 
-.PHONY: install dev demo test test-fast lint bench clean
+.PHONY: install dev demo test test-fast fuzz lint bench clean
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -32,6 +32,11 @@ test: dev
 test-fast: dev
 	$(BIN)/ruff check .
 	$(BIN)/python -m pytest -m 'not slow'
+
+# the hostile-input suite with more cases per reader (make test runs it with fewer)
+FUZZ_EXAMPLES ?= 1000
+fuzz: dev
+	SEMLOC_FUZZ_EXAMPLES=$(FUZZ_EXAMPLES) $(BIN)/python -m pytest tests/fuzz
 
 lint: dev
 	$(BIN)/ruff check .

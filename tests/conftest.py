@@ -106,5 +106,5 @@ GOOD_SCAN = {
 
 @pytest.fixture
 def good_scan_doc() -> dict:
-    """A valid scan.json document (DESIGN.md's example); a fresh copy per test."""
+    """A valid scan.json document (the example in docs/formats.md); a fresh copy per test."""
     return json.loads(json.dumps(GOOD_SCAN))

@@ -36,7 +36,7 @@ from semloc.matching.index import DIMS, PlaceIndex
 from semloc.matching.match import verified_decision
 from semloc.types import Objects, Place
 
-DESIGN_KEYS = {"query", "match", "accepted", "ratio", "candidates", "pose"}
+BASE_KEYS = {"query", "match", "accepted", "ratio", "candidates", "pose"}
 CANDIDATE_KEYS = {"scan", "place", "z_sw", "z_swp", "L_sw", "L_swp", "L", "score"}
 
 
@@ -303,7 +303,7 @@ def test_query_equals_place_index(db_path, config):
             dec = verified_decision(
                 q, scores, reference.groups, config, lambda i: places[i], top_k=4
             )
-            assert DESIGN_KEYS <= doc.keys()
+            assert BASE_KEYS <= doc.keys()
             assert doc["query"] == q.scan
             assert doc["accepted"] == dec.accepted
             assert doc["ratio"] == pytest.approx(dec.ratio)

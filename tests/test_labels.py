@@ -19,8 +19,8 @@ from semloc.labels import (
     labels_to_words,
 )
 
-# DESIGN.md's list, written out independently of the module.
-DESIGN_37 = (
+# docs/formats.md's list, written out independently of the module.
+DOC_37 = (
     "wall floor cabinet bed chair sofa table door window bookshelf picture counter blinds "
     "desk shelves curtain dresser pillow mirror floor_mat clothes ceiling books "
     "refridgerator television paper towel shower_curtain box whiteboard person night_stand "
@@ -28,13 +28,13 @@ DESIGN_37 = (
 ).split()
 
 
-def test_sunrgbd37_is_the_design_list():
-    assert list(SUNRGBD37) == DESIGN_37
+def test_sunrgbd37_is_the_documented_list():
+    assert list(SUNRGBD37) == DOC_37
     assert N_CLASSES == 37
 
 
 def test_words_are_37_minus_structure_in_order():
-    expected = [n for n in DESIGN_37 if n not in ("wall", "floor", "ceiling")]
+    expected = [n for n in DOC_37 if n not in ("wall", "floor", "ceiling")]
     assert list(WORDS) == expected
     assert N_WORDS == len(WORDS) == 34
     assert WORDS[0] == "cabinet" and WORDS[-1] == "bag"
@@ -46,7 +46,7 @@ def test_sunrgbd37_mapping():
     assert w.dtype == np.int16
     assert w[0] == -1  # unknown
     for k in range(1, 38):
-        name = DESIGN_37[k - 1]
+        name = DOC_37[k - 1]
         assert w[k] == (WORDS.index(name) if name in WORDS else -1), name
     assert w[1] == -1 and w[2] == -1 and w[22] == -1  # wall, floor, ceiling
     assert w[3] == 0  # cabinet is word 0
@@ -76,7 +76,7 @@ def test_scannet20_mapping():
     assert w[19] == WORDS.index("bathtub")
     ls = get_label_set("scannet20")
     assert ls.n_classes == 20
-    assert ls.to_sunrgbd37[13] == DESIGN_37.index("desk") + 1 == 14
+    assert ls.to_sunrgbd37[13] == DOC_37.index("desk") + 1 == 14
     assert ls.to_sunrgbd37[20] == 0
     for k, name in enumerate(SCANNET20, start=1):
         assert w[k] == (WORDS.index(name) if name in WORDS else -1)

@@ -1,4 +1,4 @@
-"""Synthetic places: shapes, realistic ranges, DESIGN.md's BoSWP rule, determinism."""
+"""Synthetic places: shapes, realistic ranges, the place file's BoSWP rule, determinism."""
 
 from __future__ import annotations
 

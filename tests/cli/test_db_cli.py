@@ -13,7 +13,7 @@ from semloc.cli.app import app, main
 from semloc.io.place import write_place
 from semloc.io.scan import ScanInfo, write_scan_info
 
-DESIGN_KEYS = {"query", "match", "accepted", "ratio", "candidates", "pose"}
+BASE_KEYS = {"query", "match", "accepted", "ratio", "candidates", "pose"}
 CANDIDATE_KEYS = {"scan", "place", "z_sw", "z_swp", "L_sw", "L_swp", "L"}
 
 
@@ -46,7 +46,7 @@ def test_add_query_info(tmp_path, scans, capsys):
     code, out, _ = _run(capsys, "db", "query", db, scans[7], "--json")
     assert code == 0
     doc = json.loads(out)
-    assert DESIGN_KEYS <= doc.keys()
+    assert BASE_KEYS <= doc.keys()
     assert doc["query"] == scans[7].name
     if doc["accepted"]:  # verified: the 4x4 pose of the query in the matched scan
         assert len(doc["pose"]) == 4 and doc["pose"][3] == [0.0, 0.0, 0.0, 1.0]

@@ -15,13 +15,49 @@ from hypothesis import strategies as st
 
 #: what a number in a text file may become
 HOSTILE_NUMBERS = (
-    "nan", "NaN", "inf", "-inf", "Infinity", "1e308", "-1e308", "-3e38", "1e400",
-    "9" * 30, "-" + "9" * 30, "1" + "0" * 400, "-1", "0", "-0", "1e-320", "0x10", "1_000",
-    "", "1.5", "65536", "4294967296", "-2147483649",
-)  # fmt: skip
+    "nan",
+    "NaN",
+    "inf",
+    "-inf",
+    "Infinity",
+    "1e308",
+    "-1e308",
+    "-3e38",
+    "1e400",
+    "9" * 30,
+    "-" + "9" * 30,
+    "1" + "0" * 400,
+    "-1",
+    "0",
+    "-0",
+    "1e-320",
+    "0x10",
+    "1_000",
+    "",
+    "1.5",
+    "65536",
+    "4294967296",
+    "-2147483649",
+)
 
-HOSTILE_BYTES = (b"\xff", b"\xfe\xff", b"\x80", b"\xc3\x28", b"\xed\xa0\x80", b"\x00",
-                 b"\r", b"\n", b"#", b" ", b"\t", b",", b"=", b"[", b"{", b'"')  # fmt: skip
+HOSTILE_BYTES = (
+    b"\xff",
+    b"\xfe\xff",
+    b"\x80",
+    b"\xc3\x28",
+    b"\xed\xa0\x80",
+    b"\x00",
+    b"\r",
+    b"\n",
+    b"#",
+    b" ",
+    b"\t",
+    b",",
+    b"=",
+    b"[",
+    b"{",
+    b'"',
+)
 
 _NUMBER = re.compile(rb"-?\d+(?:\.\d+)?(?:[eE][-+]?\d+)?")
 
@@ -84,10 +120,32 @@ _DEEP = re.compile(r'"__deep_(\d+)__"')
 
 
 HOSTILE_VALUES = (
-    None, True, False, 0, -1, 1.5, 10**400, -(10**30), 2**63, float("nan"), float("inf"),
-    -float("inf"), 1e308, -3e38, "", "x", "\udcff", [], [1], [[1, 2, 3]], {}, {"a": 1},
-    [None] * 3, ["a", "b", "c"], list(range(50)),
-)  # fmt: skip
+    None,
+    True,
+    False,
+    0,
+    -1,
+    1.5,
+    10**400,
+    -(10**30),
+    2**63,
+    float("nan"),
+    float("inf"),
+    -float("inf"),
+    1e308,
+    -3e38,
+    "",
+    "x",
+    "\udcff",
+    [],
+    [1],
+    [[1, 2, 3]],
+    {},
+    {"a": 1},
+    [None] * 3,
+    ["a", "b", "c"],
+    list(range(50)),
+)
 
 
 @st.composite
@@ -103,8 +161,10 @@ def mutate_json(draw, doc) -> bytes:
         kind = draw(st.sampled_from(["replace", "replace", "replace", "delete", "deep", "wrap"]))
         if not path:
             if kind in ("replace", "deep"):
-                doc = draw(st.sampled_from(HOSTILE_VALUES)) if kind == "replace" else _deep(
-                    draw(st.sampled_from([70, 2000, 100_000]))
+                doc = (
+                    draw(st.sampled_from(HOSTILE_VALUES))
+                    if kind == "replace"
+                    else _deep(draw(st.sampled_from([70, 2000, 100_000])))
                 )
             continue
         parent = doc

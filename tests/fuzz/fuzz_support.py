@@ -1,5 +1,5 @@
-"""Seeds for the hostile-input tests (tests/fuzz): the smallest valid input of every reader, a runner
-that calls the CLI in-process, and the error contract every run must keep.
+"""Seeds for the hostile-input tests (tests/fuzz): the smallest valid input of every
+reader, a runner that calls the CLI in-process, and the error contract every run keeps.
 
 The contract (docs/formats.md, "Errors"): a run on bad input ends with exit status 1 and
 exactly one line on stderr (``semloc: error: <file>: <problem>``), no traceback and no
@@ -160,8 +160,14 @@ def make_labelled_scan(folder: Path, *, binary: bool = True, place: bool = False
     colors = np.tile(np.array([[120, 80, 40]], np.uint8), (len(pts), 1))
     write_json(
         folder / "scan.json",
-        {"format": "semloc-scan/1", "name": folder.name, "place": "p", "condition": "dim",
-         "label_set": "sunrgbd37", "up": [0, 0, 1]},  # fmt: skip
+        {
+            "format": "semloc-scan/1",
+            "name": folder.name,
+            "place": "p",
+            "condition": "dim",
+            "label_set": "sunrgbd37",
+            "up": [0, 0, 1],
+        },
     )
     write_ply(folder / "cloud.ply", pts, colors, {"label": labels}, binary=binary)
     if place:
@@ -176,14 +182,22 @@ def make_fuse_scan(folder: Path, frames: int = 2) -> Path:
     folder.mkdir(parents=True, exist_ok=True)
     write_json(
         folder / "scan.json",
-        {"format": "semloc-scan/1", "name": folder.name, "label_set": "sunrgbd37",
-         "intrinsics": INTR, "depth_scale": 1000.0},  # fmt: skip
+        {
+            "format": "semloc-scan/1",
+            "name": folder.name,
+            "label_set": "sunrgbd37",
+            "intrinsics": INTR,
+            "depth_scale": 1000.0,
+        },
     )
     rows, cols = np.mgrid[0:H, 0:W]
     z = 2.0
     pts = np.column_stack(
-        [(cols.ravel() - INTR["cx"]) * z / F, (rows.ravel() - INTR["cy"]) * z / F,
-         np.full(W * H, z)]  # fmt: skip
+        [
+            (cols.ravel() - INTR["cx"]) * z / F,
+            (rows.ravel() - INTR["cy"]) * z / F,
+            np.full(W * H, z),
+        ]
     )
     write_ply(folder / "cloud.ply", pts, np.full((len(pts), 3), 128, np.uint8))
     (folder / "semantics").mkdir(exist_ok=True)
@@ -204,8 +218,13 @@ def make_sim_segment_scan(folder: Path, frames: int = 2) -> Path:
     folder.mkdir(parents=True, exist_ok=True)
     write_json(
         folder / "scan.json",
-        {"format": "semloc-scan/1", "name": folder.name, "label_set": "sunrgbd37",
-         "intrinsics": INTR, "depth_scale": 1000.0},  # fmt: skip
+        {
+            "format": "semloc-scan/1",
+            "name": folder.name,
+            "label_set": "sunrgbd37",
+            "intrinsics": INTR,
+            "depth_scale": 1000.0,
+        },
     )
     for sub in ("rgb", "labels", "instances"):
         (folder / sub).mkdir(exist_ok=True)
@@ -244,9 +263,17 @@ def make_onnx_model(path: Path) -> Path:
     onnx.save(model, str(path))
     write_json(
         Path(f"{path}.json"),
-        {"label_set": "sunrgbd37", "input_size": [8, 6], "channel_order": "rgb",
-         "mean": [127.5, 127.5, 127.5], "std": [127.5, 127.5, 127.5], "layout": "nchw",
-         "outputs": "logits", "fit": "letterbox", "temperature": 1.0},  # fmt: skip
+        {
+            "label_set": "sunrgbd37",
+            "input_size": [8, 6],
+            "channel_order": "rgb",
+            "mean": [127.5, 127.5, 127.5],
+            "std": [127.5, 127.5, 127.5],
+            "layout": "nchw",
+            "outputs": "logits",
+            "fit": "letterbox",
+            "temperature": 1.0,
+        },
     )
     return path
 

@@ -28,9 +28,13 @@ FUZZ = settings(
     max_examples=FUZZ_EXAMPLES,
     deadline=None,
     database=None,
-    suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture,
-                           HealthCheck.data_too_large, HealthCheck.filter_too_much],
-)  # fmt: skip
+    suppress_health_check=[
+        HealthCheck.too_slow,
+        HealthCheck.function_scoped_fixture,
+        HealthCheck.data_too_large,
+        HealthCheck.filter_too_much,
+    ],
+)
 
 
 def _fresh(path: Path) -> Path:
@@ -115,8 +119,21 @@ def test_poses_txt(seeds, data):
 def _hostile_array(draw) -> object:
     kind = draw(st.sampled_from(["shape", "values", "dtype", "key", "object"]))
     if kind == "shape":
-        shape = draw(st.sampled_from([(0, 0, 37), (6, 8, 0), (6, 8), (6, 8, 36), (6, 8, 38),
-                                      (1, 1, 37), (0, 8, 37), (6, 8, 37, 1), (3, 4, 37)]))
+        shape = draw(
+            st.sampled_from(
+                [
+                    (0, 0, 37),
+                    (6, 8, 0),
+                    (6, 8),
+                    (6, 8, 36),
+                    (6, 8, 38),
+                    (1, 1, 37),
+                    (0, 8, 37),
+                    (6, 8, 37, 1),
+                    (3, 4, 37),
+                ]
+            )
+        )
         return np.full(shape, 1 / 37, np.float16)
     if kind == "values":
         a = np.full((6, 8, 37), 1 / 37, np.float32)
@@ -255,9 +272,16 @@ def test_tum_rgb_png(seeds, data):
 def test_scannet_text_files(seeds, data):
     src = seeds.copy(seeds.scannet)
     name = data.draw(
-        st.sampled_from([f"{SCENE}.txt", "intrinsic/intrinsic_color.txt",
-                         "intrinsic/intrinsic_depth.txt", "pose/0.txt", "pose/1.txt"])
-    )  # fmt: skip
+        st.sampled_from(
+            [
+                f"{SCENE}.txt",
+                "intrinsic/intrinsic_color.txt",
+                "intrinsic/intrinsic_depth.txt",
+                "pose/0.txt",
+                "pose/1.txt",
+            ]
+        )
+    )
     (src / name).write_bytes(data.draw(mutate_bytes((src / name).read_bytes())))
     out = _fresh(seeds.work / "scannet-out")
     rc, _, err = run_cli("import", "scannet", src, out)

@@ -19,7 +19,6 @@ from PIL import Image
 from semloc.io.ply import write_ply
 
 
-
 def _model(seeds) -> Path:
     pytest.importorskip("onnx", reason="building the test model needs onnx (dev extra)")
     pytest.importorskip("onnxruntime", reason="semloc[onnx] not installed")
@@ -85,8 +84,9 @@ def test_check_reports_poses_not_utf8(seeds):
 
 def test_scan_json_deeply_nested(seeds):
     scan = seeds.copy(seeds.labelled)
-    (scan / "scan.json").write_text('{"format": "semloc-scan/1", "name": "n", "sim": '
-                                    + "[" * 100_000 + "]" * 100_000 + "}")  # fmt: skip
+    (scan / "scan.json").write_text(
+        '{"format": "semloc-scan/1", "name": "n", "sim": ' + "[" * 100_000 + "]" * 100_000 + "}"
+    )
     rc, _, err = run_cli("describe", scan)
     one_error(rc, err, str(scan / "scan.json"), "nested more than 64 levels")
     rc, out, _ = run_cli("check", scan)
@@ -211,7 +211,7 @@ def test_fuser_rejects_empty_probs():
     from semloc.errors import ShapeError
     from semloc.fusion import Fuser
 
-    fuser = Fuser(np.zeros((4, 3)) + [0, 0, 2], (5, 5, 2, 2), 4, 4, 37)
+    fuser = Fuser(np.full((4, 3), 2.0), (5, 5, 2, 2), 4, 4, 37)
     with pytest.raises(ShapeError, match="h, w >= 1"):
         fuser.add_frame(np.eye(4), np.zeros((0, 0, 37), np.float32))
 
@@ -303,8 +303,9 @@ def test_cloud_z_minus_3e38(seeds):
 def _png_size(path: Path, width: int, height: int) -> None:
     raw = path.read_bytes()
     chunk = b"IHDR" + struct.pack(">II", width, height) + raw[24:29]
-    path.write_bytes(raw[:8] + struct.pack(">I", 13) + chunk
-                     + struct.pack(">I", zlib.crc32(chunk)) + raw[33:])  # fmt: skip
+    path.write_bytes(
+        raw[:8] + struct.pack(">I", 13) + chunk + struct.pack(">I", zlib.crc32(chunk)) + raw[33:]
+    )
 
 
 def test_decompression_bomb_header_is_one_line(seeds):

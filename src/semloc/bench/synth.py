@@ -6,10 +6,11 @@ word distribution from it, 20-60 objects from that distribution, furniture group
 objects cluster in (a table with its chairs, a shelf with its books), and per object a
 word-dependent size and point count. A *scan* of a room sees each object with
 probability ``keep`` (jittered, a different point count) in its own frame (a random yaw
-and shift), and its descriptors follow DESIGN.md's rules exactly: ``bosw[w]`` is the sum
-of the word's object points, ``boswp[i, j]`` counts ordered object pairs (A, B), B's
-centre inside A's bounding sphere. Typical scan: 10-20 nonzero words with thousands of
-points, 20-60 nonzero pairs with small counts, 20-60 objects.
+and shift), and its descriptors follow the place file's rules (docs/formats.md)
+exactly: ``bosw[w]`` is the sum of the word's object points, ``boswp[i, j]`` counts
+ordered object pairs (A, B), B's centre inside A's bounding sphere. Typical scan: 10-20
+nonzero words with thousands of points, 20-60 nonzero pairs with small counts, 20-60
+objects.
 
 Everything runs on flat arrays over all objects of all scans; 100k places take a few
 seconds.

@@ -12,7 +12,7 @@ from .common import err_console, print_json, progress
 
 log = logging.getLogger(__name__)
 
-N_CLASSES = 37  # semantics/*.npz channels are in sunrgbd37 order (DESIGN.md)
+N_CLASSES = 37  # semantics/*.npz channels are in sunrgbd37 order (docs/formats.md)
 
 
 def register(app: typer.Typer) -> None:

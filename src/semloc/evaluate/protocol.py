@@ -281,8 +281,9 @@ def _counts(outs: Sequence[QueryOutcome]) -> dict[str, Any]:
 
 
 def summarise(ev: Evaluation) -> dict[str, Any]:
-    """The evaluation as DESIGN.md's JSON: per method correct / incorrect / accuracy, by
-    condition and by case, retrieval recall@1/@3 and the false acceptance on new places."""
+    """The evaluation as ``evaluate --json`` prints it (docs/cli.md): per method correct /
+    incorrect / accuracy, by condition and by case, retrieval recall@1/@3 and the false
+    acceptance on new places."""
     out: dict[str, Any] = {"queries": ev.n_queries, "descriptors": {}}
     for name, outs in ev.outcomes.items():
         entry = _counts(outs)

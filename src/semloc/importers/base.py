@@ -191,6 +191,12 @@ def check_pose(T: np.ndarray, path: Path, where: str = "", tol: float = 1e-3) ->
             path,
         )
     R = T[:3, :3]
+    if np.abs(R).max() > 1 + tol:  # no rotation has such an entry (and R^T R may overflow)
+        raise FormatError(
+            f"{prefix}pose rotation is not a rotation matrix (entry "
+            f"{float(R.flat[np.abs(R).argmax()]):.4g} beyond +-1)",
+            path,
+        )
     err = float(np.abs(R.T @ R - np.eye(3)).max())
     if err > tol or np.linalg.det(R) <= 0:
         raise FormatError(

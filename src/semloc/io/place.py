@@ -51,16 +51,16 @@ PLACE_SCHEMA = schema.Obj(
         "place": schema.Optional(schema.Str()),
         "condition": schema.Optional(schema.Str()),
         "words": schema.Arr(schema.Str(), length=N_WORDS),
-        "boswd": schema.NumArray(
-            (None, 4), _COUNT, what=f"rows [i, j, bin, count] of {_COUNTS}"
-        ),
+        "boswd": schema.NumArray((None, 4), _COUNT, what=f"rows [i, j, bin, count] of {_COUNTS}"),
         "graph": schema.Obj(
             optional={
                 "edges": schema.NumArray((None, 3), schema.coord()),
                 "up": schema.NumArray(
-                    (3,), schema.coord(), check=schema.not_all_zero,
+                    (3,),
+                    schema.coord(),
+                    check=schema.not_all_zero,
                     what="3 finite numbers, not all zero",
-                ),  # fmt: skip
+                ),
             }
         ),
         "params": schema.Obj(),

@@ -97,9 +97,7 @@ def read_ply(path: PathLike, *, require: tuple[str, ...] = ()) -> Cloud:
             if colors.dtype.kind == "f" and not np.isfinite(colors).all():
                 raise FormatError("vertex colours hold NaN/inf", path)
             colors = np.clip(colors, 0, 255).astype(np.uint8)
-    props = {
-        n: np.ascontiguousarray(data[n]) for n in names if n not in _XYZ and n not in _RGB
-    }
+    props = {n: np.ascontiguousarray(data[n]) for n in names if n not in _XYZ and n not in _RGB}
     return Cloud(points, colors, props)
 
 

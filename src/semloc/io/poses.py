@@ -49,7 +49,8 @@ def read_tum(path: str | os.PathLike[str], *, unit_tol: float = 1e-2) -> np.ndar
                 f"lies beyond {MAX_TRANSLATION:g} m",
                 path,
             )
-        qn = float(np.linalg.norm(row[4:8]))
+        q = np.asarray(row[4:8])
+        qn = float(np.sqrt(np.sum((q / 2.0) ** 2)) * 2.0) if np.abs(q).max() < 1e150 else np.inf
         if abs(qn - 1.0) > unit_tol:
             raise FormatError(f"line {lineno}: quaternion norm is {qn:.4f}, expected 1", path)
         rows.append(row)

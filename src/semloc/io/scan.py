@@ -81,8 +81,14 @@ def _intrinsics_schema() -> schema.Obj:
     focal = schema.Num(0, 1e7, lo_open=True)
     centre = schema.Num(0, 1e6, lo_open=True)
     return schema.Obj(
-        required={"width": size, "height": size, "fx": focal, "fy": focal,
-                  "cx": centre, "cy": centre}  # fmt: skip
+        required={
+            "width": size,
+            "height": size,
+            "fx": focal,
+            "fy": focal,
+            "cx": centre,
+            "cy": centre,
+        }
     )
 
 
@@ -97,16 +103,19 @@ SCAN_SCHEMA = schema.Obj(
         "depth_intrinsics": _intrinsics_schema(),
         "depth_scale": schema.Num(0, 1e9, lo_open=True),
         "up": schema.NumArray(
-            (3,), schema.coord(), check=schema.not_all_zero,
+            (3,),
+            schema.coord(),
+            check=schema.not_all_zero,
             what="3 finite numbers, not all zero",
-        ),  # fmt: skip
+        ),
     },
 )
 
 
 def _intrinsics_problems(field_name: str, intr: Any) -> list[str]:
     """Problems with an ``intrinsics``-like object (empty list if none)."""
-    return schema.problems({field_name: intr}, schema.Obj(required={field_name: _intrinsics_schema()}))
+    node = schema.Obj(required={field_name: _intrinsics_schema()})
+    return schema.problems({field_name: intr}, node)
 
 
 def _truth_problems(truth: Any) -> list[str]:

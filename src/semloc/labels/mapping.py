@@ -5,7 +5,7 @@ A model's output channels are the classes of its label set: either ``n`` channel
 "other" (ADE20K networks, NYU40 networks with a void class). Each source class maps to
 one sunrgbd37 class or to unknown (:attr:`semloc.labels.LabelSet.to_sunrgbd37`).
 Probabilities of source classes mapping to the same target are summed; the mass of
-unknown classes is spread evenly over the 37 (it carries no information, DESIGN.md).
+unknown classes is spread evenly over the 37 (it carries no information; docs/formats.md).
 Rows of the result sum to 1 when the input's rows do.
 """
 

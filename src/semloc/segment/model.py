@@ -116,14 +116,21 @@ def _sidecar_schema():
     name = S.Str(max_len=100)
     return S.Obj(
         optional={
-            "label_set": name, "channel_order": name, "layout": name, "outputs": name,
-            "fit": name, "scores": name,
+            "label_set": name,
+            "channel_order": name,
+            "layout": name,
+            "outputs": name,
+            "fit": name,
+            "scores": name,
             "input_size": S.NumArray((2,), S.Num(1, 16384, integer=True)),
-            "mean": triple(offset), "std": triple(scale),
-            "offset": triple(offset), "scale": triple(scale),
+            "mean": triple(offset),
+            "std": triple(scale),
+            "offset": triple(offset),
+            "scale": triple(scale),
             "temperature": S.Num(0, 1e6, lo_open=True),
-            "format": S.Anything(), "about": S.Anything(),
-        },  # fmt: skip
+            "format": S.Anything(),
+            "about": S.Anything(),
+        },
         extra=None,
     )
 

@@ -256,6 +256,13 @@ def _plural(text: str) -> str:
     return text
 
 
+def _holds_bool(value: list, ndim: int) -> bool:
+    """Whether a nested list of ``ndim`` levels holds a JSON ``true`` or ``false``."""
+    if ndim <= 1:
+        return any(type(v) is bool for v in value)
+    return any(_holds_bool(v, ndim - 1) for v in value)
+
+
 @dataclass(frozen=True)
 class NumArray(Node):
     """A (nested) array of numbers of ``shape`` (``None``: any length), each a
@@ -287,6 +294,8 @@ class NumArray(Node):
         if a.dtype.kind not in "iuf" or a.ndim != len(self.shape):
             return None
         if any(s is not None and s != f for s, f in zip(self.shape, a.shape)):
+            return None
+        if _holds_bool(value, a.ndim):  # numpy reads true/false as 1/0
             return None
         with np.errstate(all="ignore"):
             f = a.astype(np.float64)

@@ -25,8 +25,10 @@ from semloc.cli.app import main
 from semloc.io.atomic import write_json
 from semloc.io.ply import write_ply
 
-#: examples per reader in the fuzz suite; `make fuzz` raises it (SEMLOC_FUZZ_EXAMPLES)
-FUZZ_EXAMPLES = int(os.environ.get("SEMLOC_FUZZ_EXAMPLES", "1000"))
+#: examples per reader. A case runs one command in-process, about 0.1 s on the shared
+#: 2-core machine, so `make test` runs 40 per reader (about a minute for the 12 readers)
+#: and `make fuzz` 1000 (SEMLOC_FUZZ_EXAMPLES)
+FUZZ_EXAMPLES = int(os.environ.get("SEMLOC_FUZZ_EXAMPLES", "40"))
 
 W, H, F = 8, 6, 6.0
 INTR = {"width": W, "height": H, "fx": F, "fy": F, "cx": (W - 1) / 2, "cy": (H - 1) / 2}

@@ -3,7 +3,7 @@ outputs; never a traceback, never a warning (docs/formats.md, "Errors").
 
 Each test damages one input of a valid seed (fuzz_support.Seeds) and runs the command
 that reads it, in-process. ``SEMLOC_FUZZ_EXAMPLES`` sets the examples per reader
-(``make fuzz``: 1000; ``make test`` runs fewer, see FUZZ_EXAMPLES).
+(``make fuzz``: 1000; ``make test``: 40, see fuzz_support.FUZZ_EXAMPLES).
 """
 
 from __future__ import annotations

@@ -8,6 +8,7 @@ another type, a huge or non-finite number, a deep nesting, or deleted.
 
 from __future__ import annotations
 
+import copy
 import json
 import re
 
@@ -148,6 +149,11 @@ HOSTILE_VALUES = (
 )
 
 
+def _hostile_value(draw):
+    """One of HOSTILE_VALUES, a fresh copy (later edits must not change the constant)."""
+    return copy.deepcopy(draw(st.sampled_from(HOSTILE_VALUES)))
+
+
 @st.composite
 def mutate_json(draw, doc) -> bytes:
     """The JSON text of ``doc`` with 1-3 values replaced, deleted or nested deeply
@@ -162,7 +168,7 @@ def mutate_json(draw, doc) -> bytes:
         if not path:
             if kind in ("replace", "deep"):
                 doc = (
-                    draw(st.sampled_from(HOSTILE_VALUES))
+                    _hostile_value(draw)
                     if kind == "replace"
                     else _deep(draw(st.sampled_from([70, 2000, 100_000])))
                 )
@@ -178,7 +184,7 @@ def mutate_json(draw, doc) -> bytes:
         elif kind == "wrap":
             parent[key] = [parent[key]]
         else:
-            parent[key] = draw(st.sampled_from(HOSTILE_VALUES))
+            parent[key] = _hostile_value(draw)
     text = json.dumps(doc, indent=None)  # NaN / Infinity as Python writes them
     text = _DEEP.sub(lambda m: "[" * int(m.group(1)) + "1" + "]" * int(m.group(1)), text)
     return text.encode("utf-8")

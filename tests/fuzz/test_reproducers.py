@@ -331,3 +331,13 @@ def test_label_image_of_wrong_kind(seeds):
     Image.fromarray(np.zeros((6, 8, 3), np.uint8)).save(scan / "labels" / "000001.png")
     rc, _, err = run_cli("segment", scan, "--model", "sim")
     one_error(rc, err, str(scan / "labels" / "000001.png"))
+
+
+def test_tum_list_with_a_name_too_long_for_the_system(seeds):
+    """Found by the fuzz suite: a file name of 400 characters made ``stat`` raise."""
+    src = seeds.copy(seeds.tum)
+    lines = (src / "rgb.txt").read_text().splitlines()
+    lines[2] = "1.000000 rgb/" + "1" * 400 + ".png"
+    (src / "rgb.txt").write_text("\n".join(lines) + "\n")
+    rc, _, err = run_cli("import", "tum", src, seeds.work / "out-long")
+    one_error(rc, err, "image listed in rgb.txt not found")

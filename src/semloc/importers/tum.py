@@ -26,6 +26,14 @@ DEFAULT_INTRINSICS = (525.0, 525.0, 319.5, 239.5)
 MAX_DIFFERENCE = 0.02
 
 
+def _is_file(path: Path) -> bool:
+    """Whether ``path`` is a file; False for a name the system cannot look up (too long)."""
+    try:
+        return path.is_file()
+    except (OSError, ValueError):
+        return False
+
+
 def read_file_list(path: Path) -> tuple[np.ndarray, list[str]]:
     """A TUM ``timestamp filename`` list; FormatError naming the file and line."""
     if not path.is_file():
@@ -127,8 +135,8 @@ class TumImporter(Importer):
             T[:3, 3] = gt[k, 1:4]
             rgb, dep = src / rgb_n[i], src / dep_n[j]
             for p, lst in ((rgb, "rgb.txt"), (dep, "depth.txt")):
-                if not p.is_file():
-                    raise FormatError(f"image listed in {lst} not found", p)
+                if not _is_file(p):
+                    raise FormatError(f"image listed in {lst} not found", str(p)[:300])
             frames.append(Frame(stamp=rgb_t[i], pose=T, rgb=rgb, depth=dep))
         frames = frames[:: opts["stride"]]
         if not frames:

@@ -38,7 +38,7 @@ from semloc.matching.index import DIMS, PlaceIndex
 from semloc.matching.matcher import ListStore, Matcher
 from semloc.types import Objects, Place
 
-DESIGN_KEYS = {"query", "match", "accepted", "ratio", "candidates", "pose"}
+BASE_KEYS = {"query", "match", "accepted", "ratio", "candidates", "pose"}
 CANDIDATE_KEYS = {"scan", "place", "z_sw", "z_swp", "L_sw", "L_swp", "L", "score"}
 
 
@@ -305,7 +305,7 @@ def test_query_equals_place_index(db_path, config):
             doc = db.query(q, config, top_k=4)
             m = Matcher(config).match(q, reference, ListStore(places), top_k=4)
             scores, dec = m.scores, m.decision
-            assert DESIGN_KEYS <= doc.keys()
+            assert BASE_KEYS <= doc.keys()
             assert doc["query"] == q.scan
             assert doc["accepted"] == dec.accepted
             assert doc["ratio"] == pytest.approx(dec.ratio)

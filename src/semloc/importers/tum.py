@@ -19,10 +19,19 @@ import numpy as np
 from ..errors import FormatError, InputError
 from ..io.ply import read_ply
 from ..io.poses import quat_to_matrix, read_tum
+from ..io.text import read_lines
 from .base import Frame, Importer, ImportSummary, image_size, register_importer, write_scan
 
 DEFAULT_INTRINSICS = (525.0, 525.0, 319.5, 239.5)
 MAX_DIFFERENCE = 0.02
+
+
+def _is_file(path: Path) -> bool:
+    """Whether ``path`` is a file; False for a name the system cannot look up (too long)."""
+    try:
+        return path.is_file()
+    except (OSError, ValueError):
+        return False
 
 
 def read_file_list(path: Path) -> tuple[np.ndarray, list[str]]:
@@ -30,7 +39,7 @@ def read_file_list(path: Path) -> tuple[np.ndarray, list[str]]:
     if not path.is_file():
         raise FormatError("file not found", path)
     stamps, names = [], []
-    for lineno, line in enumerate(path.read_text().splitlines(), start=1):
+    for lineno, line in read_lines(path):
         s = line.strip()
         if not s or s.startswith("#"):
             continue
@@ -126,8 +135,8 @@ class TumImporter(Importer):
             T[:3, 3] = gt[k, 1:4]
             rgb, dep = src / rgb_n[i], src / dep_n[j]
             for p, lst in ((rgb, "rgb.txt"), (dep, "depth.txt")):
-                if not p.is_file():
-                    raise FormatError(f"image listed in {lst} not found", p)
+                if not _is_file(p):
+                    raise FormatError(f"image listed in {lst} not found", str(p)[:300])
             frames.append(Frame(stamp=rgb_t[i], pose=T, rgb=rgb, depth=dep))
         frames = frames[:: opts["stride"]]
         if not frames:

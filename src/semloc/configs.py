@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-import json
 import math
 import typing
 from pathlib import Path
@@ -138,23 +137,10 @@ def _coerce(value: Any, hint: Any, path: str, source: str | None) -> Any:
 
 
 def load_json(path: str | Path) -> Any:
-    """A JSON file's document, or a FormatError naming the file."""
-    try:
-        text = Path(path).read_bytes().decode("utf-8")
-    except FileNotFoundError:
-        raise FormatError("file not found", path) from None
-    except IsADirectoryError:
-        raise FormatError("is a folder, not a JSON file", path) from None
-    except OSError as exc:
-        raise FormatError(f"cannot read ({exc.strerror})", path) from None
-    except UnicodeDecodeError as exc:
-        raise FormatError(f"not UTF-8 text (byte {exc.start})", path) from None
-    try:
-        return json.loads(text)
-    except json.JSONDecodeError as exc:
-        raise FormatError(f"not JSON (line {exc.lineno}: {exc.msg})", path) from None
-    except RecursionError:
-        raise FormatError("JSON nested too deeply", path) from None
+    """A JSON config file's document, or a FormatError naming the file and line."""
+    from .io.text import read_json
+
+    return read_json(path)
 
 
 def check(ok: bool, message: str) -> None:

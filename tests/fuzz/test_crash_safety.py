@@ -61,13 +61,15 @@ def _semloc(*argv, env=None, **kw) -> subprocess.Popen:
 
 
 def _scans(db: Path) -> set[str]:
-    """The scans a database holds, by the CLI (empty set when there is no database)."""
-    if not db.exists():
+    """The scans a database holds, by the CLI (empty set when there is no database: no
+    file, or the empty file a writer killed while creating it leaves, which `db add` then
+    takes as a new database)."""
+    if not db.exists() or db.stat().st_size == 0:
         return set()
     p = _semloc("db", "info", db, "--json")
     out, err = p.communicate(timeout=120)
     assert p.returncode == 0, err
-    return set(json.loads(out)["scans"])
+    return set(json.loads(out)["names"])
 
 
 def _integrity(db: Path) -> None:
@@ -125,10 +127,6 @@ def test_sigkill_during_db_add_is_all_or_nothing(tmp_path, scans):
         kills["commit" if at_commit else "random"] += killed
         if at_commit:
             assert killed, "the child should have died at COMMIT"
-        if fresh and db.exists() and db.stat().st_size == 0:
-            # killed while creating the file: an empty file, no place in it. `db add`
-            # refuses an empty file ("not a semloc database"), so it is removed here.
-            db.unlink()
         _integrity(db)
         after = _scans(db)
         assert after in (before, before | names), (trial, before, after)

@@ -67,7 +67,9 @@ def add(
     from ..io.scan import read_scan_info
     from ..pipeline import load_or_describe, scan_cloud
 
-    if db.exists():  # a bad database file fails before any scan is described
+    # a bad database file fails before any scan is described (an empty file is a new
+    # database: what a writer killed while creating one leaves)
+    if db.exists() and not (db.is_file() and db.stat().st_size == 0):
         with PlaceDatabase.open(db) as database:
             if not replace:
                 for s in scans:

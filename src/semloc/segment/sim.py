@@ -354,22 +354,22 @@ class SimSegmenter(Segmenter):
 
     @classmethod
     def create(cls, arg: str | None, options: SegmentOptions) -> Segmenter:
-        import json
         from pathlib import Path
 
         from ..errors import FormatError
+        from ..io.text import read_json
 
         cfg = SimSegConfig(seed=options.seed)
         if arg:
             path = Path(arg)
+            if not path.exists():
+                raise FormatError("sim parameter file not found", path)
+            doc = read_json(path)
             try:
-                doc = json.loads(path.read_text())
                 if not isinstance(doc, dict):
                     raise ValueError("must hold a JSON object")
                 cfg = config_from_json(doc, cfg)
-            except FileNotFoundError:
-                raise FormatError("sim parameter file not found", path) from None
-            except (ValueError, TypeError) as exc:
+            except (ValueError, TypeError, OverflowError) as exc:
                 raise FormatError(str(exc), path) from None
         return cls(cfg)
 

@@ -7,10 +7,9 @@ alignment). Each query is a held-out rescan of a stored room. The same queries r
 twice in the same process:
 
 - **this path**: the database's prepared-cloud cache (each stored cloud decoded and
-  prepared for ICP once per process, least recently used out) and the default screen;
+  prepared for ICP once per process, least recently used out);
 - **the reference**: the earlier path, every candidate's cloud decoded and prepared
-  again for each query, and the full-size screen without early exit
-  (``align.screen.abandon = 0``).
+  again for each query (as it was read again from its scan folder).
 
 Both decisions are compared query by query (``same_decisions``).
 """
@@ -36,10 +35,8 @@ from .synth import synthetic_places
 
 log = logging.getLogger(__name__)
 
-# the earlier screen: 1500 points, no early exit (the default's before the cache)
-REFERENCE = DEFAULT.updated(
-    {"align": {"screen": {"samples": 1500, "overlap_samples": 4000, "abandon": 0.0}}}
-)
+# the same decision; only the cloud cache differs
+REFERENCE = DEFAULT
 
 
 def _sim_places(rooms: int, seed: int):

@@ -67,8 +67,8 @@ def query(
             "--dense",
             help="Time the decision the labelled clouds make instead: simulated rooms "
             "with stored clouds, filled up to each size with descriptor-only scans, "
-            "against the earlier path (clouds prepared again per query, full screen) in "
-            "the same run. Off by default.",
+            "against the earlier path (clouds prepared again per query) in the same run. "
+            "Off by default.",
         ),
     ] = False,
     rooms: Annotated[

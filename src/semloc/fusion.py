@@ -43,6 +43,13 @@ Choices beyond the paper (each a :class:`FusionConfig` field):
   size ``(h, w)`` other than ``(height, width)`` is sampled at the scaled pixel, nearest:
   the image pixel ``(col, row) = (round(u), round(v))`` reads map column
   ``floor((col + 0.5) * w / width)`` and row ``floor((row + 0.5) * h / height)``.
+* **Per-frame confidence weighting** (off by default). With ``confidence_temperature``
+  ``T``, a frame's log-likelihoods are multiplied by ``w = exp(-(1 - c) / T)`` before
+  they are added, ``c`` being the frame's mean confidence (the mean over its map's pixels
+  of the largest class probability): ``log_post[i] += w * log(max(p_pixel, floor))``. A
+  frame the network is unsure of (dim light, motion blur) then counts less; ``T = 0.1``
+  gives a frame of mean confidence 0.9 the weight 0.37 and one of 0.6 the weight 0.02.
+  None (the default) weights every frame 1, the plain Bayesian update.
 * **Bad frames.** A frame without a pose (None) or with a non-finite pose is skipped with a
   logged warning.
 """
@@ -154,6 +161,8 @@ class FusionConfig:
         observations of it (16); see the module docstring.
     block: side in metres of the cubes culled against each frame's frustum before any
         point is projected (0.5; 0 projects every point).
+    confidence_temperature: T of the per-frame confidence weighting (module docstring), or
+        None to weight every frame 1 (None).
     engine: "numpy", "numba" (the optional ``semloc[fast]`` extra: the gather, update and
         scatter of the visible points' log posteriors as one compiled loop, for float16
         probability maps; results are identical) or "auto" (numba when it is installed).
@@ -169,6 +178,7 @@ class FusionConfig:
     shift_every: int = 16
     block: float = 0.5
     engine: str = "auto"
+    confidence_temperature: float | None = None
 
     def __post_init__(self) -> None:
         if self.engine not in ENGINES:
@@ -181,6 +191,9 @@ class FusionConfig:
             raise ValueError(f"shift_every must be >= 1, found {self.shift_every}")
         if self.max_splat < 1:
             raise ValueError(f"max_splat must be >= 1, found {self.max_splat}")
+        t = self.confidence_temperature
+        if t is not None and not 0 < t < float("inf"):
+            raise ValueError(f"confidence_temperature must be positive, found {t}")
 
 
 def _intrinsics(K) -> tuple[float, float, float, float]:
@@ -465,6 +478,17 @@ def visible_mask(
     return z <= zbuf[lin] * np.float32(1.0 + rel_tol)
 
 
+def frame_weight(probs: np.ndarray, temperature: float | None) -> float:
+    """The fusion weight ``exp(-(1 - c) / temperature)`` of a frame whose (h, w, C) map
+    has mean confidence ``c`` (mean of the per-pixel maximum); 1.0 when temperature is
+    None."""
+    if temperature is None:
+        return 1.0
+    p = np.asarray(probs)
+    c = float(p.max(axis=-1).astype(np.float32).mean()) if p.size else 1.0
+    return float(np.exp(-(1.0 - min(c, 1.0)) / temperature))
+
+
 def scores_to_probs(
     scores: np.ndarray, method: str = "paper", temperature: float = 1.0
 ) -> np.ndarray:
@@ -607,14 +631,19 @@ class Fuser:
         idx, col, row = idx[vis], col[vis], row[vis]
         h, w, _ = probs.shape
         flat = sample_index(col, row, self.width, self.height, w, h)
+        weight = frame_weight(probs, cfg.confidence_temperature)
         kernel = self._kernel if probs.dtype == np.float16 else None
         if kernel is not None:
             rows = np.ascontiguousarray(probs).reshape(h * w, -1).view(np.uint16)
             lut = _log_lut(float(cfg.floor))
+            if weight != 1.0:
+                lut = lut * np.float32(weight)
             kernel(self.log_post, self.counts, idx, flat, rows, lut, cfg.shift_every)
             self.frames_used += 1
             return True
         lik = _log_likelihood(probs, flat, cfg.floor)
+        if weight != 1.0:
+            lik *= np.float32(weight)
         sub = np.take(self.log_post, idx, axis=0)
         sub += lik
         cnt = self.counts[idx] + 1

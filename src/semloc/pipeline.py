@@ -78,21 +78,58 @@ def fuse_scan(
     *,
     use_depth: bool = True,
     on_frame=None,
+    regularise: str | None = None,
+    size_prior: bool = False,
+    crf_config=None,
+    size_config=None,
 ) -> dict:
     """Fuse a scan folder's semantics/*.npz into its cloud (``semloc fuse``).
 
     Reads cloud.ply, poses.txt, the intrinsics (and, when given, depth_intrinsics: the
     depth camera's own, used to find each point's depth pixel) of scan.json, semantics/
-    (one .npz per pose, in order) and, with ``use_depth``, depth/; writes fused.ply (x y z red green
-    blue label confidence) and fused_probs.npy ((N, 37) float16), each atomically.
-    config: a :class:`semloc.fusion.FusionConfig`; on_frame(): called after each frame.
-    Returns the summary ``semloc fuse --json`` prints.
+    (one .npz per pose, in order) and, with ``use_depth``, depth/; writes fused.ply (x y z
+    red green blue label confidence) and fused_probs.npy ((N, 37) float16), each
+    atomically. config: a :class:`semloc.fusion.FusionConfig`; on_frame(): called after
+    each frame. regularise: None or ``"crf"`` (:func:`semloc.regularise.crf_regularise`
+    with ``crf_config``); size_prior: then :func:`semloc.regularise.size_prior_weighting`
+    with ``size_config``. When either runs, fused_probs.npy and fused.ply hold the
+    regularised labels and fused_probs_raw.npy the fusion's own probabilities (else a
+    stale fused_probs_raw.npy is removed). Every output is computed before the first is
+    written. Returns the summary ``semloc fuse --json`` prints.
     """
+    from .errors import InputError
+
+    if regularise not in (None, "none", "crf"):
+        raise InputError(f"--regularise must be none or crf, found {regularise!r}")
+    fused = fuse_scan_arrays(scan_dir, config, use_depth=use_depth, on_frame=on_frame)
+    probs, reg_doc = regularise_fused(
+        fused, regularise == "crf", size_prior, crf_config=crf_config, size_config=size_config
+    )
+    doc = write_fused(fused, probs)
+    if reg_doc:
+        doc["regularise"] = reg_doc
+    return doc
+
+
+class FusedScan:
+    """What :func:`fuse_scan_arrays` returns: ``scan`` (folder), ``cloud`` (the
+    :class:`semloc.io.ply.PlyCloud` read), ``probs`` (N, 37) float32 and ``counts`` (N,)
+    int32 of the fusion, and ``facts`` (frames used, skipped, depth) for the summary."""
+
+    def __init__(self, scan: Path, cloud, probs, counts, facts: dict) -> None:
+        self.scan, self.cloud, self.probs, self.counts, self.facts = (
+            scan, cloud, probs, counts, facts
+        )  # fmt: skip
+
+
+def fuse_scan_arrays(
+    scan_dir: str | os.PathLike[str], config=None, *, use_depth: bool = True, on_frame=None
+) -> FusedScan:
+    """The fusion of :func:`fuse_scan` without writing anything."""
     from .errors import FormatError, InputError
-    from .fusion import Fuser, FusionConfig, labels_from_probs
-    from .io.atomic import atomic_open
+    from .fusion import Fuser, FusionConfig
     from .io.images import read_depth
-    from .io.ply import read_ply, write_ply
+    from .io.ply import read_ply
     from .io.poses import read_tum_poses
     from .io.scan import INTRINSIC_KEYS
     from .io.semantics import read_probs
@@ -141,23 +178,83 @@ def fuse_scan(
         if on_frame is not None:
             on_frame()
     probs, counts = fuser.result()
+    used_depth = depth_files[0] is not None if depth_files else False
+    facts = {
+        "scan": info.name,
+        "frames_used": fuser.frames_used,
+        "frames_skipped": fuser.frames_skipped,
+        "depth": used_depth,
+        "depth_intrinsics": used_depth and depth_K is not None,
+    }
+    return FusedScan(scan, cloud, probs, counts, facts)
+
+
+def regularise_fused(
+    fused: FusedScan,
+    crf: bool = False,
+    size_prior: bool = False,
+    *,
+    crf_config=None,
+    size_config=None,
+) -> tuple[np.ndarray, dict]:
+    """The fused probabilities after the CRF (``crf``) and then the size prior
+    (``size_prior``): ((N, 37) float32, {"crf": facts, "size_prior": facts} of the steps
+    that ran, each with its seconds). Neither: ``fused.probs`` itself and {}."""
+    import time
+
+    from .regularise import crf_regularise, size_prior_weighting
+
+    probs, doc = fused.probs, {}
+    cloud = fused.cloud
+    if crf:
+        t = time.perf_counter()
+        normals = None
+        if all(k in cloud.properties for k in ("nx", "ny", "nz")):
+            normals = np.column_stack([cloud.properties[k] for k in ("nx", "ny", "nz")])
+        probs, facts = crf_regularise(
+            cloud.points, probs, fused.counts, cloud.colors, normals, crf_config
+        )
+        doc["crf"] = {**facts, "seconds": round(time.perf_counter() - t, 3)}
+    if size_prior:
+        t = time.perf_counter()
+        probs, facts = size_prior_weighting(cloud.points, probs, fused.counts, size_config)
+        doc["size_prior"] = {**facts, "seconds": round(time.perf_counter() - t, 3)}
+    return probs, doc
+
+
+def write_fused(fused: FusedScan, probs: np.ndarray | None = None) -> dict:
+    """Write fused.ply and fused_probs.npy from ``probs`` (default: the fusion's own) and,
+    when ``probs`` is not the fusion's, fused_probs_raw.npy (else a stale one is removed);
+    every file atomically. Returns the summary of :func:`fuse_scan`."""
+    from .fusion import labels_from_probs
+    from .io.atomic import atomic_open
+    from .io.ply import write_ply
+
+    scan, cloud, counts = fused.scan, fused.cloud, fused.counts
+    probs = fused.probs if probs is None else probs
     labels, conf = labels_from_probs(probs, counts)
     colors = cloud.colors
     if colors is None:
         colors = np.full((len(cloud), 3), 128, dtype=np.uint8)
+    raw_path = scan / "fused_probs_raw.npy"
+    if probs is not fused.probs:
+        with atomic_open(raw_path, "wb") as fh:
+            np.save(fh, fused.probs.astype(np.float16))
+    elif raw_path.exists():
+        raw_path.unlink()
     with atomic_open(scan / "fused_probs.npy", "wb") as fh:
         np.save(fh, probs.astype(np.float16))
     write_ply(scan / "fused.ply", cloud.points, colors, {"label": labels, "confidence": conf})
     seen = counts > 0
-    used_depth = depth_files[0] is not None if depth_files else False
+    f = fused.facts
     return {
-        "scan": info.name,
+        "scan": f["scan"],
         "points": len(cloud),
-        "frames_used": fuser.frames_used,
-        "frames_skipped": fuser.frames_skipped,
+        "frames_used": f["frames_used"],
+        "frames_skipped": f["frames_skipped"],
         "points_observed": int(seen.sum()),
         "mean_confidence": float(conf[seen].mean()) if seen.any() else 0.0,
         "mean_observations": float(counts[seen].mean()) if seen.any() else 0.0,
-        "depth": used_depth,
-        "depth_intrinsics": used_depth and depth_K is not None,
+        "depth": f["depth"],
+        "depth_intrinsics": f["depth_intrinsics"],
     }

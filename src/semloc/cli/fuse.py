@@ -33,23 +33,67 @@ def fuse(
     use_depth: Annotated[
         bool, typer.Option("--depth/--no-depth", help="Use depth/ images for visibility.")
     ] = True,
+    regularise: Annotated[
+        str,
+        typer.Option(
+            "--regularise",
+            help="none, or crf: a k-NN CRF over the cloud (position, colour, normal kernels; "
+            "docs/segmentation.md) after fusion; fused_probs_raw.npy keeps the fusion's own.",
+        ),
+    ] = "none",
+    size_prior: Annotated[
+        bool,
+        typer.Option(
+            "--size-prior/--no-size-prior",
+            help="Down-weight labels whose segments are implausibly long or short for the "
+            "class (the table in docs/segmentation.md), then cluster again (off).",
+        ),
+    ] = False,
+    crf_k: Annotated[int, typer.Option("--crf-k", help="CRF neighbours per point.")] = 12,
+    crf_iterations: Annotated[
+        int, typer.Option("--crf-iterations", help="CRF mean-field iterations.")
+    ] = 5,
+    confidence_temperature: Annotated[
+        float | None,
+        typer.Option(
+            "--confidence-temperature",
+            help="Weight each frame by exp(-(1 - mean confidence) / T) (default: off, "
+            "every frame weighs 1).",
+        ),
+    ] = None,
     json_out: Annotated[bool, typer.Option("--json", help="Print a JSON summary.")] = False,
 ) -> None:
     """Fuse semantics/*.npz into the cloud by a Bayesian multi-view update.
 
     Writes fused.ply (x y z red green blue label confidence; label = sunrgbd37 id, 0 and
-    confidence 0 for points never observed) and fused_probs.npy ((N, 37) float16).
+    confidence 0 for points never observed) and fused_probs.npy ((N, 37) float16); with
+    --regularise crf or --size-prior these hold the regularised labels and
+    fused_probs_raw.npy the fusion's own probabilities.
     """
+    from ..errors import InputError
     from ..fusion import FusionConfig
     from ..pipeline import fuse_scan
+    from ..regularise import CrfConfig
 
+    if regularise not in ("none", "crf"):
+        raise InputError(f"--regularise must be none or crf, found {regularise!r}")
+    if confidence_temperature is not None and not confidence_temperature > 0:
+        raise InputError(
+            f"--confidence-temperature must be positive, found {confidence_temperature}"
+        )
+    if not 0 < floor < 1:
+        raise InputError(f"--floor must lie in (0, 1), found {floor}")
+    crf = CrfConfig(k=crf_k, iterations=crf_iterations)
     total = len(list((scan / "semantics").glob("*.npz")))
     with progress(total or None, "fusing frames", disable=json_out) as (bar, task):
         doc = fuse_scan(
             scan,
-            FusionConfig(floor=floor, splat=splat),
+            FusionConfig(floor=floor, splat=splat, confidence_temperature=confidence_temperature),
             use_depth=use_depth,
             on_frame=lambda: bar.advance(task),
+            regularise=None if regularise == "none" else regularise,
+            size_prior=size_prior,
+            crf_config=crf,
         )
     used, skipped = doc["frames_used"], doc["frames_skipped"]
     if json_out:

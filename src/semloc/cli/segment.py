@@ -82,6 +82,15 @@ def segment(
             help="Deflate the .npz files (about 25% smaller, several times slower to write).",
         ),
     ] = False,
+    tta: Annotated[
+        str | None,
+        typer.Option(
+            "--tta",
+            help="Test-time augmentation, e.g. 'flip,scales=0.75,1.0': average the "
+            "probabilities of the mirrored frame and of the frame at each scale (default: "
+            "none, one pass).",
+        ),
+    ] = None,
     json_out: Annotated[bool, typer.Option("--json", help="Print a JSON summary.")] = False,
 ) -> None:
     """Segment every frame of SCAN into semantics/<frame>.npz.
@@ -94,6 +103,7 @@ def segment(
     from ..labels import get_label_set
     from ..segment import SegmentOptions, parse_model_spec
     from ..segment.run import frame_files, segment_scan
+    from ..segment.tta import parse_tta
 
     if labels is not None:
         get_label_set(labels)
@@ -109,6 +119,7 @@ def segment(
         output_size if output_size in (None, "image") else _size(output_size, "--output-size")
     )
     parse_model_spec(model)
+    tta_config = parse_tta(tta)
     options = SegmentOptions(
         labels=labels,
         input_size=_size(input_size, "--input-size"),
@@ -131,6 +142,7 @@ def segment(
             overwrite=overwrite,
             compress=compress,
             on_frame=lambda: bar.advance(task),
+            tta=tta_config,
         )
     n = doc["segmented"]
     if json_out:

@@ -79,13 +79,15 @@ def segment_scan(
     overwrite: bool = False,
     compress: bool = False,
     on_frame: Callable[[], None] | None = None,
+    tta=None,
 ) -> dict[str, Any]:
     """Segment every frame of ``scan`` that has no ``semantics/<frame>.npz`` yet (all with
     ``overwrite``) and return the summary ``semloc segment --json`` prints.
 
     model: a spec (``sim``, ``onnx:PATH``, ``tflite:PATH``) or a ready segmenter;
     output_size: (width, height), ``"image"``, or None for :func:`default_output_size`;
-    on_frame: called after each frame is written (progress).
+    on_frame: called after each frame is written (progress); tta: a
+    :class:`semloc.segment.tta.TtaConfig` (test-time augmentation) or None.
     Frame k + 1 is read and frame k - 1 written by worker threads while frame k is
     segmented (image decoding, file writes and the runtimes release the GIL); the
     summary's ``timing_seconds`` are the times the loop waited for each.
@@ -108,6 +110,10 @@ def segment_scan(
         segmenter = model
     else:
         segmenter = create_segmenter(model, options or SegmentOptions()) if todo else None
+    if segmenter is not None and tta is not None:
+        from .tta import with_tta
+
+        segmenter = with_tta(segmenter, tta)
     load_s = time.perf_counter() - t0
     needs = segmenter.needs if segmenter is not None else frozenset()
 

@@ -1,0 +1,318 @@
+"""A conditional random field over the fused cloud, solved by mean field on a k-NN graph.
+
+The fully connected CRF of SemanticFusion (Krähenbühl and Koltun's model on map elements)
+with each point's message restricted to its ``k`` nearest neighbours. For point ``i``
+with fused probabilities ``P_i`` (C,) from ``n_i`` observations:
+
+* **Unary.** ``u_i = unary_weight * log P_i / max(n_i, 1)``, the log-probability *per
+  observation* (the log of the geometric mean of the frames' distributions, up to a
+  constant). A Bayesian fusion of 30 frames makes ``log P`` about 30 times too confident
+  for a regulariser to weigh against; per observation, it is on the scale of one frame.
+* **Pairwise.** A Potts penalty ``w_ij [x_i != x_j]`` with two Gaussian kernels on the
+  position ``p``, the colour ``c`` (RGB 0..255) and the unit surface normal ``n`` (sign
+  ignored: ``|n_i - n_j|^2 := 2 (1 - |n_i . n_j|)``)::
+
+      w_ij = (w_app  exp(-|p_i-p_j|^2 / 2 θp^2 - |c_i-c_j|^2 / 2 θc^2)
+            + w_smooth exp(-|p_i-p_j|^2 / 2 θp^2 - |n_i-n_j|^2 / 2 θn^2)) / k
+
+  (appearance: nearby points of one colour tend to share a label; smoothness: nearby
+  points on one surface do). ``θp = position_scale * s`` where ``s`` is the cloud's median
+  nearest-neighbour spacing, so the kernels cover the same number of points whatever the
+  density; dividing by ``k`` makes the total pull on a point at most ``w_app + w_smooth``
+  whatever ``k``.
+* **Mean field.** ``Q_i ∝ exp(u_i + Σ_{j ∈ kNN(i)} w_ij Q_j)``, ``iterations`` times from
+  ``Q = softmax(u)``: the dense update's message ``Σ_j k(f_i, f_j) Q_j`` with the sum cut to
+  the neighbours (the kernels vanish further away), computed as one sparse (N, N) x (N, A)
+  product per iteration (``scipy.sparse``, CSR with exactly k entries a row). Only points
+  that were observed send messages; unobserved points keep their input row.
+* **Active classes.** Messages are computed for the ``A`` classes that some observed
+  point holds with per-observation probability >= ``active_min`` (a room holds 10-20 of the
+  37); the others get no message, an error below ``(w_app + w_smooth) * active_min`` nats.
+* **Output.** ``P'_i ∝ Q_i ** max(n_i, 1)``: the labels are the CRF's, the confidences are
+  back on the scale of the fused probabilities, so ``describe``'s ``min_confidence`` keeps
+  its meaning.
+
+Normals, when not given, are the smallest principal axis of the points in each cube of
+``normal_cell`` spacings (:func:`estimate_normals`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from ..errors import InputError, ShapeError, check_shape
+
+
+@dataclass(frozen=True)
+class CrfConfig:
+    """Settings of :func:`crf_regularise`; the defaults were chosen on the rendered
+    benchmark (``semloc bench labels``) and hold from 50k to 1M points because the
+    kernels scale with the cloud's spacing and the messages with ``k``.
+
+    k: neighbours per point (12).
+    iterations: mean-field iterations (5).
+    unary_weight: scale of the per-observation log-probability (1.0).
+    w_app: weight of the appearance kernel (position and colour) (3.0).
+    w_smooth: weight of the smoothness kernel (position and normal) (2.0).
+    position_scale: θp in units of the median point spacing (2.0).
+    theta_color: θc, RGB units 0..255 (20.0).
+    theta_normal: θn on ``|n_i - n_j|`` (0.3; a 30° fold already weighs 0.4, 90° nothing).
+    active_min: per-observation probability below which a class gets no message (1e-3).
+    normal_cell: side of the cubes normals are estimated in, in point spacings (4.0).
+    """
+
+    k: int = 12
+    iterations: int = 5
+    unary_weight: float = 1.0
+    w_app: float = 3.0
+    w_smooth: float = 2.0
+    position_scale: float = 2.0
+    theta_color: float = 20.0
+    theta_normal: float = 0.3
+    active_min: float = 1e-3
+    normal_cell: float = 4.0
+
+    def __post_init__(self) -> None:
+        check_config(self)
+
+    def to_json(self) -> dict[str, Any]:
+        from dataclasses import asdict
+
+        return asdict(self)
+
+
+def check_config(cfg: CrfConfig) -> None:
+    """:class:`InputError` naming the first bad field (one line)."""
+    if not isinstance(cfg.k, int) or isinstance(cfg.k, bool) or cfg.k < 1:
+        raise InputError(f"crf k must be an integer >= 1, found {cfg.k!r}")
+    it = cfg.iterations
+    if not isinstance(it, int) or isinstance(it, bool) or it < 0:
+        raise InputError(f"crf iterations must be an integer >= 0, found {it!r}")
+    for name in ("unary_weight", "position_scale", "theta_color", "theta_normal", "normal_cell"):
+        v = getattr(cfg, name)
+        if not isinstance(v, int | float) or isinstance(v, bool) or not 0 < v < float("inf"):
+            raise InputError(f"crf {name} must be a positive number, found {v!r}")
+    for name in ("w_app", "w_smooth"):
+        v = getattr(cfg, name)
+        if not isinstance(v, int | float) or isinstance(v, bool) or not 0 <= v < float("inf"):
+            raise InputError(f"crf {name} must be a number >= 0, found {v!r}")
+    if not 0 <= cfg.active_min < 1:
+        raise InputError(f"crf active_min must lie in [0, 1), found {cfg.active_min!r}")
+
+
+def knn(points: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
+    """The k nearest other points of each point: (dist (N, k) float32, index (N, k) int64).
+
+    points: (N, 3). With fewer than k + 1 points the missing neighbours are the point
+    itself at distance 0 (they carry no message: see :func:`pairwise_weights`).
+    """
+    from scipy.spatial import cKDTree
+
+    n = len(points)
+    kk = min(k + 1, n)
+    tree = cKDTree(points, balanced_tree=False, compact_nodes=False)
+    d, idx = tree.query(points, kk, workers=-1)
+    d = np.asarray(d, np.float32).reshape(n, kk)[:, 1:]
+    idx = np.asarray(idx, np.int64).reshape(n, kk)[:, 1:]
+    if kk < k + 1:
+        pad = k + 1 - kk
+        d = np.hstack([d, np.zeros((n, pad), np.float32)])
+        idx = np.hstack([idx, np.repeat(np.arange(n)[:, None], pad, axis=1)])
+    return d, idx
+
+
+def estimate_normals(points: np.ndarray, cell: float) -> np.ndarray:
+    """Unit normals (N, 3) float32: the smallest principal axis of the points in each
+    point's cube of side ``cell`` metres (one covariance per cube, from sums over its
+    points; a cube of fewer than 3 points gets the normal its covariance gives, which
+    only the normal kernel reads). points: (N, 3)."""
+    p = np.asarray(points, np.float64)
+    keys = np.floor(p / cell).astype(np.int64)
+    keys -= keys.min(axis=0)
+    dims = keys.max(axis=0) + 1
+    flat = (keys[:, 0] * dims[1] + keys[:, 1]) * dims[2] + keys[:, 2]
+    _, inv = np.unique(flat, return_inverse=True)
+    inv = inv.ravel()
+    v = int(inv.max()) + 1
+    cnt = np.bincount(inv, minlength=v).astype(np.float64)
+    mean = (
+        np.column_stack([np.bincount(inv, p[:, a], minlength=v) for a in range(3)]) / cnt[:, None]
+    )
+    d = p - mean[inv]
+    cov = np.empty((v, 3, 3))
+    for a in range(3):
+        for b in range(a, 3):
+            cov[:, a, b] = cov[:, b, a] = np.bincount(inv, d[:, a] * d[:, b], minlength=v)
+    _, vec = np.linalg.eigh(cov)
+    return vec[:, :, 0].astype(np.float32)[inv]
+
+
+def pairwise_weights(
+    points: np.ndarray,
+    dist: np.ndarray,
+    neighbours: np.ndarray,
+    normals: np.ndarray,
+    colors: np.ndarray | None,
+    config: CrfConfig,
+    spacing: float,
+) -> np.ndarray:
+    """w_ij of the module docstring for each point's neighbours: (N, k) float32.
+
+    points: (N, 3); dist, neighbours: (N, k) from :func:`knn`; normals: (N, 3) unit;
+    colors: (N, 3) uint8 or None (then the appearance kernel is position only);
+    spacing: metres. A neighbour that is the point itself weighs 0.
+    """
+    n, k = neighbours.shape
+    theta_p = config.position_scale * max(spacing, 1e-9)
+    out = np.empty((n, k), np.float32)
+    step = 262_144
+    nrm = np.asarray(normals, np.float32)
+    col = None if colors is None else np.asarray(colors, np.float32)
+    for s in range(0, n, step):
+        sl = slice(s, min(n, s + step))
+        nb = neighbours[sl]
+        gp = -(dist[sl].astype(np.float32) ** 2) / np.float32(2 * theta_p**2)
+        cos = np.abs(np.einsum("bi,bki->bk", nrm[sl], nrm[nb]))
+        gn = -2.0 * (1.0 - np.minimum(cos, 1.0)) / np.float32(2 * config.theta_normal**2)
+        smooth = np.exp(gp + gn) * np.float32(config.w_smooth)
+        if col is not None:
+            dc = col[sl, None, :] - col[nb]
+            gc = -np.einsum("bki,bki->bk", dc, dc) / np.float32(2 * config.theta_color**2)
+            app = np.exp(gp + gc)
+        else:
+            app = np.exp(gp)
+        w = app * np.float32(config.w_app) + smooth
+        w[nb == np.arange(s, sl.stop)[:, None]] = 0.0
+        out[sl] = w / np.float32(k)
+    return out
+
+
+def _softmax_rows(x: np.ndarray) -> np.ndarray:
+    x = x - x.max(axis=1, keepdims=True)
+    np.exp(x, out=x)
+    x /= x.sum(axis=1, keepdims=True)
+    return x
+
+
+def per_observation_log(probs: np.ndarray, counts: np.ndarray) -> np.ndarray:
+    """``log P_i / max(n_i, 1)``, renormalised per row (log-softmax): (N, C) float32."""
+    lp = np.log(np.maximum(np.asarray(probs, np.float32), np.float32(1e-30)))
+    lp /= np.maximum(np.asarray(counts), 1).astype(np.float32)[:, None]
+    lp -= lp.max(axis=1, keepdims=True)
+    lp -= np.log(np.exp(lp).sum(axis=1, keepdims=True))
+    return lp
+
+
+def from_per_observation(logq: np.ndarray, counts: np.ndarray) -> np.ndarray:
+    """Back to the fused scale: ``P ∝ exp(logq * max(n, 1))``, (N, C) float32."""
+    x = np.asarray(logq, np.float32) * np.maximum(np.asarray(counts), 1).astype(np.float32)[:, None]
+    return _softmax_rows(x)
+
+
+def mean_field(
+    unary: np.ndarray,
+    weights: np.ndarray,
+    neighbours: np.ndarray,
+    senders: np.ndarray,
+    iterations: int,
+    active_min: float,
+) -> tuple[np.ndarray, int]:
+    """Mean-field inference of the Potts CRF.
+
+    unary: (N, C) log potentials ``u_i``; weights, neighbours: (N, k); senders: (N,) bool,
+    the points whose Q enters the messages. ``log Q_i = u_i + m_i`` up to a normaliser,
+    with ``m_i = Σ_j w_ij Q_j`` on the active classes (0 on the others), iterated from
+    ``Q = softmax(u)``. The inactive classes receive no message, so their share of each
+    row is carried as one log-sum-exp column. Returns (``u + m`` (N, C) float32, the
+    unnormalised log Q, and the number of active classes).
+    """
+    from scipy.sparse import csr_matrix
+
+    n, c = unary.shape
+    k = neighbours.shape[1]
+    out = np.array(unary, np.float32, copy=True)
+    if iterations == 0 or n == 0 or not senders.any():
+        return out, 0
+    peak = np.exp(unary[senders] - unary[senders].max(axis=1, keepdims=True))
+    peak /= peak.sum(axis=1, keepdims=True)
+    active = np.flatnonzero((peak >= active_min).any(axis=0))
+    del peak
+    inactive = np.setdiff1d(np.arange(c), active)
+    ua = np.ascontiguousarray(unary[:, active])
+    if len(inactive):
+        ui = unary[:, inactive]
+        top = ui.max(axis=1)
+        rest = top + np.log(np.exp(ui - top[:, None]).sum(axis=1))
+    else:
+        rest = np.full(n, -np.inf, np.float32)
+    w = csr_matrix((weights.ravel(), neighbours.ravel(), np.arange(0, n * k + 1, k)), shape=(n, n))
+    send = senders.astype(np.float32)[:, None]
+    msg = np.zeros_like(ua)
+    for _ in range(iterations):
+        la = ua + msg
+        m = np.maximum(la.max(axis=1), rest)
+        la -= m[:, None]
+        np.exp(la, out=la)
+        z = la.sum(axis=1) + np.exp(rest - m)
+        la *= send / z[:, None]  # Q of the active classes, 0 for non-senders
+        msg = w @ la
+    out[:, active] += msg
+    return out, len(active)
+
+
+def crf_regularise(
+    points: np.ndarray,
+    probs: np.ndarray,
+    counts: np.ndarray,
+    colors: np.ndarray | None = None,
+    normals: np.ndarray | None = None,
+    config: CrfConfig | None = None,
+) -> tuple[np.ndarray, dict[str, Any]]:
+    """Regularise fused probabilities with the k-NN CRF (module docstring).
+
+    points: (N, 3) float; probs: (N, C) fused probabilities (rows sum to 1); counts: (N,)
+    observations per point (0 = never seen); colors: (N, 3) uint8 RGB or None; normals:
+    (N, 3) or None (estimated from the k-NN).
+    Returns (probs' (N, C) float32, rows summing to 1; rows of unobserved points as given)
+    and facts for the summary: spacing, active classes, points whose label changed.
+    """
+    cfg = config or CrfConfig()
+    points = np.asarray(points, np.float32)
+    check_shape("points", points, (None, 3))
+    n = len(points)
+    probs = np.asarray(probs, np.float32)
+    if probs.ndim != 2 or probs.shape[0] != n:
+        raise ShapeError(f"probs: expected shape (N={n}, C), found {probs.shape}")
+    check_shape("counts", np.asarray(counts), (n,))
+    if colors is not None:
+        check_shape("colors", np.asarray(colors), (n, 3))
+    if normals is not None:
+        check_shape("normals", np.asarray(normals), (n, 3))
+    counts = np.asarray(counts)
+    if n < 2:
+        return probs.copy(), {"points": n, "changed": 0}
+    dist, nb = knn(points, cfg.k)
+    first = dist[:, 0]
+    spacing = float(np.median(first[first > 0])) if (first > 0).any() else 0.0
+    if normals is None:
+        normals = estimate_normals(points, cfg.normal_cell * max(spacing, 1e-6))
+    else:
+        normals = np.asarray(normals, np.float32)
+        normals = normals / np.maximum(np.linalg.norm(normals, axis=1, keepdims=True), 1e-12)
+    weights = pairwise_weights(points, dist, nb, normals, colors, cfg, spacing)
+    seen = counts > 0
+    unary = per_observation_log(probs, counts) * np.float32(cfg.unary_weight)
+    logq, n_active = mean_field(unary, weights, nb, seen, cfg.iterations, cfg.active_min)
+    del unary
+    out = from_per_observation(logq, counts)
+    out[~seen] = probs[~seen]
+    changed = int((out[seen].argmax(axis=1) != probs[seen].argmax(axis=1)).sum())
+    return out, {
+        "points": n,
+        "spacing": round(spacing, 5),
+        "active_classes": n_active,
+        "changed": changed,
+    }

@@ -13,7 +13,8 @@ points' per-observation log-probability of that class (``log P / max(n, 1)``, se
 
 so the next most likely class takes over where the network was unsure, and a segment
 the frames agree on firmly keeps its label. The segments are then clustered again from
-the new labels, ``rounds`` times in all. Structure (wall, floor, ceiling) forms no
+the new labels, ``rounds`` times in all (a point is penalised at most once for each
+class, so a label the frames hold by more than ``max_penalty`` survives). Structure (wall, floor, ceiling) forms no
 segments and has no prior. The output is back on the fused scale
 (``P ∝ exp(n * per-observation log P)``).
 """
@@ -160,6 +161,7 @@ def size_prior_weighting(
     logp = per_observation_log(probs, counts)
     before = np.where(seen, logp.argmax(axis=1) + 1, 0)
     rounds = []
+    done = np.zeros(probs.shape, bool)
     for _ in range(cfg.rounds):
         labels = np.where(seen, logp.argmax(axis=1) + 1, 0)
         words = labels_to_words(labels)
@@ -180,7 +182,12 @@ def size_prior_weighting(
         pen_of[bad] = pen[bad]
         rows = np.flatnonzero(has & (pen_of[np.maximum(point_object, 0)] > 0))
         cls = labels[rows] - 1
+        fresh = ~done[rows, cls]  # a point loses a class once, however many rounds
+        rows, cls = rows[fresh], cls[fresh]
+        if len(rows) == 0:
+            break
         logp[rows, cls] -= pen_of[point_object[rows]]
+        done[rows, cls] = True
     out = from_per_observation(logp, counts)
     out[~seen] = probs[~seen]
     after = np.where(seen, out.argmax(axis=1) + 1, 0)

@@ -246,3 +246,68 @@ def test_depth_image_size_disagrees_with_depth_intrinsics(scan, capsys):
     line = _one_error_line(*_run(capsys, "fuse", scan), "000000.png")
     assert "depth_intrinsics" in line and "4x3" in line
     _nothing_written(scan)
+
+
+def test_fuse_regularise_crf_keeps_raw_probs(scan, capsys):
+    code, out, err = _run(capsys, "fuse", scan, "--regularise", "crf", "--size-prior", "--json")
+    assert code == 0, err
+    doc = json.loads(out)
+    assert set(doc["regularise"]) == {"crf", "size_prior"}
+    raw = np.load(scan / "fused_probs_raw.npy")
+    probs = np.load(scan / "fused_probs.npy")
+    assert raw.shape == probs.shape == (W * H + 1, 37)
+    # the two halves are clean: the CRF keeps every label, the raw file is the fusion's
+    labels = read_ply(scan / "fused.ply").properties["label"]
+    cols = np.tile(np.arange(W), H)
+    assert labels[:-1].tolist() == np.where(cols < W // 2, 5, 7).tolist()
+    p, q = 0.9**2, (0.1 / 36) ** 2
+    np.testing.assert_allclose(raw[:-1].max(axis=1).astype(float), p / (p + 36 * q), rtol=1e-3)
+    assert not [f for f in scan.iterdir() if f.name.endswith(".tmp")]
+    # fusing again without regularisation removes the stale raw file
+    assert _run(capsys, "fuse", scan)[0] == 0
+    assert not (scan / "fused_probs_raw.npy").exists()
+
+
+@pytest.mark.parametrize(
+    "args, name",
+    [
+        (["--regularise", "dense"], "--regularise"),
+        (["--regularise", "crf", "--crf-k", "0"], "k"),
+        (["--regularise", "crf", "--crf-iterations", "-2"], "iterations"),
+        (["--confidence-temperature", "0"], "--confidence-temperature"),
+        (["--floor", "2"], "--floor"),
+    ],
+)
+def test_fuse_bad_regularisation_options(scan, capsys, args, name):
+    _one_error_line(*_run(capsys, "fuse", scan, *args), name)
+    _nothing_written(scan)
+
+
+def test_confidence_weighting_discounts_an_unsure_frame():
+    from semloc.fusion import FusionConfig, frame_weight, fuse_frames
+
+    # one confident frame says chair, one unsure frame says table a little more strongly
+    # than chance; weighted, the confident frame decides
+    pts = np.array([[0.0, 0.0, 2.0]])
+    sure = np.full((1, 1, 37), 0.02 / 36, np.float32)
+    sure[..., 4] = 0.98
+    unsure = np.full((1, 1, 37), 0.5 / 35, np.float32)
+    unsure[..., 6] = 0.3
+    unsure[..., 4] = 0.2
+    K = (1.0, 1.0, 0.0, 0.0)
+    frames = [(np.eye(4), sure, None), (np.eye(4), unsure, None)] * 1
+    plain, _ = fuse_frames(pts, frames, K, 1, 1, FusionConfig(engine="numpy"))
+    weighted, _ = fuse_frames(
+        pts, frames, K, 1, 1, FusionConfig(engine="numpy", confidence_temperature=0.1)
+    )
+    w_sure, w_unsure = frame_weight(sure, 0.1), frame_weight(unsure, 0.1)
+    assert w_sure == pytest.approx(np.exp(-0.02 / 0.1), rel=1e-5)
+    assert w_unsure == pytest.approx(np.exp(-0.7 / 0.1), rel=1e-5)
+    # log-odds chair : table = w_sure log(0.98 / (0.02/36)) + w_unsure log(0.2 / 0.3)
+    want = w_sure * np.log(0.98 / (0.02 / 36)) + w_unsure * np.log(0.2 / 0.3)
+    got = np.log(weighted[0, 4] / weighted[0, 6])
+    assert got == pytest.approx(want, rel=1e-3)
+    assert np.log(plain[0, 4] / plain[0, 6]) == pytest.approx(
+        np.log(0.98 / (0.02 / 36)) + np.log(0.2 / 0.3), rel=1e-3
+    )
+    assert frame_weight(sure, None) == 1.0

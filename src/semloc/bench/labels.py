@@ -132,7 +132,8 @@ def run(
         base = out["variants"].get("fusion")
         if base is not None:
             for entry in out["variants"].values():
-                entry["miou_gain_points"] = round(100 * (entry["fused_miou"] - base["fused_miou"]), 2)
+                gain = entry["fused_miou"] - base["fused_miou"]
+                entry["miou_gain_points"] = round(100 * gain, 2)
         for f in fused:
             write_fused(f)
         return out

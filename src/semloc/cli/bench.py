@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Annotated, Any
 
 import typer
@@ -156,9 +157,7 @@ def fusion(
     seed: Annotated[int, typer.Option("--seed", help="Seed of the synthetic scene.")] = 0,
     engine: Annotated[
         str,
-        typer.Option(
-            "--engine", help="auto (numba when installed: semloc[fast]), numpy or numba."
-        ),
+        typer.Option("--engine", help="auto (numba when installed: semloc[fast]), numpy or numba."),
     ] = "auto",
     json_out: JsonDoc = False,
 ) -> None:
@@ -238,6 +237,75 @@ def render(
     from ..bench.render import run
 
     doc = run(frames, rooms=rooms, reference_pixels=reference_pixels, seed=seed)
+    _print_doc(doc, json_out)
+
+
+@bench_app.command("crf")
+def crf(
+    points: Annotated[
+        int, typer.Option("--points", min=1000, help="Points in the simulated room cloud.")
+    ] = 1_000_000,
+    reference_points: Annotated[
+        int,
+        typer.Option(
+            "--reference-points",
+            min=0,
+            help="Points of a random subset also run through the dense reference (its "
+            "memory grows with the square).",
+        ),
+    ] = 2000,
+    seed: Annotated[int, typer.Option("--seed", help="Seed of the room and the noise.")] = 0,
+    json_out: JsonDoc = False,
+) -> None:
+    """The k-NN CRF (fuse --regularise crf) on a simulated room with synthetic fused
+    probabilities (10% of the points wrong): seconds, label accuracy before and after, and
+    the speedup over a dense reference (full distance matrix, pair loop, dense mean field)
+    on a subset, whose labels must agree."""
+    from ..bench.crf import run
+
+    if reference_points > 5000:
+        raise InputError(f"--reference-points must be at most 5000, found {reference_points}")
+    doc = run(points, reference_points, seed)
+    _print_doc(doc, json_out)
+
+
+@bench_app.command("labels")
+def labels(
+    data: Annotated[
+        Path | None,
+        typer.Option(
+            "--data",
+            help="Folder of rendered scans (semloc sim --render) to use, or to render into "
+            "when empty; its fused outputs are rewritten (default: a temporary folder).",
+        ),
+    ] = None,
+    rooms: Annotated[int, typer.Option("--rooms", min=2, help="Rooms rendered.")] = 4,
+    scans: Annotated[int, typer.Option("--scans", min=2, help="Scans per room.")] = 2,
+    frames: Annotated[int, typer.Option("--frames", min=1, help="Frames per scan.")] = 30,
+    seed: Annotated[int, typer.Option("--seed", help="Seed of the rooms and segmenter.")] = 7,
+    downstream: Annotated[
+        bool,
+        typer.Option(
+            "--downstream/--no-downstream",
+            help="Also evaluate the default decision leave-one-out for each variant.",
+        ),
+    ] = True,
+    json_out: JsonDoc = False,
+) -> None:
+    """Fused-label mIoU on rendered scans (simulated segmenter) for fusion alone, with the
+    CRF, with the size prior and with both: mIoU, seconds and the default decision's
+    accuracy for each."""
+    from ..bench.labels import run
+
+    doc = run(
+        data,
+        rooms=rooms,
+        scans=scans,
+        frames=frames,
+        seed=seed,
+        downstream=downstream,
+        report=lambda line: err_console.print(f"[dim]{line}[/dim]"),
+    )
     _print_doc(doc, json_out)
 
 

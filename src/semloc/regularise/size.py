@@ -14,8 +14,8 @@ points' per-observation log-probability of that class (``log P / max(n, 1)``, se
 so the next most likely class takes over where the network was unsure, and a segment
 the frames agree on firmly keeps its label. The segments are then clustered again from
 the new labels, ``rounds`` times in all (a point is penalised at most once for each
-class, so a label the frames hold by more than ``max_penalty`` survives). Structure (wall, floor, ceiling) forms no
-segments and has no prior. The output is back on the fused scale
+class, so a label the frames hold by more than ``max_penalty`` survives). Structure
+(wall, floor, ceiling) forms no segments and has no prior. The output is back on the fused scale
 (``P ∝ exp(n * per-observation log P)``).
 """
 

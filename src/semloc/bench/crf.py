@@ -1,0 +1,132 @@
+"""``semloc bench crf``: the k-NN CRF on a densely simulated room, against a dense reference.
+
+The cloud is :func:`semloc.bench.describe.bench_cloud` (a simulated room sampled to the
+requested size). Its fused probabilities are synthetic: every point was seen by 10
+frames, each giving its class 0.6 and the rest evenly, and 10% of the points, drawn at
+random, were given a wrong class. Colours come from the class with
+a little noise. The CRF runs on the whole cloud (timed, with its stages), and on a
+random subset of ``reference_points`` both the CRF and a straightforward reference run:
+neighbours from the full distance matrix, a Python loop over the pairs for the kernels,
+the mean field as a dense (n, n) matrix product over all 37 classes. The two must give
+the same labels; the speedup is measured on that subset.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Any
+
+import numpy as np
+
+from ..regularise.crf import (
+    CrfConfig,
+    crf_regularise,
+    estimate_normals,
+    from_per_observation,
+    per_observation_log,
+)
+
+C = 37
+
+
+def bench_inputs(n_points: int, seed: int = 0):
+    """(points (N, 3), probs (N, 37) float32, counts (N,), colors (N, 3) uint8, truth (N,)
+    0-based classes) of the module docstring."""
+    from .describe import bench_cloud
+
+    points, labels = bench_cloud(n_points, seed)
+    rng = np.random.default_rng(seed)
+    truth = np.clip(labels.astype(np.int64) - 1, 0, C - 1)
+    n = len(points)
+    given = truth.copy()
+    wrong = rng.random(n) < 0.1
+    given[wrong] = (truth[wrong] + 1 + rng.integers(0, C - 1, wrong.sum())) % C
+    per = np.full((n, C), 0.4 / (C - 1), np.float32)
+    per[np.arange(n), given] = 0.6
+    counts = np.full(n, 10, np.int32)
+    probs = from_per_observation(np.log(per), counts)
+    palette = rng.integers(30, 226, (C, 3))
+    colors = np.clip(palette[truth] + rng.normal(0, 6, (n, 3)), 0, 255).astype(np.uint8)
+    return points, probs, counts, colors, truth
+
+
+def reference_crf(points, probs, counts, colors, config: CrfConfig) -> np.ndarray:
+    """The same CRF done directly (module docstring): (n, 37) probabilities."""
+    n = len(points)
+    p = np.asarray(points, np.float64)
+    d2 = ((p[:, None, :] - p[None, :, :]) ** 2).sum(axis=2)
+    np.fill_diagonal(d2, np.inf)
+    nb = np.argsort(d2, axis=1, kind="stable")[:, : config.k]
+    spacing = float(np.median(np.sqrt(d2[np.arange(n), nb[:, 0]])))
+    normals = estimate_normals(p, config.normal_cell * spacing)
+    theta_p = config.position_scale * spacing
+    W = np.zeros((n, n))
+    col = colors.astype(np.float64)
+    for i in range(n):
+        for j in nb[i]:
+            dp2 = d2[i, j]
+            dc2 = float(((col[i] - col[j]) ** 2).sum())
+            cos = min(1.0, abs(float(normals[i] @ normals[j])))
+            dn2 = 2.0 * (1.0 - cos)
+            app = np.exp(-dp2 / (2 * theta_p**2) - dc2 / (2 * config.theta_color**2))
+            smooth = np.exp(-dp2 / (2 * theta_p**2) - dn2 / (2 * config.theta_normal**2))
+            W[i, j] += (config.w_app * app + config.w_smooth * smooth) / config.k
+    u = per_observation_log(probs, counts).astype(np.float64) * config.unary_weight
+    q = np.exp(u - u.max(axis=1, keepdims=True))
+    q /= q.sum(axis=1, keepdims=True)
+    logits = u
+    for _ in range(config.iterations):
+        logits = u + W @ (q * (counts > 0)[:, None])
+        q = np.exp(logits - logits.max(axis=1, keepdims=True))
+        q /= q.sum(axis=1, keepdims=True)
+    return from_per_observation(logits.astype(np.float32), counts)
+
+
+def run(
+    n_points: int = 1_000_000,
+    reference_points: int = 2000,
+    seed: int = 0,
+    config: CrfConfig | None = None,
+) -> dict[str, Any]:
+    """The benchmark document: seconds for the whole cloud, label accuracy before and
+    after, and the speedup over the reference on ``reference_points`` points."""
+    cfg = config or CrfConfig()
+    points, probs, counts, colors, truth = bench_inputs(n_points, seed)
+    t = time.perf_counter()
+    cpu = time.process_time()
+    out, facts = crf_regularise(points, probs, counts, colors, None, cfg)
+    seconds = time.perf_counter() - t
+    cpu_s = time.process_time() - cpu
+    doc: dict[str, Any] = {
+        "points": len(points),
+        "seconds": round(seconds, 3),
+        "cpu_seconds": round(cpu_s, 3),
+        "points_per_second": round(len(points) / seconds),
+        "active_classes": facts.get("active_classes"),
+        "accuracy_before": round(float((probs.argmax(1) == truth).mean()), 4),
+        "accuracy_after": round(float((out.argmax(1) == truth).mean()), 4),
+    }
+    if reference_points:
+        rng = np.random.default_rng(seed + 1)
+        m = min(reference_points, len(points))
+        sub = np.sort(rng.choice(len(points), m, replace=False))
+        args = (points[sub], probs[sub], counts[sub], colors[sub])
+        t = time.perf_counter()
+        mine, _ = crf_regularise(*args, None, cfg)
+        t_mine = time.perf_counter() - t
+        t = time.perf_counter()
+        ref = reference_crf(*args, cfg)
+        t_ref = time.perf_counter() - t
+        doc.update(
+            {
+                "reference_points": m,
+                "reference_seconds": round(t_ref, 3),
+                "crf_seconds_same_points": round(t_mine, 4),
+                "speedup_vs_reference": round(t_ref / t_mine, 1),
+                "labels_agree_with_reference": round(
+                    float((mine.argmax(1) == ref.argmax(1)).mean()), 4
+                ),
+                "max_probability_difference": round(float(np.abs(mine - ref).max()), 4),
+            }
+        )
+    return doc

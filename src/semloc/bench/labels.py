@@ -140,3 +140,88 @@ def run(
     finally:
         if tmp is not None:
             tmp.cleanup()
+
+
+def cross_view_agreement(scan_dir: Path, frame_step: int = 3) -> dict[str, Any]:
+    """How often a frame's own label agrees with the fused one, for a scan without ground
+    truth: the fused labels (fused.ply) are rendered into every ``frame_step``-th frame
+    (:func:`semloc.evaluate.endtoend.fused_label_image`, depth-confirmed when depth/ is
+    there) and compared with the argmax of the frame's map on the pixels a fused label
+    lands on. Returns {"agreement", "pixels", "histogram": share of the observed points
+    per label name, largest first}."""
+    from ..evaluate.endtoend import fused_label_image
+    from ..io.images import read_depth
+    from ..io.ply import read_ply
+    from ..io.poses import read_tum_poses
+    from ..io.scan import read_scan_info
+    from ..io.semantics import read_probs
+    from ..labels import SUNRGBD37
+
+    scan = Path(scan_dir)
+    info = read_scan_info(scan)
+    intr = info.intrinsics or {}
+    K = (intr["fx"], intr["fy"], intr["cx"], intr["cy"])
+    image_size = (int(intr["width"]), int(intr["height"]))
+    poses = read_tum_poses(scan / "poses.txt")
+    sems = sorted((scan / "semantics").glob("*.npz"))
+    depths = sorted((scan / "depth").glob("*.png")) if (scan / "depth").is_dir() else []
+    fused = read_ply(scan / "fused.ply")
+    labels = fused.properties["label"].astype(np.int64)
+    agree = total = 0
+    for k in range(0, min(len(poses), len(sems)), frame_step):
+        probs = read_probs(sems[k])
+        h, w = probs.shape[:2]
+        single = probs.argmax(axis=2).astype(np.int64) + 1
+        depth = read_depth(depths[k], info.depth_scale) if len(depths) == len(poses) else None
+        mine = fused_label_image(fused.points, labels, poses[k], K, image_size, (w, h), depth)
+        where = mine > 0
+        agree += int((single[where] == mine[where]).sum())
+        total += int(where.sum())
+    seen = labels[labels > 0]
+    counts = np.bincount(seen, minlength=len(SUNRGBD37) + 1)
+    order = np.argsort(-counts[1:], kind="stable")
+    hist = {SUNRGBD37[i]: round(counts[i + 1] / max(1, len(seen)), 4) for i in order
+            if counts[i + 1] > 0}  # fmt: skip
+    return {"agreement": round(agree / total, 4) if total else None, "pixels": total,
+            "histogram": hist}  # fmt: skip
+
+
+def run_real(
+    scan_dir: Path,
+    *,
+    variants: tuple[str, ...] = tuple(VARIANTS),
+    crf_config=None,
+    size_config=None,
+    report: Callable[[str], None] = lambda line: None,
+) -> dict[str, Any]:
+    """The variants on a segmented scan without ground truth (a real model's semantics/):
+    seconds, cross-view agreement and label histogram of each
+    (:func:`cross_view_agreement`). The scan is left with the fusion-alone outputs."""
+    from ..pipeline import fuse_scan_arrays, regularise_fused, write_fused
+
+    t = time.perf_counter()
+    fused = fuse_scan_arrays(scan_dir)
+    out: dict[str, Any] = {
+        "scan": fused.facts["scan"],
+        "points": len(fused.cloud),
+        "points_observed": int((fused.counts > 0).sum()),
+        "fusion_seconds": round(time.perf_counter() - t, 3),
+        "variants": {},
+    }
+    for name in variants:
+        crf, size = VARIANTS[name]
+        t = time.perf_counter()
+        probs, _ = regularise_fused(
+            fused, crf, size, crf_config=crf_config, size_config=size_config
+        )
+        seconds = time.perf_counter() - t
+        write_fused(fused, probs)
+        entry = {"seconds": round(seconds, 3), **cross_view_agreement(fused.scan)}
+        seen = fused.counts > 0
+        entry["points_relabelled"] = int(
+            (probs[seen].argmax(1) != fused.probs[seen].argmax(1)).sum()
+        )
+        out["variants"][name] = entry
+        report(f"{name}: agreement {entry['agreement']}, {seconds:.1f} s")
+    write_fused(fused)
+    return out

@@ -290,13 +290,31 @@ def labels(
             help="Also evaluate the default decision leave-one-out for each variant.",
         ),
     ] = True,
+    real: Annotated[
+        Path | None,
+        typer.Option(
+            "--real",
+            help="Instead, a scan folder segmented by a real model (semantics/ present, no "
+            "ground truth): cross-view agreement and label histogram of each variant.",
+        ),
+    ] = None,
     json_out: JsonDoc = False,
 ) -> None:
     """Fused-label mIoU on rendered scans (simulated segmenter) for fusion alone, with the
     CRF, with the size prior and with both: mIoU, seconds and the default decision's
-    accuracy for each."""
-    from ..bench.labels import run
+    accuracy for each. With --real SCAN: the share of a frame's labels that agree with
+    the fused ones, and the label histogram, for each."""
+    from ..bench.labels import run, run_real
 
+    report = lambda line: err_console.print(f"[dim]{line}[/dim]")  # noqa: E731
+    if real is not None:
+        from ..io.scan import read_scan_info
+
+        read_scan_info(real)
+        if not list((real / "semantics").glob("*.npz")):
+            raise InputError(f"{real}: no semantics/*.npz (run semloc segment first)")
+        _print_doc(run_real(real, report=report), json_out)
+        return
     doc = run(
         data,
         rooms=rooms,
@@ -304,7 +322,7 @@ def labels(
         frames=frames,
         seed=seed,
         downstream=downstream,
-        report=lambda line: err_console.print(f"[dim]{line}[/dim]"),
+        report=report,
     )
     _print_doc(doc, json_out)
 

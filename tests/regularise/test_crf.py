@@ -113,9 +113,12 @@ def test_rigid_motion_leaves_the_result_unchanged(seed):
     probs = rng.dirichlet(np.ones(C), 200).astype(np.float32)
     counts = rng.integers(0, 5, 200)
     colors = rng.integers(0, 255, (200, 3)).astype(np.uint8)
+    normals = rng.normal(size=(200, 3))
+    normals /= np.linalg.norm(normals, axis=1, keepdims=True)
     R = Rotation.random(random_state=seed).as_matrix()
-    a, _ = crf_regularise(pts, probs, counts, colors)
-    b, _ = crf_regularise(pts @ R.T + [1, -2, 3], probs, counts, colors)
+    # given normals (estimated ones come from an axis-aligned grid of cubes)
+    a, _ = crf_regularise(pts, probs, counts, colors, normals)
+    b, _ = crf_regularise(pts @ R.T + [1, -2, 3], probs, counts, colors, normals @ R.T)
     np.testing.assert_allclose(a, b, atol=2e-3)
 
 

@@ -49,10 +49,10 @@ def fuse(
             "class (the table in docs/segmentation.md), then cluster again (off).",
         ),
     ] = False,
-    crf_k: Annotated[int, typer.Option("--crf-k", help="CRF neighbours per point.")] = 12,
+    crf_k: Annotated[int, typer.Option("--crf-k", help="CRF neighbours per point.")] = 8,
     crf_iterations: Annotated[
         int, typer.Option("--crf-iterations", help="CRF mean-field iterations.")
-    ] = 5,
+    ] = 8,
     confidence_temperature: Annotated[
         float | None,
         typer.Option(

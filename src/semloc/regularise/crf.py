@@ -52,11 +52,11 @@ class CrfConfig:
     benchmark (``semloc bench labels``) and hold from 50k to 1M points because the
     kernels scale with the cloud's spacing and the messages with ``k``.
 
-    k: neighbours per point (12).
-    iterations: mean-field iterations (5).
+    k: neighbours per point (8).
+    iterations: mean-field iterations (8).
     unary_weight: scale of the per-observation log-probability (1.0).
-    w_app: weight of the appearance kernel (position and colour) (3.0).
-    w_smooth: weight of the smoothness kernel (position and normal) (2.0).
+    w_app: weight of the appearance kernel (position and colour) (8.0).
+    w_smooth: weight of the smoothness kernel (position and normal) (8.0).
     position_scale: θp in units of the median point spacing (2.0).
     theta_color: θc, RGB units 0..255 (20.0).
     theta_normal: θn on ``|n_i - n_j|`` (0.3; a 30° fold already weighs 0.4, 90° nothing).
@@ -64,11 +64,11 @@ class CrfConfig:
     normal_cell: side of the cubes normals are estimated in, in point spacings (4.0).
     """
 
-    k: int = 12
-    iterations: int = 5
+    k: int = 8
+    iterations: int = 8
     unary_weight: float = 1.0
-    w_app: float = 3.0
-    w_smooth: float = 2.0
+    w_app: float = 8.0
+    w_smooth: float = 8.0
     position_scale: float = 2.0
     theta_color: float = 20.0
     theta_normal: float = 0.3

@@ -53,7 +53,7 @@ def bench_inputs(n_points: int, seed: int = 0):
 def reference_crf(points, probs, counts, colors, config: CrfConfig) -> np.ndarray:
     """The same CRF done directly (module docstring): (n, 37) probabilities."""
     n = len(points)
-    p = np.asarray(points, np.float64)
+    p = np.asarray(points, np.float32).astype(np.float64)  # the CRF's float32 coordinates
     d2 = ((p[:, None, :] - p[None, :, :]) ** 2).sum(axis=2)
     np.fill_diagonal(d2, np.inf)
     nb = np.argsort(d2, axis=1, kind="stable")[:, : config.k]

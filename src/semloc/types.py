@@ -36,7 +36,9 @@ class Objects:
 
     @classmethod
     def empty(cls) -> Objects:
-        return cls(np.empty(0, np.int16), np.empty((0, 3)), np.empty(0), np.empty(0, np.int64))
+        return cls(
+            np.empty(0, np.int16), np.empty((0, 3)), np.empty(0), np.empty(0, np.int64)
+        )
 
 
 @dataclass

@@ -73,7 +73,9 @@ def object_graph(
     a, b, v, d = a[keep], b[keep], v[keep], d[keep]
     elev = np.arcsin(np.clip((v @ _unit(up)) / np.maximum(d, 1e-12), -1.0, 1.0))
     r = np.maximum(np.asarray(objects.radii, dtype=np.float64), 1e-3)
-    return ObjectGraph(np.column_stack([a, b]).astype(np.int64), d, elev, np.log(r[a] / r[b]))
+    return ObjectGraph(
+        np.column_stack([a, b]).astype(np.int64), d, elev, np.log(r[a] / r[b])
+    )
 
 
 def node_signatures(objects: Objects, radius: float = LINK_RADIUS) -> np.ndarray:

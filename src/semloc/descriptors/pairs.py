@@ -18,7 +18,6 @@ from ..types import Objects
 
 __all__ = ["BOSWD_DIM", "DISTANCE_EDGES", "MAX_DISTANCE", "N_BINS", "boswd", "pair_index"]
 
-
 def boswd(objects: Objects) -> np.ndarray:
     """(3570,) int64 counts: index ``pair_index(i, j) * N_BINS + bin``."""
     out = np.zeros(BOSWD_DIM, dtype=np.int64)

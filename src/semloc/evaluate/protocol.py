@@ -236,7 +236,9 @@ def _outcome(
         fraction=float(d.verification.fraction) if d.verification is not None else 0.0,
         refined=d.refinement is not None,
         overlap=float(d.refinement.object_overlap) if d.refinement is not None else None,
-        covisible=(float(d.refinement.covisible_overlap) if d.refinement is not None else None),
+        covisible=(
+            float(d.refinement.covisible_overlap) if d.refinement is not None else None
+        ),
     )
 
 

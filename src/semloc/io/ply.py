@@ -79,7 +79,9 @@ def read_ply(path: PathLike, *, require: tuple[str, ...] = ()) -> Cloud:
         colors = np.column_stack([np.asarray(data[n]) for n in _RGB])
         if colors.dtype != np.uint8:
             colors = np.clip(colors, 0, 255).astype(np.uint8)
-    props = {n: np.ascontiguousarray(data[n]) for n in names if n not in _XYZ and n not in _RGB}
+    props = {
+        n: np.ascontiguousarray(data[n]) for n in names if n not in _XYZ and n not in _RGB
+    }
     return Cloud(points, colors, props)
 
 

@@ -365,7 +365,9 @@ def dense_decision(
             continue
         v = decision.verified.get(i)
         seeds = [v.pose] if v is not None and v.pose is not None else []
-        r = align_clouds(query_cloud, target, query.up, get_place(i).up, seeds, prepared=prepared)
+        r = align_clouds(
+            query_cloud, target, query.up, get_place(i).up, seeds, prepared=prepared
+        )
         if r is not None:
             screened[i] = r
     if not screened:

@@ -369,9 +369,9 @@ def generate_dataset(
     return written
 
 
-def bench_room_cloud(
-    n_points: int, seed: int = 0, kind: str = "classroom"
-) -> tuple[np.ndarray, np.ndarray]:
+def bench_room_cloud(n_points: int, seed: int = 0, kind: str = "classroom") -> tuple[
+    np.ndarray, np.ndarray
+]:
     """A densely sampled room of about ``n_points`` points, for benchmarks.
 
     Samples the surfaces of one room of ``kind`` at the density that yields ``n_points``

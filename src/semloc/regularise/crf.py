@@ -113,7 +113,7 @@ def knn(points: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
 
     n = len(points)
     kk = min(k + 1, n)
-    tree = cKDTree(points, balanced_tree=False, compact_nodes=False)
+    tree = cKDTree(points)
     d, idx = tree.query(points, kk, workers=-1)
     d = np.asarray(d, np.float32).reshape(n, kk)[:, 1:]
     idx = np.asarray(idx, np.int64).reshape(n, kk)[:, 1:]
@@ -294,6 +294,26 @@ def crf_regularise(
     counts = np.asarray(counts)
     if n < 2:
         return probs.copy(), {"points": n, "changed": 0}
+    # work in a spatial order (by 0.25 m cubes): neighbours then sit in nearby rows, which
+    # makes the k-NN queries, the gathers and the sparse products cache-friendly
+    cube = np.floor(points / np.float32(0.25)).astype(np.int64)
+    order = np.lexsort((cube[:, 2], cube[:, 1], cube[:, 0]))
+    out, facts = _crf_ordered(
+        points[order],
+        probs[order],
+        counts[order],
+        None if colors is None else np.asarray(colors)[order],
+        None if normals is None else np.asarray(normals)[order],
+        cfg,
+    )
+    result = np.empty_like(out)
+    result[order] = out
+    return result, facts
+
+
+def _crf_ordered(points, probs, counts, colors, normals, cfg: CrfConfig):
+    """:func:`crf_regularise` on arrays already in spatial order."""
+    n = len(points)
     dist, nb = knn(points, cfg.k)
     first = dist[:, 0]
     spacing = float(np.median(first[first > 0])) if (first > 0).any() else 0.0

@@ -197,15 +197,22 @@ def regularise_fused(
     crf_config=None,
     size_config=None,
 ) -> tuple[np.ndarray, dict]:
-    """The fused probabilities after the CRF (``crf``) and then the size prior
-    (``size_prior``): ((N, 37) float32, {"crf": facts, "size_prior": facts} of the steps
-    that ran, each with its seconds). Neither: ``fused.probs`` itself and {}."""
+    """The fused probabilities after the size prior (``size_prior``) and then the CRF
+    (``crf``): ((N, 37) float32, {"crf": facts, "size_prior": facts} of the steps that
+    ran, each with its seconds). Neither: ``fused.probs`` itself and {}. The size prior
+    goes first: the CRF's output is sharper than fusion's per observation, so a size
+    penalty applied after it rarely changes a label, while applied before, the CRF
+    spreads it over the segment."""
     import time
 
     from .regularise import crf_regularise, size_prior_weighting
 
     probs, doc = fused.probs, {}
     cloud = fused.cloud
+    if size_prior:
+        t = time.perf_counter()
+        probs, facts = size_prior_weighting(cloud.points, probs, fused.counts, size_config)
+        doc["size_prior"] = {**facts, "seconds": round(time.perf_counter() - t, 3)}
     if crf:
         t = time.perf_counter()
         normals = None
@@ -215,10 +222,6 @@ def regularise_fused(
             cloud.points, probs, fused.counts, cloud.colors, normals, crf_config
         )
         doc["crf"] = {**facts, "seconds": round(time.perf_counter() - t, 3)}
-    if size_prior:
-        t = time.perf_counter()
-        probs, facts = size_prior_weighting(cloud.points, probs, fused.counts, size_config)
-        doc["size_prior"] = {**facts, "seconds": round(time.perf_counter() - t, 3)}
     return probs, doc
 
 

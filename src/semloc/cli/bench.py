@@ -290,6 +290,12 @@ def labels(
             help="Also evaluate the default decision leave-one-out for each variant.",
         ),
     ] = True,
+    variants: Annotated[
+        str,
+        typer.Option(
+            "--variants", help="Comma-separated: fusion, crf, size_prior, crf+size_prior."
+        ),
+    ] = "fusion,crf,size_prior,crf+size_prior",
     real: Annotated[
         Path | None,
         typer.Option(
@@ -304,8 +310,15 @@ def labels(
     CRF, with the size prior and with both: mIoU, seconds and the default decision's
     accuracy for each. With --real SCAN: the share of a frame's labels that agree with
     the fused ones, and the label histogram, for each."""
-    from ..bench.labels import run, run_real
+    from ..bench.labels import VARIANTS, run, run_real
 
+    chosen = tuple(v.strip() for v in variants.split(",") if v.strip())
+    unknown = [v for v in chosen if v not in VARIANTS]
+    if unknown or not chosen:
+        raise InputError(
+            f"--variants: unknown {', '.join(unknown) or 'empty list'} "
+            f"(known: {', '.join(VARIANTS)})"
+        )
     report = lambda line: err_console.print(f"[dim]{line}[/dim]")  # noqa: E731
     if real is not None:
         from ..io.scan import read_scan_info
@@ -313,7 +326,7 @@ def labels(
         read_scan_info(real)
         if not list((real / "semantics").glob("*.npz")):
             raise InputError(f"{real}: no semantics/*.npz (run semloc segment first)")
-        _print_doc(run_real(real, report=report), json_out)
+        _print_doc(run_real(real, variants=chosen, report=report), json_out)
         return
     doc = run(
         data,
@@ -322,6 +335,7 @@ def labels(
         frames=frames,
         seed=seed,
         downstream=downstream,
+        variants=chosen,
         report=report,
     )
     _print_doc(doc, json_out)

@@ -311,3 +311,22 @@ def test_confidence_weighting_discounts_an_unsure_frame():
         np.log(0.98 / (0.02 / 36)) + np.log(0.2 / 0.3), rel=1e-3
     )
     assert frame_weight(sure, None) == 1.0
+
+
+def test_cross_view_agreement_counts_frames_that_disagree(scan, capsys):
+    from semloc.bench.labels import cross_view_agreement
+
+    assert _run(capsys, "fuse", scan)[0] == 0
+    doc = cross_view_agreement(scan, frame_step=1)
+    assert doc["agreement"] == 1.0 and 0 < doc["pixels"] <= 2 * W * H
+    assert doc["histogram"] == {"chair": 0.5, "table": 0.5}
+    # the second frame now says table on the left half too: its chair pixels disagree
+    np.savez(scan / "semantics" / "000001.npz", probs=_probs(7, 7))
+    again = cross_view_agreement(scan, frame_step=1)
+    assert again["pixels"] == doc["pixels"]
+    assert 0.6 < again["agreement"] < 0.9
+
+
+def test_bench_labels_rejects_unknown_variants(capsys):
+    code, out, err = _run(capsys, "bench", "labels", "--variants", "crf,dense")
+    _one_error_line(code, out, err, "--variants")

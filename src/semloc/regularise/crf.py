@@ -48,9 +48,10 @@ from ..errors import InputError, ShapeError, check_shape
 
 @dataclass(frozen=True)
 class CrfConfig:
-    """Settings of :func:`crf_regularise`; the defaults were chosen on the rendered
-    benchmark (``semloc bench labels``) and hold from 50k to 1M points because the
-    kernels scale with the cloud's spacing and the messages with ``k``.
+    """Settings of :func:`crf_regularise`. The defaults were chosen by a few trials on the
+    rendered scans of ``semloc bench labels`` (76k-673k points a scan) and checked on 1M
+    points by ``semloc bench crf``; they do not depend on the cloud's size because the
+    kernels scale with its spacing and the messages with ``k``.
 
     k: neighbours per point (8).
     iterations: mean-field iterations (8).

@@ -1,0 +1,188 @@
+"""The one place the loop closer calls matching through: a store of submaps and
+:func:`recognise`.
+
+Implemented on today's matching API: an in-memory :class:`semloc.matching.index.PlaceIndex`
+for retrieval and :func:`semloc.matching.match.verified_decision` with in-memory
+candidates (their places and :class:`semloc.matching.icp.LabelledCloud`), under the
+default decision (:data:`semloc.matching.config.DEFAULT`, the labelled clouds decide).
+Nothing else in :mod:`semloc.loop` imports :mod:`semloc.matching` for matching, so this
+module is what changes when matching gets another interface.
+
+Submaps differ from rescans of rooms in one way the default decision cannot know: two
+earlier submaps of one stretch of the map (consecutive, overlapping, or already linked
+by a loop) are one place, not rivals. The store therefore carries a *place group* per
+submap (the loop closer merges groups when it accepts a loop), and the decision's
+runner-up test is applied here instead of inside the matcher: a candidate counts as a
+rival only when it belongs to another group *and* its alignment puts the query somewhere
+else than the best candidate's does (further than ``same_place_m`` / ``same_place_deg``
+once both are taken into the odometry frame through their anchors).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..matching.config import DEFAULT, MatchConfig
+from ..matching.icp import IcpConfig, IcpResult, LabelledCloud
+from ..types import Place
+
+
+@dataclass(frozen=True)
+class RecogniseConfig:
+    """match: the matching decision (the default's; its ``overlap_ratio`` is applied
+    here, between place groups); same_place_m, same_place_deg: two candidates whose
+    alignments put the query's anchor within this distance and angle of each other in
+    the odometry frame are the same place (1.0 m, 15 degrees: far more than a true
+    alignment's error, far less than a look-alike elsewhere in the building)."""
+
+    match: MatchConfig = DEFAULT
+    same_place_m: float = 1.0
+    same_place_deg: float = 15.0
+    top_k: int = 5
+
+
+@dataclass
+class LoopMatch:
+    """An accepted, verified match of a query submap to a stored one.
+
+    query, target: submap names; pose: (4, 4) query anchor -> target anchor
+    (``p_target = pose @ p_query``); score: object overlap of the final alignment;
+    covisible: its co-visible overlap; rival: the best object overlap of a rival place
+    (0 if none); pairs: inlier pairs of the alignment; rmse: metres over them;
+    document: the ``db query --json`` document of the decision.
+    """
+
+    query: str
+    target: str
+    pose: np.ndarray
+    score: float
+    covisible: float
+    rival: float
+    pairs: int
+    rmse: float
+    document: dict = field(default_factory=dict)
+
+
+class SubmapStore:
+    """Submaps that queries are matched against, in memory: descriptions, labelled
+    clouds, place groups and anchor poses (odometry), appended in time order."""
+
+    def __init__(self, voxel: float | None = None) -> None:
+        from ..matching.index import PlaceIndex
+
+        self.index = PlaceIndex()
+        self.voxel = IcpConfig().voxel if voxel is None else voxel
+        self.names: list[str] = []
+        self.places: list[Place] = []
+        self.clouds: list[LabelledCloud] = []
+        self.anchors: list[np.ndarray] = []
+        self._row: dict[str, int] = {}
+
+    def __len__(self) -> int:
+        return len(self.names)
+
+    def __contains__(self, name: object) -> bool:
+        return name in self._row
+
+    def add(
+        self,
+        name: str,
+        place: Place,
+        cloud: LabelledCloud,
+        anchor: np.ndarray | None = None,
+        group: str | None = None,
+    ) -> None:
+        """Store a submap: ``place`` (its description), ``cloud`` (labels in sunrgbd37),
+        ``anchor`` (4, 4) odometry pose of its anchor frame (identity when None),
+        ``group``: the place group (its own name when None)."""
+        from dataclasses import replace
+
+        self.index.add(replace(place, scan=name, place=group or name))
+        self._row[name] = len(self.names)
+        self.names.append(name)
+        self.places.append(place)
+        self.clouds.append(cloud)
+        self.anchors.append(np.eye(4) if anchor is None else np.asarray(anchor, float))
+
+    def group(self, name: str) -> str:
+        return self.index.places[self._row[name]]
+
+    def labelled_cloud(self, points: np.ndarray, labels: np.ndarray) -> LabelledCloud:
+        """The store's ICP-ready cloud of (N, 3) points with (N,) sunrgbd37 labels."""
+        return LabelledCloud(points, labels, self.voxel)
+
+
+def _same_place(Ta: np.ndarray, Tb: np.ndarray, metres: float, degrees: float) -> bool:
+    from ..geometry import pose_error
+
+    rot, dist = pose_error(Ta, Tb)
+    return dist <= metres and rot <= degrees
+
+
+def recognise(
+    query: Place,
+    query_cloud: LabelledCloud,
+    store: SubmapStore,
+    config: RecogniseConfig | None = None,
+) -> LoopMatch | None:
+    """Match a submap (its description and labelled cloud, in its anchor frame) against
+    the store; the accepted match or None (a new place, or an empty store). The
+    runner-up test is between place groups, as the module docstring says.
+    """
+    from ..database import query_document
+    from ..matching.match import verified_decision
+
+    cfg = config or RecogniseConfig()
+    if len(store) == 0:
+        return None
+    mcfg = cfg.match.with_(overlap_ratio=float("inf"))  # the rival test is applied below
+    scores = store.index.scores(query, mcfg)
+    rows = scores.rows
+    groups = store.index.groups[rows]
+    decision = verified_decision(
+        query,
+        scores,
+        groups,
+        mcfg,
+        lambda i: store.places[int(rows[i])],
+        cfg.top_k,
+        query_cloud=query_cloud,
+        get_cloud=lambda i: store.clouds[int(rows[i])],
+    )
+    doc = query_document(store.index, query.scan, scores, decision, mcfg)
+    if not decision.accepted or decision.best is None or decision.refinement is None:
+        return None
+    best = int(decision.best)
+    final: IcpResult = decision.refinement
+    overlap = _overlap(final)
+    best_row = int(rows[best])
+    where = store.anchors[best_row] @ final.pose  # the query's anchor, by the best
+    rival = 0.0
+    for i, r in decision.screened.items():
+        row = int(rows[i])
+        if groups[i] == groups[best]:
+            continue
+        if _same_place(store.anchors[row] @ r.pose, where, cfg.same_place_m, cfg.same_place_deg):
+            continue
+        rival = max(rival, _overlap(r))
+    doc["rival_overlap"] = round(rival, 4)
+    if rival > cfg.match.overlap_ratio * overlap:
+        doc["accepted"], doc["match"] = False, None
+        return None
+    return LoopMatch(
+        query=query.scan,
+        target=store.names[best_row],
+        pose=np.asarray(final.pose, dtype=np.float64),
+        score=float(overlap),
+        covisible=float(final.covisible_overlap),
+        rival=float(rival),
+        pairs=int(final.pairs),
+        rmse=float(final.rmse),
+        document=doc,
+    )
+
+
+def _overlap(r: IcpResult) -> float:
+    return float(r.object_overlap if np.isfinite(r.object_overlap) else r.overlap)

@@ -316,7 +316,14 @@ def read_g2o(path: str | os.PathLike[str]) -> PoseGraph:
 def write_tum_trajectory(
     path: str | os.PathLike[str], stamps: np.ndarray, poses: np.ndarray
 ) -> None:
-    """(N, 4, 4) camera-to-world poses as TUM ``t tx ty tz qx qy qz qw`` lines."""
-    from ..importers.base import write_tum
+    """(N, 4, 4) camera-to-world poses as TUM ``t tx ty tz qx qy qz qw`` lines (atomic)."""
+    from ..importers.base import matrix_to_quat
+    from ..io.atomic import atomic_open
 
-    write_tum(Path(path), np.asarray(stamps), np.asarray(poses), writer="semloc loop")
+    poses = np.asarray(poses, dtype=np.float64)
+    q = matrix_to_quat(poses[:, :3, :3]) if len(poses) else np.zeros((0, 4))
+    with atomic_open(path, "w") as fh:
+        fh.write("# timestamp tx ty tz qx qy qz qw (camera-to-world), written by semloc loop\n")
+        for t, T, qq in zip(np.asarray(stamps, float), poses, q, strict=True):
+            vals = " ".join(f"{v:.9g}" for v in (*T[:3, 3], *qq))
+            fh.write(f"{t:.6f} {vals}\n")

@@ -96,52 +96,94 @@ def step_motion(poses: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return dist, np.asarray(rot)
 
 
+class SubmapCutter:
+    """Cuts a trajectory as it comes: :meth:`push` each frame's pose, get the submaps it
+    closes; :meth:`finish` closes the rest. :func:`cut_submaps` is this over a whole
+    trajectory, so the offline and the incremental cuts are the same."""
+
+    def __init__(self, config: SubmapConfig | None = None) -> None:
+        self.config = config or SubmapConfig()
+        self._poses: dict[int, np.ndarray] = {}
+        self._first = 0  # first frame of the open submap
+        self._latest = -1
+        self._walk = (0, 0.0, 0.0)  # (frame reached, metres, degrees) from _first
+        self._closed_until = -1  # last frame of the last closed submap
+        self.submaps: list[Submap] = []
+
+    @property
+    def open_first(self) -> int:
+        """First frame of the submap being gathered."""
+        return self._first
+
+    def push(self, index: int, pose: np.ndarray) -> list[Submap]:
+        """Add frame ``index`` (0, 1, 2, ... in order) with its (4, 4) pose."""
+        if index != self._latest + 1:
+            raise InputError(f"frames must come in order: got {index} after {self._latest}")
+        pose = np.asarray(pose, dtype=np.float64)
+        check_shape("pose", pose, (4, 4))
+        self._poses[index] = pose
+        self._latest = index
+        if index == 0:
+            self._walk = (0, 0.0, 0.0)
+        return self._scan()
+
+    def _scan(self) -> list[Submap]:
+        cfg = self.config
+        out = []
+        k, metres, degrees = self._walk
+        while k <= self._latest:
+            size = k - self._first + 1
+            full = size >= cfg.max_frames
+            moved = metres >= cfg.distance or degrees >= cfg.rotation
+            if size >= 1 and (full or (size >= cfg.min_frames and moved)):
+                sub = Submap(len(self.submaps), self._first, k)
+                self.submaps.append(sub)
+                out.append(sub)
+                self._closed_until = k
+                keep = min(int(round(cfg.overlap * size)), size - 1)
+                self._first = k + 1 - keep
+                for old in [i for i in self._poses if i < self._first]:
+                    del self._poses[old]
+                k, metres, degrees = self._first, 0.0, 0.0
+                continue
+            if k >= self._latest:
+                break
+            step = np.linalg.inv(self._poses[k]) @ self._poses[k + 1]
+            metres += float(np.linalg.norm(step[:3, 3]))
+            degrees += float(np.degrees(rotation_angle(step[:3, :3])))
+            k += 1
+        self._walk = (k, metres, degrees)
+        return out
+
+    def finish(self) -> list[Submap]:
+        """Close the frames no submap holds yet into one last submap (started earlier
+        when needed to hold ``min_frames``); [] when every frame is in a submap."""
+        if self._latest <= self._closed_until:
+            return []
+        first = max(0, min(self._first, self._latest - self.config.min_frames + 1))
+        if self.submaps:
+            first = max(first, self.submaps[-1].first + 1)
+        sub = Submap(len(self.submaps), first, self._latest)
+        self.submaps.append(sub)
+        self._closed_until = self._latest
+        return [sub]
+
+
 def cut_submaps(poses: np.ndarray, config: SubmapConfig | None = None) -> list[Submap]:
     """Cut a trajectory into submaps (see the module docstring).
 
     poses: (N, 4, 4) camera-to-world odometry. Returns submaps in time order covering
-    every frame; the last one may be shorter than ``min_frames`` only when the whole
-    trajectory is. Deterministic, and a function of the motion only (not of the frame
-    rate beyond ``max_frames``).
+    every frame, each new one starting ``overlap`` of the previous one's frames before
+    its end; the last one starts early enough to hold ``min_frames`` when the trajectory
+    has them. The same cut as :class:`SubmapCutter` gives frame by frame.
     """
-    cfg = config or SubmapConfig()
-    n = len(np.asarray(poses))
-    if n == 0:
-        return []
-    dist, rot = step_motion(poses)
-    out: list[Submap] = []
-    first = 0
-    while True:
-        last = _close(first, n, dist, rot, cfg)
-        out.append(Submap(len(out), first, last))
-        if last >= n - 1:
-            return out
-        size = last - first + 1
-        keep = min(int(round(cfg.overlap * size)), size - 1)
-        nxt = last + 1 - keep
-        if n - nxt < cfg.min_frames:  # too little left for a submap of its own
-            remaining_new = n - 1 - last
-            if remaining_new <= 0:
-                return out
-            # the tail becomes one submap that starts early enough to hold min_frames
-            nxt = max(first + 1, n - cfg.min_frames)
-        first = nxt
-
-
-def _close(first: int, n: int, dist: np.ndarray, rot: np.ndarray, cfg: SubmapConfig) -> int:
-    """The last frame of the submap starting at ``first``."""
-    travelled = turned = 0.0
-    last = first
-    while last + 1 < n:
-        size = last - first + 1
-        if size >= cfg.max_frames:
-            break
-        if size >= cfg.min_frames and (travelled >= cfg.distance or turned >= cfg.rotation):
-            break
-        travelled += float(dist[last])
-        turned += float(rot[last])
-        last += 1
-    return last
+    poses = np.asarray(poses, dtype=np.float64)
+    check_shape("poses", poses, (None, 4, 4))
+    cutter = SubmapCutter(config)
+    for i, T in enumerate(poses):
+        cutter.push(i, T)
+    cutter.finish()
+    return cutter.submaps
 
 
 def queryable(

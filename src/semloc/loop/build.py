@@ -25,12 +25,14 @@ from ..types import Place
 
 @dataclass(frozen=True)
 class BuildConfig:
-    """voxel: voxel of the submap's cloud, metres (0.02, as the simulator's scan clouds);
-    stride: every ``stride``-th depth pixel in rows and columns is back-projected (2);
-    fusion, describe: the stages' own configs."""
+    """voxel: voxel of the submap's cloud, metres (0.03); stride: every ``stride``-th
+    depth pixel in rows and columns is back-projected (4). Both trade the cloud's density
+    for fusion time: the simulator's scan clouds use 0.02 m and every 2nd pixel (about
+    230k points for 30 frames, 3x the fusion time), while ICP reduces every cloud to
+    0.04 m voxels anyway. fusion, describe: the stages' own configs."""
 
-    voxel: float = 0.02
-    stride: int = 2
+    voxel: float = 0.03
+    stride: int = 4
     fusion: FusionConfig = field(default_factory=FusionConfig)
     describe: DescribeConfig = field(default_factory=DescribeConfig)
 

@@ -23,9 +23,9 @@ app = typer.Typer(
 
 
 def _register() -> None:
-    from . import bench, db, demo, evaluate, fuse, importers, scan, segment, sim
+    from . import bench, db, demo, evaluate, fuse, importers, loop, scan, segment, sim
 
-    for module in (scan, sim, db, evaluate, demo, bench, segment, fuse, importers):
+    for module in (scan, sim, db, evaluate, demo, bench, segment, fuse, importers, loop):
         module.register(app)
 
 

@@ -104,8 +104,10 @@ class LoopCloser:
 
     intrinsics: the colour camera's ``width height fx fy cx cy`` (scan.json's);
     up: (3,) up in the odometry's world frame, when known (gravity-aligned odometry:
-    ``[0, 0, 1]``); config: :class:`LoopConfig`. ``constraints`` lists every loop found
-    so far, ``records`` every processed submap.
+    ``[0, 0, 1]``); config: :class:`LoopConfig`; name: prefix of the submap names
+    (``NAME-0000``, ...); on_submap(built): called with each
+    :class:`~semloc.loop.build.BuiltSubmap` once processed. ``constraints`` lists every
+    loop found so far, ``records`` every processed submap.
     """
 
     def __init__(
@@ -115,11 +117,13 @@ class LoopCloser:
         *,
         up: np.ndarray | None = None,
         name: str = "submap",
+        on_submap=None,
     ) -> None:
         self.config = config or LoopConfig()
         self.intrinsics = dict(intrinsics)
         self.up = None if up is None else np.asarray(up, dtype=np.float64)
         self.prefix = name
+        self.on_submap = on_submap
         self.cutter = SubmapCutter(self.config.submap)
         self.store = SubmapStore()
         self.records: list[SubmapRecord] = []
@@ -203,6 +207,8 @@ class LoopCloser:
         )  # fmt: skip
         self.records.append(rec)
         self._pending.append((rec, built.place, cloud))
+        if self.on_submap is not None:
+            self.on_submap(built)
         if constraint is None:
             return []
         self.constraints.append(constraint)

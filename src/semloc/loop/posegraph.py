@@ -80,22 +80,24 @@ class PoseGraph:
 
 @dataclass(frozen=True)
 class OdometryNoise:
-    """Standard deviation of one odometry step: ``sigma_t = t0 + t1 * |step|`` metres per
-    axis and ``sigma_r = r0 + r1 * |turn|`` degrees per axis (defaults 5 mm + 5% of the
-    step, 0.2 degrees + 5% of the turn: a visual odometry's drift; set them to your
-    front end's)."""
+    """Standard deviation of one odometry step of length ``l`` metres, per axis:
+    ``sigma_t = t0 + t1 * l`` metres and ``sigma_r = r0 + r1 * l`` degrees (defaults 5 mm
+    + 5% of the step, 0.5 degrees + 2 degrees per metre). Wider than the simulator's
+    odometry error per step (2% scale, 0.4 degrees of heading per metre, both biased):
+    a bias adds up along the path while white noise adds up as its square root, and the
+    graph must find a true loop plausible after a hundred metres of biased drift. Set
+    them to your front end's."""
 
     t0: float = 0.005
     t1: float = 0.05
-    r0: float = 0.2
-    r1: float = 0.05
+    r0: float = 0.5
+    r1: float = 2.0
 
     def information(self, step: np.ndarray) -> np.ndarray:
         """(6, 6) information of the relative pose ``step`` (4, 4)."""
-        from ..geometry import rotation_angle
-
-        st = self.t0 + self.t1 * float(np.linalg.norm(step[:3, 3]))
-        sr = np.radians(self.r0 + self.r1 * np.degrees(rotation_angle(step[:3, :3])))
+        length = float(np.linalg.norm(step[:3, 3]))
+        st = self.t0 + self.t1 * length
+        sr = np.radians(self.r0 + self.r1 * length)
         return np.diag([1 / sr**2] * 3 + [1 / st**2] * 3)
 
 

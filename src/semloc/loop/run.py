@@ -62,10 +62,13 @@ def run_sequence(
     model: str = "sim",
     seed: int = 0,
     out: str | Path | None = None,
+    export_submaps: bool = False,
     on_frame: Callable[[int, int], None] | None = None,
 ) -> dict[str, Any]:
     """Loop closure over a sequence; writes the outputs (:data:`OUTPUTS`) into ``out``
-    (default SEQUENCE/loop) and returns the ``semloc loop --json`` document."""
+    (default SEQUENCE/loop) and returns the ``semloc loop --json`` document. With
+    ``export_submaps`` every submap is also written as a scan folder under OUT/submaps
+    (:func:`export_submap`)."""
     from ..io.atomic import write_json
     from .posegraph import optimise, write_g2o, write_tum_trajectory
 
@@ -74,7 +77,15 @@ def run_sequence(
     cfg = config or LoopConfig()
     out_dir = Path(out) if out is not None else seq.path / "loop"
     reader = FrameReader(seq, model, seed)
-    closer = LoopCloser(seq.info.intrinsics or {}, cfg, up=seq.up, name="submap")
+    exported: dict[str, Path] = {}
+
+    def export(built) -> None:
+        if export_submaps:
+            exported[built.name] = export_submap(out_dir / "submaps", built, seq)
+
+    closer = LoopCloser(
+        seq.info.intrinsics or {}, cfg, up=seq.up, name="submap", on_submap=export
+    )
     for i in range(len(seq)):
         closer.add_frame(reader.frame(i))
         if on_frame is not None:
@@ -138,10 +149,57 @@ def run_sequence(
     write_tum_trajectory(out_dir / OUTPUTS["odometry"], seq.stamps, seq.poses)
     write_g2o(out_dir / OUTPUTS["g2o"], graph)
     _write_report(out_dir / OUTPUTS["report"], doc, seq, result, pairs, closer, loop_true)
+    for rec in closer.records:  # the optimised anchor pose of each exported submap
+        if rec.name in exported:
+            _set_map_pose(exported[rec.name], result.poses[rec.submap.first])
+    if export_submaps:
+        files["submaps"] = str(out_dir / "submaps")
     doc["files"] = files
     doc["timing"]["total_s"] = round(time.perf_counter() - t_start, 2)
     write_json(out_dir / OUTPUTS["json"], doc)
     return doc
+
+
+def export_submap(folder: Path, built, seq: Sequence) -> Path:
+    """Write a built submap as a scan folder ``folder/NAME``: fused.ply (x y z red green
+    blue label confidence, sunrgbd37, in the anchor frame), scan.json (``submap``: the
+    sequence and frames; ``up`` in the anchor frame when known) and place.json."""
+    from ..io.place import write_place
+    from ..io.ply import write_ply
+    from ..io.scan import ScanInfo, write_scan_info
+
+    path = folder / built.name
+    path.mkdir(parents=True, exist_ok=True)
+    write_ply(
+        path / "fused.ply",
+        built.points.astype(np.float32),
+        built.colors,
+        {"label": built.labels.astype(np.uint8), "confidence": built.confidence},
+    )
+    extra: dict[str, Any] = {
+        "submap": {"sequence": seq.info.name, "first": built.first, "last": built.last},
+        "odometry_pose": np.round(built.anchor_pose, 9).tolist(),
+    }
+    if built.place.up is not None:
+        extra["up"] = [float(v) for v in built.place.up]
+    info = ScanInfo(path=path, name=built.name, place=built.name, label_set="sunrgbd37",
+                    intrinsics=seq.info.intrinsics, extra=extra)  # fmt: skip
+    write_scan_info(info)
+    write_place(info.place_path, built.place)
+    return path
+
+
+def _set_map_pose(path: Path, pose: np.ndarray) -> None:
+    """Record the optimised anchor pose (``map_pose``: anchor -> map) in scan.json."""
+    from ..io.place import write_place
+    from ..io.scan import read_scan_info, write_scan_info
+    from ..io.place import read_place
+
+    info = read_scan_info(path)
+    place = read_place(info.place_path)
+    info.extra["map_pose"] = np.round(np.asarray(pose, float), 9).tolist()
+    write_scan_info(info)
+    write_place(info.place_path, place)  # stays newer than scan.json
 
 
 def _r(x: float) -> float | None:

@@ -1,0 +1,191 @@
+"""``semloc loop SEQUENCE`` (loop closure along a trajectory) and ``semloc relocalise DB
+SCAN`` (a scan or a short sequence against a database of a mapped building)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated, Any
+
+import typer
+
+from ..errors import InputError
+from .common import err_console, print_json, progress
+
+JsonOpt = Annotated[
+    bool, typer.Option("--json", help="Print one JSON document on stdout (off by default).")
+]
+ModelOpt = Annotated[
+    str,
+    typer.Option(
+        "--model",
+        help="Segmenter, as in `semloc segment`: sim (simulated, from the labels/ images), "
+        "onnx:PATH or tflite:PATH.",
+    ),
+]
+
+
+def register(app: typer.Typer) -> None:
+    app.command("loop")(loop)
+    app.command("relocalise")(relocalise)
+
+
+def _floats(text: str, n: int, option: str) -> list[float]:
+    try:
+        vals = [float(v) for v in text.split(",")]
+    except ValueError:
+        raise InputError(f"{option} must be {n} comma-separated numbers, found {text!r}") from None
+    if len(vals) != n or any(not v >= 0 for v in vals):
+        raise InputError(f"{option} must be {n} comma-separated numbers >= 0, found {text!r}")
+    return vals
+
+
+def loop(
+    sequence: Annotated[
+        Path, typer.Argument(help="Sequence folder (semloc-sequence/1, docs/loop.md).")
+    ],
+    submap: Annotated[
+        str,
+        typer.Option(
+            "--submap",
+            help="DISTANCE,ROTATION,FRAMES: a submap closes after this many metres "
+            "travelled or degrees turned or frames taken (default 3,270,30).",
+        ),
+    ] = "3,270,30",
+    overlap: Annotated[
+        float, typer.Option("--overlap", help="Share of a submap's frames the next one repeats.")
+    ] = 0.33,
+    exclude: Annotated[
+        float,
+        typer.Option(
+            "--exclude-seconds",
+            help="A submap is not matched with submaps ending less than this many seconds "
+            "before it starts (its recent neighbours).",
+        ),
+    ] = 20.0,
+    odometry: Annotated[
+        str,
+        typer.Option(
+            "--odometry-noise",
+            help="T0,T1,R0,R1: odometry step std, T0 m + T1 x step length, R0 deg + R1 x "
+            "step length in m (default 0.005,0.05,0.5,2: a drift of a few tenths of a "
+            "degree per metre, as the simulator's).",
+        ),
+    ] = "0.005,0.05,0.5,2",
+    kernel: Annotated[
+        str, typer.Option("--kernel", help="Robust kernel of loop edges: cauchy, huber, none.")
+    ] = "cauchy",
+    model: ModelOpt = "sim",
+    seed: Annotated[int, typer.Option("--seed", help="Seed of the simulated segmenter.")] = 0,
+    out: Annotated[
+        Path | None,
+        typer.Option("--out", help="Output folder (default: SEQUENCE/loop)."),
+    ] = None,
+    export_submaps: Annotated[
+        bool,
+        typer.Option(
+            "--export-submaps",
+            help="Also write every submap as a scan folder under OUT/submaps (fused.ply, "
+            "place.json, its optimised pose as map_pose), for `semloc db add` and "
+            "`semloc relocalise`.",
+        ),
+    ] = False,
+    json_out: JsonOpt = False,
+) -> None:
+    """Loop closure along a trajectory: cut into submaps, segment, fuse, describe, match
+    each submap against the earlier ones, optimise the pose graph (GTSAM).
+
+    Writes into OUT: trajectory.txt (optimised, TUM), odometry.txt, graph.g2o (odometry
+    and loop edges with information matrices), loops.json (the --json document:
+    {"loops": [{"from", "to", "frames", "pose", "inliers", "score", ...}], "ate_before",
+    "ate_after", ...}) and report.html. Needs the loop extra (GTSAM and evo: pip install 'semloc\\[loop]').
+    """
+    from ..loop.closer import LoopConfig
+    from ..loop.posegraph import GraphConfig, OdometryNoise
+    from ..loop.run import run_sequence
+    from ..loop.submaps import SubmapConfig
+
+    dist, rot, frames = _floats(submap, 3, "--submap")
+    t0, t1, r0, r1 = _floats(odometry, 4, "--odometry-noise")
+    if frames != int(frames) or frames < 1:
+        raise InputError(f"--submap: FRAMES must be a whole number >= 1, found {frames:g}")
+    sub = SubmapConfig(
+        distance=dist, rotation=rot, max_frames=int(frames),
+        min_frames=min(SubmapConfig().min_frames, int(frames)), overlap=overlap,
+        exclude_seconds=exclude,
+    )  # fmt: skip
+    graph = GraphConfig(kernel=kernel, odometry=OdometryNoise(t0, t1, r0, r1))
+    cfg = LoopConfig(submap=sub, graph=graph)
+    with progress(None, "loop") as (bar, task):
+        doc = run_sequence(
+            sequence,
+            cfg,
+            model=model,
+            seed=seed,
+            out=out,
+            export_submaps=export_submaps,
+            on_frame=lambda i, n: bar.update(task, completed=i, total=n),
+        )
+    if json_out:
+        print_json(doc)
+        return
+    _print_summary(doc)
+
+
+def _print_summary(doc: dict[str, Any]) -> None:
+    ev = doc.get("evaluation") or {}
+    lines = [
+        f"{doc['sequence']}: {doc['frames']} frames, {doc['submaps']} submaps, "
+        f"{len(doc['loops'])} loops ({sum(d['rejected'] for d in doc['loops'])} rejected "
+        "by the graph)",
+    ]
+    if ev:
+        lines.append(
+            f"loop precision {ev.get('precision')}, revisits found {ev.get('revisits_found')} "
+            f"of {ev.get('revisits')} (recall {ev.get('recall')})"
+        )
+    if doc.get("ate_before") is not None:
+        lines.append(f"ATE {doc['ate_before']} m -> {doc['ate_after']} m; "
+                     f"RPE {doc['rpe_before']} -> {doc['rpe_after']} m per m")  # fmt: skip
+    for d in doc["loops"]:
+        truth = {True: "true", False: "FALSE"}.get(d.get("true"), "")
+        lines.append(
+            f"  {d['from']} -> {d['to']}  frames {d['frames'][0]}-{d['frames'][1]}  "
+            f"overlap {d['score']}  inliers {d['inliers']}  {truth}"
+            + ("  rejected" if d["rejected"] else "")
+        )
+    lines.append(f"report: {doc['files']['report']}")
+    print("\n".join(lines))
+
+
+def relocalise(
+    db: Annotated[Path, typer.Argument(help="Place database of the mapped building.")],
+    scan: Annotated[
+        Path,
+        typer.Argument(
+            help="A scan folder, or a short sequence folder (fused into one submap)."
+        ),
+    ],
+    model: ModelOpt = "sim",
+    seed: Annotated[int, typer.Option("--seed", help="Seed of the simulated segmenter.")] = 0,
+    top_k: Annotated[int, typer.Option("--top-k", min=1, help="Candidates listed.")] = 5,
+    json_out: JsonOpt = False,
+) -> None:
+    """Where in the mapped building is this? The default decision against the database
+    (as `semloc db query`), with the pose of the query in the matched scan's frame and,
+    when that scan records its pose in the map (scan.json "map_pose", as `semloc loop
+    --export-submaps` writes), in the map's frame ("map_pose").
+
+    Prints the `db query --json` document with --json.
+    """
+    from ..loop.relocalise import relocalise_scan
+
+    doc = relocalise_scan(db, scan, model=model, seed=seed, top_k=top_k)
+    if json_out:
+        print_json(doc)
+        return
+    from .db import print_query
+
+    print_query(doc)
+    if doc.get("map_pose") is not None:
+        t = doc["map_pose"]
+        err_console.print(f"position in the map: {t[0][3]:.3f} {t[1][3]:.3f} {t[2][3]:.3f}")

@@ -1,0 +1,122 @@
+"""The sequence folder reader and the loop CLI's one-line errors on bad input."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from semloc.cli.app import main
+from semloc.errors import FormatError, InputError
+from semloc.importers.base import write_tum
+from semloc.loop.sequence import read_sequence
+
+
+def _run(capsys, *args):
+    code = main([str(a) for a in args])
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+def _sequence(folder, n=4, stamps=None, poses=True):
+    """A tiny sequence folder: n frames of 8x6 images."""
+    for sub in ("rgb", "depth", "labels"):
+        (folder / sub).mkdir(parents=True)
+    for i in range(n):
+        Image.fromarray(np.zeros((6, 8, 3), np.uint8)).save(folder / "rgb" / f"{i:06d}.png")
+        Image.fromarray(np.full((6, 8), 1500, np.uint16)).save(folder / "depth" / f"{i:06d}.png")
+        Image.fromarray(np.zeros((6, 8), np.uint8)).save(folder / "labels" / f"{i:06d}.png")
+    t = np.arange(n) * 0.2 if stamps is None else np.asarray(stamps, float)
+    (folder / "timestamps.txt").write_text("".join(f"{v}\n" for v in t))
+    if poses:
+        P = np.tile(np.eye(4), (n, 1, 1))
+        P[:, 0, 3] = np.arange(n) * 0.1
+        write_tum(folder / "poses.txt", t, P)
+    doc = {
+        "format": "semloc-scan/1",
+        "name": "seq",
+        "label_set": "sunrgbd37",
+        "intrinsics": {"width": 8, "height": 6, "fx": 7.0, "fy": 7.0, "cx": 3.5, "cy": 2.5},
+        "sequence": {"format": "semloc-sequence/1", "frames": n},
+    }
+    (folder / "scan.json").write_text(json.dumps(doc))
+    return folder
+
+
+def test_reads_a_sequence(tmp_path):
+    seq = read_sequence(_sequence(tmp_path / "s"))
+    assert len(seq) == 4 and seq.poses.shape == (4, 4, 4)
+    assert seq.poses[3, 0, 3] == pytest.approx(0.3)
+    assert seq.truth is None and seq.sim is None and len(seq.labels) == 4
+
+
+def test_unsorted_timestamps(tmp_path):
+    folder = _sequence(tmp_path / "s", stamps=[0.0, 0.2, 0.1, 0.3])
+    with pytest.raises(FormatError, match="line 3: timestamps must be strictly increasing"):
+        read_sequence(folder)
+
+
+def test_missing_odometry(tmp_path):
+    folder = _sequence(tmp_path / "s", poses=False)
+    with pytest.raises(InputError, match="poses.txt: missing"):
+        read_sequence(folder)
+
+
+def test_not_a_sequence(tmp_path):
+    folder = _sequence(tmp_path / "s")
+    doc = json.loads((folder / "scan.json").read_text())
+    del doc["sequence"]
+    (folder / "scan.json").write_text(json.dumps(doc))
+    with pytest.raises(FormatError, match="not a trajectory sequence"):
+        read_sequence(folder)
+
+
+def test_frame_count_mismatch(tmp_path):
+    folder = _sequence(tmp_path / "s")
+    (folder / "depth" / "000003.png").unlink()
+    with pytest.raises(InputError, match="3 images for 4 poses"):
+        read_sequence(folder)
+
+
+def test_bad_sim_json(tmp_path):
+    folder = _sequence(tmp_path / "s")
+    (folder / "sim.json").write_text(json.dumps(
+        {"format": "semloc-sim-sequence/1", "frame_room": ["a"], "visits": [], "revisits": []}
+    ))  # fmt: skip
+    with pytest.raises(FormatError, match="frame_room"):
+        read_sequence(folder)
+
+
+@pytest.mark.parametrize(
+    ("make", "message"),
+    [
+        (lambda f: _sequence(f, stamps=[0.0, 0.2, 0.2, 0.4]), "strictly increasing"),
+        (lambda f: _sequence(f, poses=False), "poses.txt: missing"),
+    ],
+)
+def test_loop_cli_bad_input_is_one_line(tmp_path, capsys, make, message):
+    folder = make(tmp_path / "s")
+    code, out, err = _run(capsys, "loop", folder, "--json")
+    assert code == 1 and out == ""
+    assert err.count("\n") == 1 and message in err and "Traceback" not in err
+    assert not (folder / "loop").exists()  # nothing half written
+
+
+@pytest.mark.parametrize(
+    ("option", "value"),
+    [("--submap", "3,270"), ("--submap", "a,b,c"), ("--odometry-noise", "1,2,3"),
+     ("--kernel", "tukey"), ("--submap", "3,270,0")],
+)  # fmt: skip
+def test_loop_cli_bad_options_are_one_line(tmp_path, capsys, option, value):
+    folder = _sequence(tmp_path / "s")
+    code, out, err = _run(capsys, "loop", folder, option, value)
+    assert code == 1 and out == ""
+    assert err.count("\n") == 1 and "Traceback" not in err
+
+
+def test_relocalise_without_database_is_one_line(tmp_path, capsys):
+    folder = _sequence(tmp_path / "s")
+    code, _, err = _run(capsys, "relocalise", tmp_path / "none.db", folder, "--json")
+    assert code == 1 and err.count("\n") == 1 and "none.db" in err

@@ -116,3 +116,18 @@ def test_recent_neighbours_are_left_out():
     # the neighbours sharing frames and those within 15 s are out, older ones in
     assert k - 1 not in allowed and 0 in allowed
     assert queryable(subs, k, stamps, exclude_seconds=0.0) == list(range(k - 1))
+
+
+def test_a_pause_closes_the_submap_without_overlap():
+    cfg = SubmapConfig(distance=100, rotation=1000, max_frames=30, min_frames=5, max_gap=2.0)
+    stamps = np.arange(40) * 0.2
+    stamps[25:] += 10.0  # tracking lost for 10 s before frame 25
+    subs = cut_submaps(_line(40, 0.01), cfg, stamps)
+    assert [(s.first, s.last) for s in subs] == [(0, 24), (25, 39)]
+    # the incremental cut sees the same pause
+    cutter = SubmapCutter(cfg)
+    got = []
+    for i in range(40):
+        got += cutter.push(i, _line(40, 0.01)[i], float(stamps[i]))
+    got += cutter.finish()
+    assert got == subs

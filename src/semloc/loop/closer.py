@@ -149,7 +149,7 @@ class LoopCloser:
         self._stamps.append(float(frame.stamp))
         self._poses.append(pose)
         found: list[LoopConstraint] = []
-        for sub in self.cutter.push(frame.index, pose):
+        for sub in self.cutter.push(frame.index, pose, frame.stamp):
             found += self._process(sub)
         # frames a later submap can still hold (the last one may reach back min_frames)
         keep_from = min(self.cutter.open_first, frame.index - self.config.submap.min_frames + 1)

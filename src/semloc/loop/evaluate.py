@@ -72,11 +72,12 @@ def loop_truth(
         and any(rooms[j] == rooms[k] for j in queryable(list(submaps), k, stamps, exclude_seconds))
     ]
     found_submaps = {q for (q, _), ok in zip(loops, truth) if ok}
-    revisits = sim.get("revisits", [])
+    # one revisit per later visit of a room (sim.json lists it once per earlier visit)
+    revisits = sorted({int(r["visit"]) for r in sim.get("revisits", [])})
     found = 0
-    for r in revisits:
-        vi = int(r["visit"])
-        earlier = {k for k, v in enumerate(visits) if v["room"] == r["room"] and k < vi}
+    for vi in revisits:
+        room = visits[vi]["room"]
+        earlier = {k for k, v in enumerate(visits) if v["room"] == room and k < vi}
         hit = any(
             ok and of_visit[q] == vi and of_visit[t] in earlier
             for (q, t), ok in zip(loops, truth)
@@ -97,6 +98,27 @@ def loop_truth(
         "loop_true": truth,
         "submap_rooms": rooms,
     }
+
+
+#: a loop whose pose is within these of the truth is right (precision_pose)
+POSE_OK_M = 0.5
+POSE_OK_DEG = 10.0
+
+
+def loop_pose_errors(constraints, truth: np.ndarray) -> list[dict[str, Any]]:
+    """Per loop constraint: the error of its pose against the true relative pose of its
+    two anchors (``inv(G_target) @ G_query``), in degrees and metres, and ``ok`` (within
+    :data:`POSE_OK_M` and :data:`POSE_OK_DEG`). truth: (N, 4, 4) true poses."""
+    from ..geometry import pose_error
+
+    out = []
+    for c in constraints:
+        q, t = c.frames
+        rel = np.linalg.inv(truth[t]) @ truth[q]
+        deg, m = pose_error(c.pose, rel)
+        ok = bool(m <= POSE_OK_M and deg <= POSE_OK_DEG)
+        out.append({"deg": round(deg, 3), "m": round(m, 4), "ok": ok})
+    return out
 
 
 def _evo():

@@ -29,15 +29,21 @@ from ..matching.icp import IcpConfig, IcpResult, LabelledCloud
 from ..types import Place
 
 
+#: the default decision with 2 candidate places aligned per query, one submap each (the
+#: default aligns 4 places x 2 scans: a loop closer queries every few seconds, and two
+#: earlier submaps of one place are two "places" here)
+LOOP_MATCH = DEFAULT.with_(icp_top=2, icp_per_place=1)
+
+
 @dataclass(frozen=True)
 class RecogniseConfig:
-    """match: the matching decision (the default's; its ``overlap_ratio`` is applied
+    """match: the matching decision (:data:`LOOP_MATCH`; its ``overlap_ratio`` is applied
     here, between place groups); same_place_m, same_place_deg: two candidates whose
     alignments put the query's anchor within this distance and angle of each other in
     the odometry frame are the same place (1.0 m, 15 degrees: far more than a true
     alignment's error, far less than a look-alike elsewhere in the building)."""
 
-    match: MatchConfig = DEFAULT
+    match: MatchConfig = LOOP_MATCH
     same_place_m: float = 1.0
     same_place_deg: float = 15.0
     top_k: int = 5

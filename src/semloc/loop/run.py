@@ -124,7 +124,14 @@ def run_sequence(
         doc["evaluation"] = truth
         doc["submap_rooms"] = rooms
     if seq.truth is not None:
-        from .evaluate import trajectory_errors
+        from .evaluate import loop_pose_errors, trajectory_errors
+
+        errs = loop_pose_errors(closer.constraints, seq.truth)
+        for d, e in zip(loops, errs, strict=True):
+            d["pose_error"] = e
+        if loops:
+            good = sum(e["ok"] for e in errs)
+            doc.setdefault("evaluation", {})["precision_pose"] = round(good / len(loops), 4)
 
         before = trajectory_errors(seq.poses, seq.truth, seq.stamps)
         after = trajectory_errors(result.poses, seq.truth, seq.stamps)

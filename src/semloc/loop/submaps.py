@@ -36,7 +36,9 @@ class SubmapConfig:
     furniture group cut at a submap's end is whole in the next one; more costs fusion
     time for little gain). exclude_seconds: a query skips earlier submaps that end less
     than this many seconds before it starts (20): those are its recent neighbours in
-    time, the same stretch of the map, which odometry already links.
+    time, the same stretch of the map, which odometry already links. max_gap: a pause
+    longer than this many seconds between two frames (tracking lost, a jump) closes the
+    submap before it, without overlap (2.0: ten frames at the simulator's rate).
     """
 
     distance: float = 3.0
@@ -45,6 +47,7 @@ class SubmapConfig:
     min_frames: int = 10
     overlap: float = 0.33
     exclude_seconds: float = 20.0
+    max_gap: float = 2.0
 
     def __post_init__(self) -> None:
         if not self.distance > 0 or not self.rotation > 0:
@@ -56,8 +59,8 @@ class SubmapConfig:
             )
         if not 0 <= self.overlap < 1:
             raise InputError(f"submap overlap must lie in [0, 1), found {self.overlap}")
-        if self.exclude_seconds < 0:
-            raise InputError("submap exclude_seconds must be >= 0")
+        if self.exclude_seconds < 0 or not self.max_gap > 0:
+            raise InputError("submap exclude_seconds must be >= 0 and max_gap > 0")
 
 
 @dataclass(frozen=True)
@@ -108,6 +111,8 @@ class SubmapCutter:
         self._latest = -1
         self._walk = (0, 0.0, 0.0)  # (frame reached, metres, degrees) from _first
         self._closed_until = -1  # last frame of the last closed submap
+        self._stamp: float | None = None
+        self._floor = 0  # no submap reaches back before this frame (the last pause)
         self.submaps: list[Submap] = []
 
     @property
@@ -115,17 +120,39 @@ class SubmapCutter:
         """First frame of the submap being gathered."""
         return self._first
 
-    def push(self, index: int, pose: np.ndarray) -> list[Submap]:
-        """Add frame ``index`` (0, 1, 2, ... in order) with its (4, 4) pose."""
+    def push(self, index: int, pose: np.ndarray, stamp: float | None = None) -> list[Submap]:
+        """Add frame ``index`` (0, 1, 2, ... in order) with its (4, 4) pose and time
+        (seconds; None: no pause is ever seen)."""
         if index != self._latest + 1:
             raise InputError(f"frames must come in order: got {index} after {self._latest}")
         pose = np.asarray(pose, dtype=np.float64)
         check_shape("pose", pose, (4, 4))
+        out: list[Submap] = []
+        gap = stamp is not None and self._stamp is not None
+        if gap and float(stamp) - self._stamp > self.config.max_gap and index > 0:
+            out += self._close_at_gap()
+        self._stamp = None if stamp is None else float(stamp)
         self._poses[index] = pose
         self._latest = index
-        if index == 0:
-            self._walk = (0, 0.0, 0.0)
-        return self._scan()
+        if index == self._first:
+            self._walk = (index, 0.0, 0.0)
+        return out + self._scan()
+
+    def _close_at_gap(self) -> list[Submap]:
+        """Close the open submap at the last frame (no overlap across a pause)."""
+        out = []
+        if self._latest > self._closed_until:
+            first = self._first
+            if self.submaps:
+                first = max(first, self.submaps[-1].first + 1)
+            sub = Submap(len(self.submaps), first, self._latest)
+            self.submaps.append(sub)
+            out.append(sub)
+            self._closed_until = self._latest
+        self._first = self._floor = self._latest + 1
+        self._poses.clear()
+        self._walk = (self._first, 0.0, 0.0)
+        return out
 
     def _scan(self) -> list[Submap]:
         cfg = self.config
@@ -160,7 +187,7 @@ class SubmapCutter:
         when needed to hold ``min_frames``); [] when every frame is in a submap."""
         if self._latest <= self._closed_until:
             return []
-        first = max(0, min(self._first, self._latest - self.config.min_frames + 1))
+        first = max(self._floor, min(self._first, self._latest - self.config.min_frames + 1))
         if self.submaps:
             first = max(first, self.submaps[-1].first + 1)
         sub = Submap(len(self.submaps), first, self._latest)
@@ -169,10 +196,13 @@ class SubmapCutter:
         return [sub]
 
 
-def cut_submaps(poses: np.ndarray, config: SubmapConfig | None = None) -> list[Submap]:
+def cut_submaps(
+    poses: np.ndarray, config: SubmapConfig | None = None, stamps: np.ndarray | None = None
+) -> list[Submap]:
     """Cut a trajectory into submaps (see the module docstring).
 
-    poses: (N, 4, 4) camera-to-world odometry. Returns submaps in time order covering
+    poses: (N, 4, 4) camera-to-world odometry; stamps: (N,) seconds (None: no pauses).
+    Returns submaps in time order covering
     every frame, each new one starting ``overlap`` of the previous one's frames before
     its end; the last one starts early enough to hold ``min_frames`` when the trajectory
     has them. The same cut as :class:`SubmapCutter` gives frame by frame.
@@ -181,7 +211,7 @@ def cut_submaps(poses: np.ndarray, config: SubmapConfig | None = None) -> list[S
     check_shape("poses", poses, (None, 4, 4))
     cutter = SubmapCutter(config)
     for i, T in enumerate(poses):
-        cutter.push(i, T)
+        cutter.push(i, T, None if stamps is None else float(stamps[i]))
     cutter.finish()
     return cutter.submaps
 

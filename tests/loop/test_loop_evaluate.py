@@ -1,0 +1,68 @@
+"""Loop precision / recall against sim.json's rooms, and trajectory errors (evo)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from semloc.geometry import rigid, so3_exp
+from semloc.loop.evaluate import loop_truth, submap_rooms, trajectory_errors
+from semloc.loop.submaps import Submap
+
+
+def _sim():
+    # frames 0-9 room a, 10-19 corridor, 20-29 room b, 30-39 room a again, 40-49 twin of a
+    frame_room = ["a"] * 10 + [None] * 10 + ["b"] * 10 + ["a"] * 10 + ["a2"] * 10
+    visits = [
+        {"room": "a", "first": 0, "last": 9},
+        {"room": "b", "first": 20, "last": 29},
+        {"room": "a", "first": 30, "last": 39},
+        {"room": "a2", "first": 40, "last": 49},
+    ]
+    return {"frame_room": frame_room, "visits": visits,
+            "revisits": [{"room": "a", "visit": 2, "earlier": 0}]}  # fmt: skip
+
+
+SUBMAPS = [Submap(k, 10 * k, 10 * k + 9) for k in range(5)]
+STAMPS = np.arange(50) * 1.0
+
+
+def test_submap_rooms_by_majority():
+    assert submap_rooms(SUBMAPS, _sim()["frame_room"]) == ["a", None, "b", "a", "a2"]
+    mixed = [Submap(0, 5, 14)]  # 5 frames of a, 5 of the corridor: a tie, first met wins
+    assert submap_rooms(mixed, _sim()["frame_room"]) == ["a"]
+
+
+def test_precision_and_recall_by_hand():
+    sim = _sim()
+    # submap 3 (room a, 2nd visit) -> submap 0 (room a): true; 4 (twin) -> 0: false
+    ev = loop_truth([(3, 0), (4, 0)], SUBMAPS, STAMPS, sim, exclude_seconds=5.0)
+    assert ev["accepted"] == 2 and ev["true"] == 1 and ev["precision"] == 0.5
+    assert ev["loop_true"] == [True, False]
+    assert ev["revisits"] == 1 and ev["revisits_found"] == 1 and ev["recall"] == 1.0
+    assert ev["submaps_with_true_partner"] == 1 and ev["submap_recall"] == 1.0
+    none = loop_truth([], SUBMAPS, STAMPS, sim, exclude_seconds=5.0)
+    assert none["precision"] is None and none["recall"] == 0.0
+
+
+def test_recent_neighbours_are_no_possible_partner():
+    sim = _sim()
+    # with 25 s excluded, submap 3 may not be matched with submap 0 (ended 21 s before)
+    ev = loop_truth([], SUBMAPS, STAMPS, sim, exclude_seconds=25.0)
+    assert ev["submaps_with_true_partner"] == 0 and ev["submap_recall"] is None
+
+
+def test_trajectory_errors():
+    pytest.importorskip("evo")
+    rng = np.random.default_rng(0)
+    truth = np.stack([
+        rigid(so3_exp(np.array([0, 0, 0.1 * i])), np.array([np.cos(i / 5), np.sin(i / 5), 0]) * 3)
+        for i in range(60)
+    ])  # fmt: skip
+    moved = rigid(so3_exp(np.array([0.0, 0.0, 0.7])), np.array([5.0, -2.0, 1.0])) @ truth
+    e = trajectory_errors(moved, truth, np.arange(60.0))
+    assert e["ate"] < 1e-6 and e["rpe"] < 1e-6  # a rigid motion is aligned away
+    noisy = truth.copy()
+    noisy[:, :3, 3] += rng.normal(0, 0.05, (60, 3))
+    e = trajectory_errors(noisy, truth, np.arange(60.0))
+    assert 0.03 < e["ate"] < 0.1

@@ -94,7 +94,7 @@ def test_a_floor_alone_leaves_sliding_unobserved(box_room):
 def test_no_overlap_means_almost_no_information(box_room):
     pts, labs = box_room(0, 0.03)
     a = LabelledCloud(pts, labs)
-    b = LabelledCloud(pts + [50.0, 0, 0], labs)
+    b = LabelledCloud(pts + np.array([50.0, 0, 0]), labs)
     info, pairs, rms = alignment_information(a, b, np.eye(4))
     assert pairs == 0 and np.isnan(rms)
     std = np.sqrt(np.diag(np.linalg.inv(info)))

@@ -24,7 +24,7 @@ def _square(side: float = 4.0, step: float = 0.1) -> np.ndarray:
     """True poses round a square, counter-clockwise, back to the start (N, 4, 4)."""
     corners = [(0, 0), (side, 0), (side, side), (0, side)]
     out = []
-    per = int(round(side / step))
+    per = round(side / step)
     for k, (x, y) in enumerate(corners):
         yaw = k * np.pi / 2
         d = np.array([np.cos(yaw), np.sin(yaw), 0.0])

@@ -60,7 +60,7 @@ def test_unsorted_timestamps(tmp_path):
 
 def test_missing_odometry(tmp_path):
     folder = _sequence(tmp_path / "s", poses=False)
-    with pytest.raises(InputError, match="poses.txt: missing"):
+    with pytest.raises(InputError, match=r"poses\.txt: missing"):
         read_sequence(folder)
 
 

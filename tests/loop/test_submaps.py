@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import itertools
+
 import numpy as np
 import pytest
 from hypothesis import given
@@ -83,7 +85,7 @@ def test_incremental_cut_equals_offline_and_covers_everything(n, step, turn, ove
     online += cutter.finish()
     assert online == offline
     assert set().union(*(set(s.frames) for s in offline)) == set(range(n))
-    for a, b in zip(offline, offline[1:]):
+    for a, b in itertools.pairwise(offline):
         assert a.first < b.first <= a.last + 1  # in order, overlapping or adjacent
     assert all(len(s) <= cfg.max_frames for s in offline)
 

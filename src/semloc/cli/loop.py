@@ -97,7 +97,8 @@ def loop(
     Writes into OUT: trajectory.txt (optimised, TUM), odometry.txt, graph.g2o (odometry
     and loop edges with information matrices), loops.json (the --json document:
     {"loops": [{"from", "to", "frames", "pose", "inliers", "score", ...}], "ate_before",
-    "ate_after", ...}) and report.html. Needs the loop extra (GTSAM and evo: pip install 'semloc\\[loop]').
+    "ate_after", ...}) and report.html. Needs the loop extra (GTSAM and evo:
+    pip install 'semloc\\[loop]').
     """
     from ..loop.closer import LoopConfig
     from ..loop.posegraph import GraphConfig, OdometryNoise
@@ -161,9 +162,7 @@ def relocalise(
     db: Annotated[Path, typer.Argument(help="Place database of the mapped building.")],
     scan: Annotated[
         Path,
-        typer.Argument(
-            help="A scan folder, or a short sequence folder (fused into one submap)."
-        ),
+        typer.Argument(help="A scan folder, or a short sequence folder (fused into one submap)."),
     ],
     model: ModelOpt = "sim",
     seed: Annotated[int, typer.Option("--seed", help="Seed of the simulated segmenter.")] = 0,

@@ -79,8 +79,7 @@ def loop_truth(
         room = visits[vi]["room"]
         earlier = {k for k, v in enumerate(visits) if v["room"] == room and k < vi}
         hit = any(
-            ok and of_visit[q] == vi and of_visit[t] in earlier
-            for (q, t), ok in zip(loops, truth)
+            ok and of_visit[q] == vi and of_visit[t] in earlier for (q, t), ok in zip(loops, truth)
         )
         found += bool(hit)
     return {
@@ -126,9 +125,7 @@ def _evo():
         from evo.core import metrics
         from evo.core.trajectory import PoseTrajectory3D
     except ImportError:
-        raise DependencyError(
-            "trajectory metrics need evo: pip install 'semloc[loop]'"
-        ) from None
+        raise DependencyError("trajectory metrics need evo: pip install 'semloc[loop]'") from None
     return metrics, PoseTrajectory3D
 
 

@@ -28,7 +28,6 @@ from ..matching.config import DEFAULT, MatchConfig
 from ..matching.icp import IcpConfig, IcpResult, LabelledCloud
 from ..types import Place
 
-
 #: the default decision with 2 candidate places aligned per query, one submap each (the
 #: default aligns 4 places x 2 scans: a loop closer queries every few seconds, and two
 #: earlier submaps of one place are two "places" here)

@@ -64,11 +64,12 @@ def run_sequence(
     out: str | Path | None = None,
     export_submaps: bool = False,
     on_frame: Callable[[int, int], None] | None = None,
+    on_submap: Callable[[Any], None] | None = None,
 ) -> dict[str, Any]:
     """Loop closure over a sequence; writes the outputs (:data:`OUTPUTS`) into ``out``
     (default SEQUENCE/loop) and returns the ``semloc loop --json`` document. With
     ``export_submaps`` every submap is also written as a scan folder under OUT/submaps
-    (:func:`export_submap`)."""
+    (:func:`export_submap`); ``on_submap(built)`` sees every built submap."""
     from ..io.atomic import write_json
     from .posegraph import optimise, write_g2o, write_tum_trajectory
 
@@ -80,12 +81,12 @@ def run_sequence(
     exported: dict[str, Path] = {}
 
     def export(built) -> None:
+        if on_submap is not None:
+            on_submap(built)
         if export_submaps:
             exported[built.name] = export_submap(out_dir / "submaps", built, seq)
 
-    closer = LoopCloser(
-        seq.info.intrinsics or {}, cfg, up=seq.up, name="submap", on_submap=export
-    )
+    closer = LoopCloser(seq.info.intrinsics or {}, cfg, up=seq.up, name="submap", on_submap=export)
     for i in range(len(seq)):
         closer.add_frame(reader.frame(i))
         if on_frame is not None:
@@ -198,9 +199,8 @@ def export_submap(folder: Path, built, seq: Sequence) -> Path:
 
 def _set_map_pose(path: Path, pose: np.ndarray) -> None:
     """Record the optimised anchor pose (``map_pose``: anchor -> map) in scan.json."""
-    from ..io.place import write_place
+    from ..io.place import read_place, write_place
     from ..io.scan import read_scan_info, write_scan_info
-    from ..io.place import read_place
 
     info = read_scan_info(path)
     place = read_place(info.place_path)
@@ -284,8 +284,9 @@ def _write_report(path: Path, doc, seq: Sequence, result, pairs, closer, loop_tr
         "<h2>Trajectory (top-down)</h2>",
         _img(png, "trajectory before and after loop closure"),
         "<h2>Loops</h2>",
-        _html_table(["query", "match", "frames", "overlap", "inliers", "truth", "graph"],
-                    loop_rows),  # fmt: skip
+        _html_table(
+            ["query", "match", "frames", "overlap", "inliers", "truth", "graph"], loop_rows
+        ),
         "</body></html>",
     ]
     with atomic_open(path, "w") as fh:

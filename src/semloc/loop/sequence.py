@@ -136,15 +136,15 @@ def read_sequence(path: str | os.PathLike[str]) -> Sequence:
     seq = info.extra.get("sequence")
     if not isinstance(seq, dict) or seq.get("format") != SEQUENCE_FORMAT:
         raise FormatError(
-            f"not a trajectory sequence (scan.json needs \"sequence\": "
-            f"{{\"format\": \"{SEQUENCE_FORMAT}\", \"frames\": N}})",
+            f'not a trajectory sequence (scan.json needs "sequence": '
+            f'{{"format": "{SEQUENCE_FORMAT}", "frames": N}})',
             path / "scan.json",
         )
     intr = info.intrinsics
     if intr is None or any(k not in intr for k in INTRINSIC_KEYS):
         raise FormatError(f"intrinsics missing (need {', '.join(INTRINSIC_KEYS)})",
                           path / "scan.json")  # fmt: skip
-    t_odo, poses = _tum_poses(path / "poses.txt", "the odometry")
+    _, poses = _tum_poses(path / "poses.txt", "the odometry")
     if len(poses) == 0:
         raise InputError("no poses (the odometry needs one per frame)", path / "poses.txt")
     frames = seq.get("frames")

@@ -167,7 +167,7 @@ class SubmapCutter:
                 self.submaps.append(sub)
                 out.append(sub)
                 self._closed_until = k
-                keep = min(int(round(cfg.overlap * size)), size - 1)
+                keep = min(round(cfg.overlap * size), size - 1)
                 self._first = k + 1 - keep
                 for old in [i for i in self._poses if i < self._first]:
                     del self._poses[old]

@@ -48,9 +48,7 @@ class StitchConfig:
     yaw_noise: float = 0.1
 
 
-def drifting_odometry(
-    truth: np.ndarray, rng: np.random.Generator, cfg: StitchConfig
-) -> np.ndarray:
+def drifting_odometry(truth: np.ndarray, rng: np.random.Generator, cfg: StitchConfig) -> np.ndarray:
     """(N, 4, 4) odometry from true camera-to-world poses (N, 4, 4): each true step with
     a yaw error about the world's z (bias + noise) and a translation error, integrated
     (the first pose is the true one). Gravity stays aligned."""
@@ -100,7 +98,7 @@ def write_stitched_sequence(
     k = 0
     total = len(cfg.visits) * cfg.frames
     rooms_doc = {}
-    for vi, key in enumerate(cfg.visits):
+    for key in cfg.visits:
         scan = plans[key]
         placement = rigid(np.eye(3), np.array([scan.room_index * cfg.spacing, 0.0, 0.0]))
         true, _, frames, _ = render_frames(scan, sim_cfg)

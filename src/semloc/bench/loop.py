@@ -46,8 +46,9 @@ def _scale(built: list, stored: int, queries: int, seed: int) -> dict[str, Any]:
     clouds = [store.labelled_cloud(b.points, b.labels) for b in built]
     arrays = synthetic_places(stored, seed=seed, prefix="bench")
     t0 = time.perf_counter()
-    for i, place in enumerate(arrays):
-        store.add(place.scan, place, clouds[i % len(clouds)], np.eye(4), place.place_id)
+    store.add_many(
+        (p.scan, p, clouds[i % len(clouds)], np.eye(4), p.place_id) for i, p in enumerate(arrays)
+    )
     fill_s = time.perf_counter() - t0
     match = RecogniseConfig().match
     times, rank_times, ref_times = [], [], []

@@ -241,6 +241,44 @@ def render(
     _print_doc(doc, json_out)
 
 
+@bench_app.command("loop")
+def loop(
+    sequence: Annotated[
+        str | None,
+        typer.Option(
+            "--sequence",
+            help="A sequence folder to run on (default: render a short simulated trajectory, "
+            "3 rooms with one twin pair and 2 revisits, into a temporary folder).",
+        ),
+    ] = None,
+    stored: Annotated[
+        int,
+        typer.Option("--stored", min=0, help="Submaps in the store for the at-scale query."),
+    ] = 10_000,
+    queries: Annotated[int, typer.Option("--queries", min=1, help="At-scale queries timed.")] = 5,
+    seed: Annotated[int, typer.Option("--seed", help="Seed of the trajectory.")] = 0,
+    workers: Annotated[
+        int, typer.Option("--workers", min=1, help="Processes rendering the trajectory.")
+    ] = 2,
+    json_out: JsonDoc = False,
+) -> None:
+    """Loop closure on a simulated trajectory: loop precision and recall, ATE before and
+    after, seconds per submap to fuse, ms per submap to query; then one submap added and
+    queried against a store of --stored submaps, with the retrieval against a reference
+    that rebuilds its index per query. Needs the loop extra (pip install 'semloc\\[loop]')."""
+    from ..bench.loop import run
+
+    doc = run(
+        sequence,
+        stored=stored,
+        queries=queries,
+        seed=seed,
+        workers=workers,
+        report=lambda line: err_console.print(f"[dim]{line}[/dim]"),
+    )
+    _print_doc(doc, json_out)
+
+
 def _print_doc(doc: dict, json_out: bool) -> None:
     """A benchmark's document: JSON on stdout, or one ``key: value`` line per entry."""
     if json_out:

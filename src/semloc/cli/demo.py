@@ -53,6 +53,15 @@ def demo(
     workers: Annotated[
         int, typer.Option(min=1, help="Scans, then queries, processed at once (processes).")
     ] = 2,
+    loop: Annotated[
+        bool,
+        typer.Option(
+            "--loop",
+            help="Loop closure instead: render a short simulated trajectory (3 rooms, one "
+            "twin pair, 2 revisits) into OUT/sequence and run `semloc loop` on it "
+            "(OUT/loop/report.html). Needs the loop extra.",
+        ),
+    ] = False,
     json_out: Annotated[bool, typer.Option("--json", help="Print the summary as JSON.")] = False,
 ) -> None:
     """Run the whole pipeline on a simulated dataset and print the accuracy tables.
@@ -62,6 +71,9 @@ def demo(
     accepted matches and the segmentation gain (single-frame vs fused mIoU). Writes
     OUT/dataset and OUT/report.html.
     """
+    if loop:
+        _loop_demo(out, seed, workers, json_out)
+        return
     from ..evaluate.run import write_outputs
     from ..io.scan import find_scans
     from ..sim.dataset import SimConfig, generate_dataset
@@ -124,6 +136,35 @@ def demo(
         if segmentation is not None:
             err_console.print(_segmentation_line(segmentation))
         err_console.print(f"report: {summary['files']['report']}  ({summary['seconds']} s)")
+
+
+def _loop_demo(out: Path, seed: int, workers: int, json_out: bool) -> None:
+    """sim --trajectory (short) -> semloc loop, with the loop report."""
+    from ..bench.loop import small_sequence_config
+    from ..loop.run import run_sequence
+    from ..sim.sequence import generate_sequence
+    from .loop import _print_summary
+
+    t0 = time.perf_counter()
+    seq = out / "sequence"
+    if not (seq / "scan.json").is_file():
+        with progress(None, "render trajectory") as (bar, task):
+            generate_sequence(
+                seq,
+                small_sequence_config(seed),
+                progress=lambda done, n: bar.update(task, completed=done, total=n),
+                workers=workers,
+            )
+    with progress(None, "loop") as (bar, task):
+        doc = run_sequence(
+            seq, out=out / "loop", on_frame=lambda i, n: bar.update(task, completed=i, total=n)
+        )
+    doc["seconds"] = round(time.perf_counter() - t0, 2)
+    if json_out:
+        print_json(doc)
+    else:
+        _print_summary(doc)
+        err_console.print(f"({doc['seconds']} s)")
 
 
 def _segmentation_line(s: dict[str, Any]) -> str:

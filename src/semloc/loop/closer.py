@@ -218,12 +218,14 @@ class LoopCloser:
         """Move the pending submaps that are no longer recent neighbours of ``built``
         into the store (their time order makes this a queue)."""
         limit = built.stamps[0] - self.config.submap.exclude_seconds
+        ready = []
         while self._pending:
             rec, place, cloud = self._pending[0]
             if rec.submap.last >= built.first or rec.stamps[1] > limit:
                 break
             self._pending.popleft()
-            self.store.add(rec.name, place, cloud, rec.anchor_pose, rec.group)
+            ready.append((rec.name, place, cloud, rec.anchor_pose, rec.group))
+        self.store.add_many(ready)
 
     def _constraint(self, built: BuiltSubmap, cloud, match: LoopMatch) -> LoopConstraint:
         row = self.store.names.index(match.target)

@@ -102,14 +102,22 @@ class SubmapStore:
         """Store a submap: ``place`` (its description), ``cloud`` (labels in sunrgbd37),
         ``anchor`` (4, 4) odometry pose of its anchor frame (identity when None),
         ``group``: the place group (its own name when None)."""
+        self.add_many([(name, place, cloud, anchor, group)])
+
+    def add_many(self, items) -> None:
+        """Store several submaps at once: ``(name, place, cloud, anchor, group)`` each."""
         from dataclasses import replace
 
-        self.index.add(replace(place, scan=name, place=group or name))
-        self._row[name] = len(self.names)
-        self.names.append(name)
-        self.places.append(place)
-        self.clouds.append(cloud)
-        self.anchors.append(np.eye(4) if anchor is None else np.asarray(anchor, float))
+        items = list(items)
+        if not items:
+            return
+        self.index.add_many([replace(p, scan=n, place=g or n) for n, p, _, _, g in items])
+        for name, place, cloud, anchor, _ in items:
+            self._row[name] = len(self.names)
+            self.names.append(name)
+            self.places.append(place)
+            self.clouds.append(cloud)
+            self.anchors.append(np.eye(4) if anchor is None else np.asarray(anchor, float))
 
     def group(self, name: str) -> str:
         return self.index.places[self._row[name]]

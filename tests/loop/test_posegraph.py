@@ -136,11 +136,17 @@ def test_gtsam_reads_our_g2o(tmp_path):
 
     truth = _square(2.0, 0.5)
     graph = odometry_graph(truth)
+    A = np.random.default_rng(1).normal(size=(6, 6))
+    info = A @ A.T + np.eye(6)
+    graph.edges.append(Edge(0, 5, np.linalg.inv(truth[0]) @ truth[5], info, "loop"))
     path = tmp_path / "g.g2o"
     write_g2o(path, graph)
     g, initial = gtsam.readG2o(str(path), True)
-    assert initial.size() == len(truth) and g.size() == len(truth) - 1
+    assert initial.size() == len(truth) and g.size() == len(truth)
     np.testing.assert_allclose(initial.atPose3(3).matrix(), truth[3], atol=1e-7)
+    # GTSAM takes our information back in its own (rotation-first) order
+    R = g.at(g.size() - 1).noiseModel().R()
+    np.testing.assert_allclose(R.T @ R, info, rtol=1e-6, atol=1e-6)
 
 
 @pytest.mark.parametrize(

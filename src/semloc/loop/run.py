@@ -224,7 +224,7 @@ def _config_json(cfg: LoopConfig) -> dict[str, Any]:
     from dataclasses import asdict
 
     d = asdict(cfg)
-    d["recognise"]["match"] = "default" if cfg.recognise.match.to_json() else None
+    d["recognise"]["match"] = cfg.recognise.match.to_json()
     return d
 
 

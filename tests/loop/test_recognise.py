@@ -1,0 +1,62 @@
+"""The matching adapter: a store of submaps, a match with its pose, and the runner-up
+test between place groups (two stored submaps of one place are no rivals)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from semloc.describe import describe_cloud
+from semloc.geometry import pose_error, rigid, so3_exp, transform
+from semloc.loop.recognise import SubmapStore, recognise
+
+UP = np.array([0.0, 0.0, 1.0])
+
+
+@pytest.fixture(scope="module")
+def room(box_room):
+    pts, labs = box_room(0, 0.03)  # sunrgbd37: wall 1, floor 2, chair 5, table 7
+    place, _ = describe_cloud(pts, labs, "sunrgbd37", scan="a", place="a", up=UP)
+    T = rigid(so3_exp(np.array([0.0, 0.0, 0.5])), np.array([1.0, 0.5, 0.0]))
+    q = transform(T, pts) + np.random.default_rng(1).normal(0, 0.003, pts.shape)
+    query, _ = describe_cloud(q, labs, "sunrgbd37", scan="q", place="q", up=UP)
+    return pts, labs, place, q, query, T
+
+
+def test_empty_store_knows_nothing(room):
+    _, labs, _, q, query, _ = room
+    store = SubmapStore()
+    assert recognise(query, store.labelled_cloud(q, labs), store) is None
+
+
+def test_a_revisit_is_found_with_its_pose(room):
+    pts, labs, place, q, query, T = room
+    store = SubmapStore()
+    store.add("a", place, store.labelled_cloud(pts, labs), np.eye(4))
+    m = recognise(query, store.labelled_cloud(q, labs), store)
+    assert m is not None and m.target == "a"
+    deg, metres = pose_error(m.pose, np.linalg.inv(T))  # query -> stored
+    assert deg < 1.0 and metres < 0.03
+    assert m.score > 0.9 and m.pairs > 100
+    assert m.document["accepted"] and m.document["match"] == "a"
+
+
+def test_two_submaps_of_one_place_are_no_rivals(room):
+    pts, labs, place, q, query, _ = room
+    store = SubmapStore()
+    cloud = store.labelled_cloud(pts, labs)
+    # the same spot stored twice (two overlapping submaps), in two groups: no rival
+    store.add("a", place, cloud, np.eye(4), "g1")
+    store.add("b", place, cloud, np.eye(4), "g2")
+    m = recognise(query, store.labelled_cloud(q, labs), store)
+    assert m is not None and m.rival == 0.0
+
+
+def test_a_look_alike_elsewhere_is_a_rival(room):
+    pts, labs, place, q, query, _ = room
+    store = SubmapStore()
+    cloud = store.labelled_cloud(pts, labs)
+    # the same room again, but 20 m away by odometry: another place that looks the same
+    store.add("a", place, cloud, np.eye(4), "g1")
+    store.add("b", place, cloud, rigid(np.eye(3), np.array([20.0, 0, 0])), "g2")
+    assert recognise(query, store.labelled_cloud(q, labs), store) is None

@@ -122,6 +122,8 @@ def run_sequence(
         rooms = truth.pop("submap_rooms")
         for d, ok in zip(loops, loop_true, strict=True):
             d["true"] = bool(ok)
+        kept = [d["true"] for d in loops if not d["rejected"]]
+        truth["precision_kept"] = round(sum(kept) / len(kept), 4) if kept else None
         doc["evaluation"] = truth
         doc["submap_rooms"] = rooms
     if seq.truth is not None:

@@ -74,6 +74,14 @@ def loop(
     kernel: Annotated[
         str, typer.Option("--kernel", help="Robust kernel of loop edges: cauchy, huber, none.")
     ] = "cauchy",
+    gate: Annotated[
+        bool,
+        typer.Option(
+            "--gate/--no-gate",
+            help="Refuse matches whose pose disagrees with the odometry by more than its "
+            "drift allows over the path between them (5 deg + 0.6 deg/m, 0.5 m + 6%).",
+        ),
+    ] = True,
     model: ModelOpt = "sim",
     seed: Annotated[int, typer.Option("--seed", help="Seed of the simulated segmenter.")] = 0,
     out: Annotated[
@@ -100,7 +108,7 @@ def loop(
     "ate_after", ...}) and report.html. Needs the loop extra (GTSAM and evo:
     pip install 'semloc\\[loop]').
     """
-    from ..loop.closer import LoopConfig
+    from ..loop.closer import GateConfig, LoopConfig
     from ..loop.posegraph import GraphConfig, OdometryNoise
     from ..loop.run import run_sequence
     from ..loop.submaps import SubmapConfig
@@ -115,7 +123,7 @@ def loop(
         exclude_seconds=exclude,
     )  # fmt: skip
     graph = GraphConfig(kernel=kernel, odometry=OdometryNoise(t0, t1, r0, r1))
-    cfg = LoopConfig(submap=sub, graph=graph)
+    cfg = LoopConfig(submap=sub, graph=graph, gate=GateConfig(enabled=gate))
     with progress(None, "loop") as (bar, task):
         doc = run_sequence(
             sequence,

@@ -11,7 +11,7 @@ ground truth.
 """
 
 from .build import BuildConfig, BuiltSubmap, FrameData, build_submap
-from .closer import LoopCloser, LoopConfig, LoopConstraint, SubmapRecord
+from .closer import GateConfig, LoopCloser, LoopConfig, LoopConstraint, SubmapRecord
 from .constraints import InformationConfig, alignment_information
 from .posegraph import (
     Edge,
@@ -31,6 +31,7 @@ __all__ = [
     "BuiltSubmap",
     "Edge",
     "FrameData",
+    "GateConfig",
     "GraphConfig",
     "InformationConfig",
     "LoopCloser",

@@ -29,6 +29,22 @@ from .submaps import Submap, SubmapConfig, SubmapCutter
 
 
 @dataclass(frozen=True)
+class GateConfig:
+    """How far a loop's pose may be from what the odometry says, given the path walked
+    between the two anchors (``L`` metres): heading ``deg0 + deg_per_m * L`` degrees
+    (5 + 0.6/m) and position ``m0 + m_per_m * L`` metres (0.5 + 6%). About 1.5 times the
+    simulator's odometry drift (0.4 degrees of heading per metre, 2% of scale): a match
+    further off is a look-alike (a corridor seen the other way round, a twin room), not a
+    revisit. ``enabled`` False accepts every match the decision accepts."""
+
+    enabled: bool = True
+    deg0: float = 5.0
+    deg_per_m: float = 0.6
+    m0: float = 0.5
+    m_per_m: float = 0.06
+
+
+@dataclass(frozen=True)
 class LoopConfig:
     """Every setting of loop closure, by stage (each has documented defaults)."""
 
@@ -36,6 +52,7 @@ class LoopConfig:
     build: BuildConfig = field(default_factory=BuildConfig)
     recognise: RecogniseConfig = field(default_factory=RecogniseConfig)
     information: InformationConfig = field(default_factory=InformationConfig)
+    gate: GateConfig = field(default_factory=GateConfig)
     graph: GraphConfig = field(default_factory=GraphConfig)
 
 
@@ -132,6 +149,9 @@ class LoopCloser:
         self._pending: deque[tuple[SubmapRecord, Any, Any]] = deque()
         self._stamps: list[float] = []
         self._poses: list[np.ndarray] = []
+        self._path: list[float] = []  # odometry path length up to each frame, metres
+        #: matches the decision accepted but the odometry gate refused
+        self.gated: list[dict[str, Any]] = []
 
     # -- input
 
@@ -147,7 +167,7 @@ class LoopCloser:
             raise InputError(f"frame {frame.index}: no finite odometry pose")
         self._frames[frame.index] = frame
         self._stamps.append(float(frame.stamp))
-        self._poses.append(pose)
+        self._append_pose(pose)
         found: list[LoopConstraint] = []
         for sub in self.cutter.push(frame.index, pose, frame.stamp):
             found += self._process(sub)
@@ -177,9 +197,33 @@ class LoopCloser:
                 )
             self._frames[f.index] = f
             self._stamps.append(float(f.stamp))
-            self._poses.append(np.asarray(f.pose, dtype=np.float64))
+            self._append_pose(np.asarray(f.pose, dtype=np.float64))
         sub = Submap(len(self.records), frames[0].index, frames[-1].index)
         return self._process(sub, frames)
+
+    def _append_pose(self, pose: np.ndarray) -> None:
+        step = (
+            0.0 if not self._poses else float(np.linalg.norm(pose[:3, 3] - self._poses[-1][:3, 3]))
+        )
+        self._path.append((self._path[-1] if self._path else 0.0) + step)
+        self._poses.append(pose)
+
+    def _gate(self, built: BuiltSubmap, match: LoopMatch) -> dict[str, Any] | None:
+        """None when the match agrees with the odometry (GateConfig), else why not."""
+        from ..geometry import pose_error
+
+        g = self.config.gate
+        if not g.enabled:
+            return None
+        target = next(r for r in self.records if r.name == match.target)
+        odo = np.linalg.inv(target.anchor_pose) @ built.anchor_pose
+        deg, metres = pose_error(match.pose, odo)
+        length = self._path[built.first] - self._path[target.submap.first]
+        if deg <= g.deg0 + g.deg_per_m * length and metres <= g.m0 + g.m_per_m * length:
+            return None
+        return {"from": built.name, "to": match.target, "path_m": round(length, 2),
+                "odometry_deg": round(deg, 2), "odometry_m": round(metres, 3),
+                "score": round(match.score, 4)}  # fmt: skip
 
     # -- the work per submap
 
@@ -195,6 +239,11 @@ class LoopCloser:
         cloud = self.store.labelled_cloud(built.points, built.labels)
         self._release(built)
         match = recognise(built.place, cloud, self.store, cfg.recognise)
+        if match is not None:
+            why = self._gate(built, match)
+            if why is not None:
+                self.gated.append(why)
+                match = None
         group = name
         constraint = None
         if match is not None:

@@ -109,6 +109,7 @@ def run_sequence(
         "frames": len(seq),
         "submaps": len(submaps),
         "loops": loops,
+        "gated": closer.gated,
         "ate_before": None,
         "ate_after": None,
         "rpe_before": None,

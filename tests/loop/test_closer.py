@@ -55,3 +55,34 @@ def test_bad_frames_are_refused():
     lost.pose = np.full((4, 4), np.nan)
     with pytest.raises(InputError, match="no finite odometry pose"):
         closer.add_frame(lost)
+
+
+def test_the_odometry_gate():
+    from types import SimpleNamespace
+
+    from semloc.geometry import so3_exp
+    from semloc.loop import GateConfig
+    from semloc.loop.submaps import Submap
+
+    cfg = LoopConfig(submap=SubmapConfig(max_frames=5, min_frames=5, overlap=0.0))
+    closer = LoopCloser(INTR, cfg)
+    for k in range(20):  # 1 m per frame: 10 m between frame 0 and frame 10
+        closer.add_frame(_frame(k, 1.0 * k))
+    target = closer.records[0]
+    built = SimpleNamespace(name="q", first=10, anchor_pose=closer.poses[10])
+    odo = np.linalg.inv(target.anchor_pose) @ built.anchor_pose
+
+    def match(extra_deg: float, extra_m: float):
+        turn = rigid(so3_exp(np.array([0.0, 0.0, np.radians(extra_deg)])), np.zeros(3))
+        shift = rigid(np.eye(3), np.array([extra_m, 0.0, 0.0]))
+        return SimpleNamespace(target=target.name, pose=shift @ odo @ turn, score=0.5)
+
+    # 10 m of path: up to 5 + 6 = 11 degrees and 0.5 + 0.6 = 1.1 m are plausible drift
+    assert closer._gate(built, match(10.0, 0.0)) is None
+    assert closer._gate(built, match(0.0, 1.0)) is None
+    why = closer._gate(built, match(12.0, 0.0))
+    assert why is not None and why["path_m"] == 10.0 and why["odometry_deg"] > 11
+    assert closer._gate(built, match(0.0, 1.3)) is not None
+    closer.config = LoopConfig(gate=GateConfig(enabled=False))
+    assert closer._gate(built, match(170.0, 9.0)) is None
+    assert isinstance(target.submap, Submap)

@@ -51,15 +51,16 @@ def _scale(built: list, stored: int, queries: int, seed: int) -> dict[str, Any]:
     )
     fill_s = time.perf_counter() - t0
     match = RecogniseConfig().match
-    times, rank_times, ref_times = [], [], []
+    times, cpu_times, rank_times, ref_times = [], [], [], []
     for k in range(queries):
         b = built[k % len(built)]
         q = replace(b.place, scan=f"{b.name}-q{k}", place=None)
         qc = clouds[k % len(clouds)]
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         recognise(q, qc, store)
         store.add(q.scan, q, qc, b.anchor_pose)
         times.append(time.perf_counter() - t0)
+        cpu_times.append(time.process_time() - c0)
         t0 = time.perf_counter()
         store.index.scores(q, match)  # ranking alone, right after an add (caches cold)
         rank_times.append(time.perf_counter() - t0)
@@ -72,6 +73,7 @@ def _scale(built: list, stored: int, queries: int, seed: int) -> dict[str, Any]:
         "stored": stored,
         "fill_s": round(fill_s, 2),
         "ms_per_submap_query_at_scale": round(1000 * statistics.median(times), 1),
+        "ms_per_submap_query_at_scale_cpu": round(1000 * statistics.median(cpu_times), 1),
         "ms_ranking_at_scale": round(1000 * rank, 1),
         "reference_ms_ranking": round(1000 * ref, 1),
         "speedup_vs_reference": round(ref / rank, 1) if rank > 0 else None,
@@ -119,6 +121,8 @@ def run(
         "rpe_before": doc["rpe_before"],
         "rpe_after": doc["rpe_after"],
         "segment_s": doc["timing"]["segment_s"],
+        "s_per_submap_fuse_cpu": doc["timing"]["s_per_submap_fuse_cpu"],
+        "ms_per_submap_query_cpu": doc["timing"]["ms_per_submap_query_cpu"],
     }
     if stored > 0 and built:
         say(f"store at scale: {stored} submaps")

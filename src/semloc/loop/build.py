@@ -63,7 +63,8 @@ class FrameData:
 class BuiltSubmap:
     """A described submap. points: (M, 3) in the anchor frame; labels: (M,) sunrgbd37
     ids (argmax of the fused probabilities, 0 unseen); place: its description;
-    anchor_pose: (4, 4) odometry pose of the anchor frame; seconds: build time."""
+    anchor_pose: (4, 4) odometry pose of the anchor frame; seconds, cpu_seconds: build time (wall clock, and CPU time of the
+    process, all threads)."""
 
     name: str
     first: int
@@ -76,6 +77,7 @@ class BuiltSubmap:
     anchor_pose: np.ndarray
     stamps: tuple[float, float]
     seconds: float = 0.0
+    cpu_seconds: float = 0.0
 
 
 def anchor_frame_poses(poses: np.ndarray) -> np.ndarray:
@@ -132,7 +134,7 @@ def build_submap(
     if not frames:
         raise InputError(f"submap {name}: no frames")
     cfg = config or BuildConfig()
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     poses = np.stack([np.asarray(f.pose, dtype=np.float64) for f in frames])
     rel = anchor_frame_poses(poses)
     points, colors = submap_cloud(frames, rel, intrinsics, cfg)
@@ -171,4 +173,5 @@ def build_submap(
         anchor_pose=poses[0],
         stamps=(float(frames[0].stamp), float(frames[-1].stamp)),
         seconds=time.perf_counter() - t0,
+        cpu_seconds=time.process_time() - c0,
     )

@@ -103,7 +103,8 @@ class LoopConstraint:
 @dataclass
 class SubmapRecord:
     """What the closer keeps of a processed submap: its cut, name, anchor pose, time
-    span, place group, the loop found for it (if any) and timings (seconds)."""
+    span, place group, the loop found for it (if any) and timings (seconds: wall clock,
+    and ``_cpu_s`` the process's CPU time, which a loaded machine does not inflate)."""
 
     submap: Submap
     name: str
@@ -114,6 +115,8 @@ class SubmapRecord:
     loop: LoopConstraint | None = None
     build_s: float = 0.0
     query_s: float = 0.0
+    build_cpu_s: float = 0.0
+    query_cpu_s: float = 0.0
 
 
 class LoopCloser:
@@ -235,7 +238,7 @@ class LoopCloser:
         else:
             self._frames.clear()
         built = build_submap(name, frames, self.intrinsics, cfg.build, up_world=self.up)
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         cloud = self.store.labelled_cloud(built.points, built.labels)
         self._release(built)
         match = recognise(built.place, cloud, self.store, cfg.recognise)
@@ -249,10 +252,10 @@ class LoopCloser:
         if match is not None:
             constraint = self._constraint(built, cloud, match)
             group = self.store.group(match.target)
-        query_s = time.perf_counter() - t0
+        query_s, query_cpu = time.perf_counter() - t0, time.process_time() - c0
         rec = SubmapRecord(
             sub, name, built.anchor_pose, built.stamps, group, len(built.place.objects),
-            constraint, built.seconds, query_s,
+            constraint, built.seconds, query_s, built.cpu_seconds, query_cpu,
         )  # fmt: skip
         self.records.append(rec)
         self._pending.append((rec, built.place, cloud))

@@ -146,6 +146,8 @@ def run_sequence(
         "segment_s": round(reader.segment_s, 3),
         "s_per_submap_fuse": round(sum(r.build_s for r in closer.records) / n, 4),
         "ms_per_submap_query": round(1000 * sum(r.query_s for r in closer.records) / n, 2),
+        "s_per_submap_fuse_cpu": round(sum(r.build_cpu_s for r in closer.records) / n, 4),
+        "ms_per_submap_query_cpu": round(1000 * sum(r.query_cpu_s for r in closer.records) / n, 2),
         "optimise_s": round(optimise_s, 3),
         "total_s": None,
     }

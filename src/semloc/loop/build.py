@@ -63,8 +63,8 @@ class FrameData:
 class BuiltSubmap:
     """A described submap. points: (M, 3) in the anchor frame; labels: (M,) sunrgbd37
     ids (argmax of the fused probabilities, 0 unseen); place: its description;
-    anchor_pose: (4, 4) odometry pose of the anchor frame; seconds, cpu_seconds: build time (wall clock, and CPU time of the
-    process, all threads)."""
+    anchor_pose: (4, 4) odometry pose of the anchor frame; seconds, cpu_seconds: build
+    time (wall clock, and CPU time of the process, all threads)."""
 
     name: str
     first: int

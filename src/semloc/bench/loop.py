@@ -8,6 +8,8 @@ Two parts:
   recall against sim.json, ATE before and after, seconds per submap to build (cloud,
   fusion, description: ``s_per_submap_fuse``) and milliseconds per submap to query and
   store it (``ms_per_submap_query``, alignment included).
+* **A 30-frame submap** built from the sequence's first 30 frames (``frames_30_fuse_s``,
+  wall and CPU seconds).
 * **The store at scale.** One submap of that run is added and queried (retrieval,
   alignment of the candidates, the loop constraint) against a store holding ``--stored``
   submaps: synthetic places (:func:`semloc.bench.synth.synthetic_places`), whose clouds
@@ -104,6 +106,7 @@ def run(
             generate_sequence(sequence, small_sequence_config(seed), workers=workers)
             say(f"rendered the trajectory in {time.perf_counter() - t0:.0f} s")
         doc = run_sequence(sequence, LoopConfig(), out=Path(tmp) / "out", on_submap=built.append)
+        thirty = _thirty_frames(Path(sequence))
     ev = doc.get("evaluation") or {}
     out: dict[str, Any] = {
         "precision": ev.get("precision"),
@@ -124,7 +127,31 @@ def run(
         "s_per_submap_fuse_cpu": doc["timing"]["s_per_submap_fuse_cpu"],
         "ms_per_submap_query_cpu": doc["timing"]["ms_per_submap_query_cpu"],
     }
+    out.update(thirty)
     if stored > 0 and built:
         say(f"store at scale: {stored} submaps")
         out.update(_scale(built, stored, queries, seed))
     return out
+
+
+def _thirty_frames(path: Path) -> dict[str, Any]:
+    """Build one submap from the sequence's first 30 frames (cloud, fusion, description;
+    frames read and segmented beforehand): wall and CPU seconds, best of 2."""
+    from ..loop.build import build_submap
+    from ..loop.run import FrameReader
+    from ..loop.sequence import read_sequence
+
+    seq = read_sequence(path)
+    reader = FrameReader(seq, "sim")
+    frames = [reader.frame(i) for i in range(min(30, len(seq)))]
+    best = None
+    for _ in range(2):
+        b = build_submap("bench", frames, seq.info.intrinsics or {}, up_world=seq.up)
+        if best is None or b.seconds < best.seconds:
+            best = b
+    assert best is not None
+    return {
+        "frames_30_fuse_s": round(best.seconds, 3),
+        "frames_30_fuse_cpu_s": round(best.cpu_seconds, 3),
+        "frames_30_points": len(best.points),
+    }

@@ -72,6 +72,7 @@ def loop_truth(
         and any(rooms[j] == rooms[k] for j in queryable(list(submaps), k, stamps, exclude_seconds))
     ]
     found_submaps = {q for (q, _), ok in zip(loops, truth) if ok}
+    in_rooms = [ok for (q, t), ok in zip(loops, truth) if rooms[q] and rooms[t]]
     # one revisit per later visit of a room (sim.json lists it once per earlier visit)
     revisits = sorted({int(r["visit"]) for r in sim.get("revisits", [])})
     found = 0
@@ -87,6 +88,8 @@ def loop_truth(
         "true": tp,
         "false": accepted - tp,
         "precision": round(tp / accepted, 4) if accepted else None,
+        "loops_in_rooms": len(in_rooms),
+        "precision_rooms": round(sum(in_rooms) / len(in_rooms), 4) if in_rooms else None,
         "revisits": len(revisits),
         "revisits_found": found,
         "recall": round(found / len(revisits), 4) if revisits else None,

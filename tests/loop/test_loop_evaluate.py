@@ -39,6 +39,10 @@ def test_precision_and_recall_by_hand():
     ev = loop_truth([(3, 0), (4, 0)], SUBMAPS, STAMPS, sim, exclude_seconds=5.0)
     assert ev["accepted"] == 2 and ev["true"] == 1 and ev["precision"] == 0.5
     assert ev["loop_true"] == [True, False]
+    assert ev["loops_in_rooms"] == 2 and ev["precision_rooms"] == 0.5
+    corridor = loop_truth([(3, 0), (4, 1)], SUBMAPS, STAMPS, sim, exclude_seconds=5.0)
+    assert corridor["precision"] == 0.5  # the corridor submap 1 has no room: false
+    assert corridor["loops_in_rooms"] == 1 and corridor["precision_rooms"] == 1.0
     assert ev["revisits"] == 1 and ev["revisits_found"] == 1 and ev["recall"] == 1.0
     assert ev["submaps_with_true_partner"] == 1 and ev["submap_recall"] == 1.0
     none = loop_truth([], SUBMAPS, STAMPS, sim, exclude_seconds=5.0)

@@ -3,8 +3,11 @@
 * **Loops.** A submap's room is the majority room of its frames (sim.json
   ``frame_room``; None when most of its frames are in no room). A loop is *true* iff its
   two submaps have the same room (twin rooms have different ids). ``precision`` = true
-  loops / accepted loops. ``recall`` = the share of sim.json's revisits found: a revisit
-  (a visit to a room seen before) is found when an accepted true loop joins one of its
+  loops / accepted loops; ``precision_rooms`` the same among the loops whose two
+  submaps both have a room (a corridor or doorway submap has none, so even a right
+  alignment of it counts as false by the rule above). ``recall`` = the share of
+  sim.json's revisits found: a revisit (a later visit to a room, counted once however
+  many earlier visits it has) is found when an accepted true loop joins one of its
   submaps to a submap of an earlier visit of that room. ``submap_recall`` = the share of
   submaps that have a true partner among the earlier submaps they may be matched with
   (recent neighbours left out) and got a true loop.

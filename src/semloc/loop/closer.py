@@ -64,7 +64,9 @@ class LoopConstraint:
     target anchor (``p_target = pose @ p_query``, i.e. ``inv(X_target) @ X_query``);
     information: (6, 6), rotation then translation (:mod:`semloc.loop.constraints`);
     inliers: alignment pairs the information rests on; score: object overlap of the
-    alignment; covisible, rival, rmse: from the decision.
+    alignment; covisible, rival, rmse: from the decision; odometry: the path walked
+    between the anchors (``path_m``) and how far ``pose`` is from the odometry's
+    (``odometry_deg``, ``odometry_m``).
     """
 
     query: str
@@ -77,6 +79,7 @@ class LoopConstraint:
     covisible: float = float("nan")
     rival: float = 0.0
     rmse: float = float("nan")
+    odometry: dict[str, float] = field(default_factory=dict)
 
     def edge(self) -> Edge:
         """The pose-graph edge ``target anchor -> query anchor``."""
@@ -97,6 +100,7 @@ class LoopConstraint:
             "rival": num(self.rival),
             "rmse": num(self.rmse, 5),
             "information": np.round(self.information, 3).tolist(),
+            "odometry": dict(self.odometry),
         }
 
 
@@ -211,22 +215,29 @@ class LoopCloser:
         self._path.append((self._path[-1] if self._path else 0.0) + step)
         self._poses.append(pose)
 
-    def _gate(self, built: BuiltSubmap, match: LoopMatch) -> dict[str, Any] | None:
-        """None when the match agrees with the odometry (GateConfig), else why not."""
+    def _deviation(self, built: BuiltSubmap, match: LoopMatch) -> dict[str, float]:
+        """How far the match's pose is from the odometry's relative pose of the two
+        anchors, and the path walked between them."""
         from ..geometry import pose_error
 
-        g = self.config.gate
-        if not g.enabled:
-            return None
         target = next(r for r in self.records if r.name == match.target)
         odo = np.linalg.inv(target.anchor_pose) @ built.anchor_pose
         deg, metres = pose_error(match.pose, odo)
         length = self._path[built.first] - self._path[target.submap.first]
-        if deg <= g.deg0 + g.deg_per_m * length and metres <= g.m0 + g.m_per_m * length:
+        return {"path_m": round(length, 2), "odometry_deg": round(deg, 2),
+                "odometry_m": round(metres, 3)}  # fmt: skip
+
+    def _gate(self, built: BuiltSubmap, match: LoopMatch) -> dict[str, Any] | None:
+        """None when the match agrees with the odometry (GateConfig), else why not."""
+        g = self.config.gate
+        if not g.enabled:
             return None
-        return {"from": built.name, "to": match.target, "path_m": round(length, 2),
-                "odometry_deg": round(deg, 2), "odometry_m": round(metres, 3),
-                "score": round(match.score, 4)}  # fmt: skip
+        dev = self._deviation(built, match)
+        length = dev["path_m"]
+        deg_ok = dev["odometry_deg"] <= g.deg0 + g.deg_per_m * length
+        if deg_ok and dev["odometry_m"] <= g.m0 + g.m_per_m * length:
+            return None
+        return {"from": built.name, "to": match.target, **dev, "score": round(match.score, 4)}
 
     # -- the work per submap
 
@@ -251,6 +262,7 @@ class LoopCloser:
         constraint = None
         if match is not None:
             constraint = self._constraint(built, cloud, match)
+            constraint.odometry = self._deviation(built, match)
             group = self.store.group(match.target)
         query_s, query_cpu = time.perf_counter() - t0, time.process_time() - c0
         rec = SubmapRecord(

@@ -84,16 +84,19 @@ def add(
         if name in seen:
             raise InputError(f"scan name {name!r} also used by {seen[name]}", s)
         seen[name] = s
-    places, clouds = [], {}
+    places, clouds, map_poses = [], {}, {}
     with progress(len(scans), "describe") as (bar, task):
         for s in scans:
             places.append(load_or_describe(s))
             cloud = None if no_clouds else scan_cloud(s)
             if cloud is not None:
                 clouds[places[-1].scan] = cloud
+            pose = read_scan_info(s).extra.get("map_pose")
+            if pose is not None:
+                map_poses[places[-1].scan] = _map_pose(pose, s)
             bar.advance(task)
     with PlaceDatabase.open(db, create=True) as database:
-        added = database.add(places, replace=replace, clouds=clouds)
+        added = database.add(places, replace=replace, clouds=clouds, map_poses=map_poses)
         total = len(database)
     doc = {"db": str(db), "added": added, "clouds": len(clouds), "scans": total}
     if json_out:
@@ -101,6 +104,26 @@ def add(
     else:
         with_clouds = f" ({len(clouds)} with clouds)" if not no_clouds else ""
         print(f"{db}: added {added} scan{'s' * (added != 1)}{with_clouds}, {total} in total")
+
+
+def _map_pose(value: Any, scan: Path):
+    """scan.json's ``map_pose`` as a rigid (4, 4) pose, or a one-line error."""
+    import numpy as np
+
+    from ..errors import FormatError
+
+    try:
+        T = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        T = None
+    rigid = (
+        T is not None and T.shape == (4, 4) and bool(np.isfinite(T).all())
+        and np.allclose(T[3], [0, 0, 0, 1]) and np.allclose(T[:3, :3] @ T[:3, :3].T, np.eye(3),
+                                                           atol=1e-6)
+    )  # fmt: skip
+    if not rigid:
+        raise FormatError("map_pose must be a rigid 4x4 pose", Path(scan) / "scan.json")
+    return T
 
 
 @db_app.command("query")

@@ -25,6 +25,10 @@ Layout (stdlib :mod:`sqlite3`, one file, rollback journal):
     Per descriptor the column statistics tf-idf needs: ``n_w`` (col_total, (W,) int64)
     and ``df_w`` (doc_freq, (W,) int64) over the rows. Every add / replace / remove
     updates them in the same transaction as the rows (checked when the index loads).
+``map_poses(scan, pose)``
+    Optional per scan: its pose in a map's frame (16 float64, ``p_map = pose @ p_scan``),
+    from scan.json's ``map_pose`` (``semloc loop --export-submaps`` writes it), so that
+    ``semloc relocalise`` answers in the map's frame from the database alone.
 ``index_cache(generation, blob)``
     The in-memory index's arrays (counts of every descriptor, boswd included) as one
     ``.npz``, written by the first reader after a change, so that a fresh process opens
@@ -98,6 +102,7 @@ CLOUD_VOXEL = 0.04  # metres: the voxel a stored cloud keeps one point of (the I
 CLOUD_CACHE = 64  # prepared clouds a database keeps in memory (least recently used out)
 _CHUNK = 4096  # rows encoded and inserted per executemany inside the one transaction
 
+_MAP_POSES = "CREATE TABLE IF NOT EXISTS map_poses (scan TEXT PRIMARY KEY, pose BLOB NOT NULL)"
 _SCHEMA = (
     "CREATE TABLE meta (key TEXT PRIMARY KEY, value TEXT NOT NULL)",
     """CREATE TABLE places (
@@ -119,6 +124,7 @@ _SCHEMA = (
     )""",
     "CREATE TABLE clouds (scan TEXT PRIMARY KEY, cloud BLOB NOT NULL)",
     "CREATE TABLE index_cache (generation INTEGER NOT NULL, blob BLOB NOT NULL)",
+    _MAP_POSES,
 )
 _TABLES = ("meta", "places", "stats")
 
@@ -721,6 +727,16 @@ class PlaceDatabase:
             self._clouds.popitem(last=False)
         return cloud
 
+    def map_pose(self, scan: str) -> np.ndarray | None:
+        """(4, 4) pose of ``scan`` in a map's frame (``p_map = pose @ p_scan``), None when
+        none was stored."""
+        if "map_poses" not in self._tables():
+            return None
+        row = self._execute("SELECT pose FROM map_poses WHERE scan = ?", (scan,)).fetchone()
+        if row is None or not isinstance(row[0], bytes) or len(row[0]) != 128:
+            return None
+        return np.frombuffer(row[0], "<f8").reshape(4, 4).astype(np.float64)
+
     def _places_of(self, scans: Sequence[str]) -> list[Place | None]:
         """The stored places of ``scans`` (None where absent), in that order, without
         graph edges (what verification needs), read and decoded together."""
@@ -738,21 +754,25 @@ class PlaceDatabase:
         places: Sequence[Place],
         replace: bool = False,
         clouds: Mapping[str, tuple[np.ndarray, np.ndarray]] | None = None,
+        map_poses: Mapping[str, np.ndarray] | None = None,
     ) -> int:
         """Add scans in one transaction; returns how many. A scan already present is an
         error (nothing is added) unless ``replace``, which swaps its row, statistics and
         cloud. clouds: scan name -> (points (N, 3), labels (N,) sunrgbd37 ids), its
         labelled cloud, stored reduced (:func:`semloc.database.codec.encode_cloud`) for
-        the align stage."""
+        the align stage; map_poses: scan name -> (4, 4) its pose in a map's frame."""
         if not places:
             return 0
-        return self.add_arrays(PlaceArrays.from_places(places), replace=replace, clouds=clouds)
+        return self.add_arrays(
+            PlaceArrays.from_places(places), replace=replace, clouds=clouds, map_poses=map_poses
+        )
 
     def add_arrays(
         self,
         batch: PlaceArrays,
         replace: bool = False,
         clouds: Mapping[str, tuple[np.ndarray, np.ndarray]] | None = None,
+        map_poses: Mapping[str, np.ndarray] | None = None,
     ) -> int:
         """:meth:`add` for a batch given as arrays (the bulk path; same encoding)."""
         batch.validate()
@@ -767,6 +787,13 @@ class PlaceDatabase:
             blobs = [(s, encode_cloud(p, lab, CLOUD_VOXEL)) for s, (p, lab) in clouds.items()]
         except ValueError as exc:
             raise DatabaseError(f"cannot store a cloud: {exc}", self.path) from None
+        poses = []
+        for s, T in (map_poses or {}).items():
+            T = np.asarray(T, dtype=np.float64)
+            if s not in set(batch.scans) or T.shape != (4, 4) or not np.isfinite(T).all():
+                raise DatabaseError(f"map pose of {s!r}: not a finite 4x4 of an added scan",
+                                    self.path)  # fmt: skip
+            poses.append((s, T.astype("<f8").tobytes()))
         now = time.time()
         replaced = 0
         with self._write():
@@ -799,6 +826,9 @@ class PlaceDatabase:
             self._write_stats(stats)
             if blobs:
                 self._conn.executemany("INSERT INTO clouds (scan, cloud) VALUES (?, ?)", blobs)
+            if poses:
+                self._conn.execute(_MAP_POSES)
+                self._conn.executemany("INSERT INTO map_poses (scan, pose) VALUES (?, ?)", poses)
             self._bump_generation()
         for s in batch.scans:
             self._clouds.pop(s, None)
@@ -864,10 +894,12 @@ class PlaceDatabase:
                 f"SELECT scan FROM places WHERE id IN ({marks})", part
             )]  # fmt: skip
             self._conn.execute(f"DELETE FROM places WHERE id IN ({marks})", part)
-            if "clouds" in self._tables():
-                self._conn.execute(
-                    f"DELETE FROM clouds WHERE scan IN ({','.join('?' * len(scans))})", scans
-                )
+            for table in ("clouds", "map_poses"):
+                if table in self._tables():
+                    self._conn.execute(
+                        f"DELETE FROM {table} WHERE scan IN ({','.join('?' * len(scans))})",
+                        scans,
+                    )
         return {d: decode_sparse(blobs[d], DIMS[d]) for d in DESCRIPTORS}
 
     def _bump_generation(self) -> None:

@@ -592,10 +592,12 @@ class PlaceDatabase:
             return None
         try:
             with np.load(io.BytesIO(row[0]), allow_pickle=False) as z:
-                names = z["names"].tolist()
+                names = bytes(z["names"]).decode("utf-8").split("\0")
                 n = len(names) // 3
+                if len(names) != 3 * n:
+                    raise ValueError("names do not come in threes")
                 scans, places = names[:n], names[n : 2 * n]
-                conditions = [c if c != "\0" else None for c in names[2 * n :]]
+                conditions = [c if c != "\x01" else None for c in names[2 * n :]]
                 counts = {
                     d: sp.csr_matrix(
                         (z[f"{d}_data"], z[f"{d}_indices"], z[f"{d}_indptr"]),
@@ -603,11 +605,12 @@ class PlaceDatabase:
                     )
                     for d in DIMS
                 }
-        except (OSError, ValueError, KeyError, TypeError, zlib.error) as exc:
+                stats = {d: (z[f"{d}_col_total"], z[f"{d}_doc_freq"]) for d in DIMS}
+        except (OSError, ValueError, KeyError, TypeError, UnicodeDecodeError, zlib.error) as exc:
             log.warning("%s: index cache unreadable (%s); rebuilding it", self.path, exc)
             return None
         index = PlaceIndex()
-        index.add_matrices(scans, places, conditions, counts)
+        index.add_matrices(scans, places, conditions, counts, canonical=True, stats=stats)
         return index
 
     def _write_cache(self, index: PlaceIndex, generation: int | None) -> None:
@@ -615,20 +618,25 @@ class PlaceDatabase:
         holds the database, or when the generation moved on meanwhile)."""
         if generation is None or "index_cache" not in self._tables():
             return
+        conditions = [c if c is not None else "\x01" for c in index.conditions]
+        names = [*index.scans, *index.places, *conditions]
+        if any("\0" in x for x in names):
+            return  # a name the cache cannot separate: every process rebuilds
         arrays: dict[str, np.ndarray] = {
-            "names": np.array(
-                index.scans
-                + index.places
-                + [c if c is not None else "\0" for c in index.conditions]
-            )
+            "names": np.frombuffer("\0".join(names).encode("utf-8"), np.uint8)
         }
         for d in DIMS:
             m = index.counts(d).tocsr()
-            arrays[f"{d}_data"] = m.data.astype(
-                np.int32 if m.nnz and m.data.max() < 2**31 else np.int64
-            )
-            arrays[f"{d}_indices"] = m.indices.astype(np.int32)
+            m.sum_duplicates()
+            top = int(m.data.max()) if m.nnz else 0
+            kind = next(t for t in (np.uint8, np.uint16, np.uint32, np.float64)
+                        if t is np.float64 or top <= np.iinfo(t).max)  # fmt: skip
+            arrays[f"{d}_data"] = m.data.astype(kind)
+            arrays[f"{d}_indices"] = m.indices.astype(np.uint16 if DIMS[d] <= 2**16 else np.int32)
             arrays[f"{d}_indptr"] = m.indptr.astype(np.int64)
+            total, df = index.column_stats(d)
+            arrays[f"{d}_col_total"] = np.asarray(total, np.float64)
+            arrays[f"{d}_doc_freq"] = np.asarray(df, np.int64)
         buf = io.BytesIO()
         np.savez(buf, **arrays)
         try:

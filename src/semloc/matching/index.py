@@ -56,13 +56,32 @@ class _Descriptor:
         self._tf: dict[str, sp.csr_matrix] = {}
         self._dense: dict[str, np.ndarray] = {}
 
-    def add_matrix(self, counts: sp.spmatrix) -> None:
-        counts = sp.csr_matrix(counts, dtype=np.float64, copy=True)
-        counts.sum_duplicates()  # one stored entry per (place, word): df counts places
+    def add_matrix(
+        self,
+        counts: sp.spmatrix,
+        canonical: bool = False,
+        stats: tuple[np.ndarray, np.ndarray] | None = None,
+    ) -> None:
+        """Append rows; ``canonical``: ``counts`` is a csr matrix with sorted, unique
+        column indices per row already (as the database's index cache holds), so it is
+        taken without a copy or a duplicate check; ``stats``: its (W,) column totals and
+        (W,) document frequencies when known (the cache holds them too)."""
+        if canonical and sp.issparse(counts) and counts.format == "csr":
+            counts = sp.csr_matrix(
+                (counts.data.astype(np.float64), counts.indices, counts.indptr),
+                shape=counts.shape,
+            )
+        else:
+            counts = sp.csr_matrix(counts, dtype=np.float64, copy=True)
+            counts.sum_duplicates()  # one stored entry per (place, word): df counts places
         if counts.shape[1] != self.dim:
             raise ValueError(f"expected {self.dim} columns, found {counts.shape[1]}")
-        self.col_total += np.asarray(counts.sum(axis=0)).ravel()
-        self.doc_freq += np.bincount(counts.indices[counts.data > 0], minlength=self.dim)
+        if stats is not None:
+            self.col_total += stats[0]
+            self.doc_freq += stats[1]
+        else:
+            self.col_total += np.asarray(counts.sum(axis=0)).ravel()
+            self.doc_freq += np.bincount(counts.indices[counts.data > 0], minlength=self.dim)
         self._rows.append(counts)
         self._cache.clear()
         self._tf.clear()
@@ -224,17 +243,27 @@ class PlaceIndex:
         places: Sequence[str],
         conditions: Sequence[str | None],
         counts: dict[str, sp.spmatrix],
+        *,
+        canonical: bool = False,
+        stats: dict[str, tuple[np.ndarray, np.ndarray]] | None = None,
     ) -> None:
-        """Append places given as sparse count matrices, one row per scan, per descriptor."""
+        """Append places given as sparse count matrices, one row per scan, per descriptor
+        (``canonical``, ``stats``: see ``add_matrix``)."""
         for d in ALL_DESCRIPTORS:
             if counts[d].shape[0] != len(scans):
                 raise ValueError(f"{d}: {counts[d].shape[0]} rows for {len(scans)} scans")
-            self._desc[d].add_matrix(counts[d])
+            known = None if stats is None else stats.get(d)
+            self._desc[d].add_matrix(counts[d], canonical=canonical, stats=known)
         self.scans.extend(scans)
         self.places.extend(places)
         self.conditions.extend(conditions)
         for p in places:
             self._groups.append(self._place_codes.setdefault(p, len(self._place_codes)))
+
+    def column_stats(self, descriptor: str) -> tuple[np.ndarray, np.ndarray]:
+        """(W,) column totals and (W,) document frequencies of ``descriptor``."""
+        d = self._desc[descriptor]
+        return d.col_total, d.doc_freq
 
     @property
     def groups(self) -> np.ndarray:

@@ -30,8 +30,10 @@ from typing import NamedTuple
 
 import numpy as np
 
+from . import textures
 from .catalog import label_of
 from .scene import Room
+from .textures import TextureTable
 
 N_STRUCTURE = 6  # floor, ceiling, walls 0..3
 WALL, FLOOR, CEILING = label_of("wall"), label_of("floor"), label_of("ceiling")
@@ -117,6 +119,7 @@ class Geometry:
     face_gain: np.ndarray
     kind: str = ""
     names: list[str] = field(default_factory=list)
+    tex: TextureTable | None = None  # procedural textures (sim.textures); None: the flat ones
 
     @property
     def n_objects(self) -> int:
@@ -218,6 +221,15 @@ def geometry(room: Room) -> Geometry:
         face_gain=face_gain.astype(np.float32),
         kind=room.kind,
         names=names,
+        tex=textures.texture_table(
+            room.kind,
+            room.colors,
+            names,
+            room.uids,
+            [o.color for o in objs],
+            room.sizes,
+            face_gain,
+        ),
     )
 
 
@@ -424,7 +436,9 @@ def texture(
     """Albedo (H, W, 3) float32 in 0..1 of surfaces ``sid`` (H, W) intp at face-plane
     coordinates ``s``, ``t`` (H, W) float32 metres: base colour x (1 + wood grain +
     checker + value noise) x per-face brightness; pictures, books and boxes get colour
-    blocks instead."""
+    blocks instead. With ``geom.tex``: :func:`semloc.sim.textures.albedo`."""
+    if geom.tex is not None:
+        return textures.albedo(geom.tex, sid, face, s, t)
     f = np.take(geom.face_gain, sid * 6 + face)
     wood = np.take(geom.wood, sid)
     if wood.any():

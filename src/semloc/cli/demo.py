@@ -53,6 +53,14 @@ def demo(
     workers: Annotated[
         int, typer.Option(min=1, help="Scans, then queries, processed at once (processes).")
     ] = 2,
+    baselines: Annotated[
+        str,
+        typer.Option(
+            help="Baselines evaluated beside the methods (see `semloc evaluate --help`); "
+            "auto: geometry and oracle, and appearance when OpenCV is installed "
+            "(pip install 'semloc[appearance]'); '' for none."
+        ),
+    ] = "auto",
     json_out: Annotated[bool, typer.Option("--json", help="Print the summary as JSON.")] = False,
 ) -> None:
     """Run the whole pipeline on a simulated dataset and print the accuracy tables.
@@ -96,7 +104,9 @@ def demo(
             generate_dataset(data, config, progress=lambda *a: bar.advance(task))
         scan_dirs = find_scans(data)
         command = f"semloc sim {data} --rooms {n_rooms} --scans {scans} --seed {seed}"
-    places, ev, summary = leave_one_out(scan_dirs, workers=workers)
+    if baselines == "auto":
+        baselines = _auto_baselines(render)
+    places, ev, summary = leave_one_out(scan_dirs, workers=workers, baselines=baselines)
     if segmentation is not None:
         summary["segmentation"] = segmentation
     notes = [
@@ -124,6 +134,21 @@ def demo(
         if segmentation is not None:
             err_console.print(_segmentation_line(segmentation))
         err_console.print(f"report: {summary['files']['report']}  ({summary['seconds']} s)")
+
+
+def _auto_baselines(render: bool) -> str:
+    """geometry and oracle; appearance too on rendered scans when OpenCV imports."""
+    names = ["geometry", "oracle"]
+    if render:
+        try:
+            import cv2  # noqa: F401
+
+            names.insert(0, "appearance")
+        except ImportError:
+            err_console.print(
+                "appearance baseline skipped: pip install 'semloc[appearance]' to run it"
+            )
+    return ",".join(names)
 
 
 def _segmentation_line(s: dict[str, Any]) -> str:

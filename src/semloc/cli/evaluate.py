@@ -21,7 +21,7 @@ def print_tables(summary: dict[str, Any]) -> None:
     from rich.console import Console
     from rich.table import Table
 
-    from ..evaluate.report import TABLE_HEAD, condition_rows, facet_keys, table_rows
+    from ..evaluate.report import TABLE_HEAD, cell_rows, condition_rows, report_tables, table_rows
 
     console = Console()
     t = Table(title=f"Leave-one-out over {summary['queries']} scans")
@@ -30,24 +30,30 @@ def print_tables(summary: dict[str, Any]) -> None:
     for r in table_rows(summary):
         t.add_row(*r)
     console.print(t)
-    tables = [("by_case", "Accuracy by case"), ("by_condition", "Accuracy by condition")]
-    tables += [(k, f"Accuracy by {k[3:]}") for k in facet_keys(summary)]
-    for key, title in tables:
-        head, rows = condition_rows(summary, key)
+    tables = [(condition_rows(summary, k), f"Accuracy {t[0].lower()}{t[1:]}")
+              for k, t in report_tables(summary)]  # fmt: skip
+    head, rows = cell_rows(summary)
+    if rows:
+        tables.append(((head, rows), f"Correct by {head[0]}"))
+    for (head, rows), title in tables:
         t = Table(title=title)
         for h in head:
-            t.add_column(h, justify="left" if h == "method" else "right")
+            t.add_column(h, justify="left" if h in ("method", head[0]) else "right")
         for r in rows:
             t.add_row(*r)
         console.print(t)
 
 
 def leave_one_out(
-    scans: list[Path], config: Path | None = None, workers: int = 1
+    scans: list[Path], config: Path | None = None, workers: int = 1, baselines: str | None = None
 ) -> tuple[list, Any, dict[str, Any]]:
     """Describe (or read) every scan and run the leave-one-out evaluation, with progress
     bars; ``config`` (a match config JSON) replaces the default decision; the queries
-    run in ``workers`` processes. Returns (places, evaluation, summary)."""
+    run in ``workers`` processes; ``baselines`` (``"appearance,geometry,oracle"``) adds
+    their rows (:mod:`semloc.baselines`). Returns (places, evaluation, summary)."""
+    from ..baselines.evaluate import parse_baselines
+
+    names = parse_baselines(baselines)
     from ..evaluate.protocol import METHODS, evaluate_places, summarise
     from ..evaluate.run import cloud_source, load_places, scan_facets, truth_poses
     from ..matching.config import load_config
@@ -67,7 +73,29 @@ def leave_one_out(
             facets=scan_facets(scans),
             workers=workers,
         )
-    return places, ev, summarise(ev)
+    summary = summarise(ev)
+    _add_baselines(summary, ev, names, scans, workers)
+    return places, ev, summary
+
+
+def _add_baselines(summary, ev, names: list[str], scans: list[Path], workers: int) -> None:
+    from ..baselines.evaluate import add_to_summary, run_baselines
+    from ..evaluate.report import add_cells
+
+    outcomes = dict(ev.outcomes)
+    if names:
+        with progress(None, "baselines") as (bar, task):
+            results = run_baselines(
+                names,
+                scans,
+                workers=workers,
+                on_step=lambda what, done, n: bar.update(
+                    task, completed=done, total=n, description=what
+                ),
+            )
+        add_to_summary(summary, results)
+        outcomes.update({k: r.outcomes for k, r in results.items()})
+    add_cells(summary, outcomes)
 
 
 def evaluate(
@@ -83,6 +111,15 @@ def evaluate(
     workers: Annotated[
         int, typer.Option(min=1, help="Queries run at once (processes; 1: in this one).")
     ] = 2,
+    baselines: Annotated[
+        str,
+        typer.Option(
+            help="Also run these baselines, comma-separated: appearance (ORB bag of words "
+            "on the rgb keyframes; pip install 'semloc[appearance]'), geometry (Scan Context "
+            "of the cloud), oracle (the default decision on the ground-truth labels). "
+            "Default: none."
+        ),
+    ] = "",
     json_out: Annotated[bool, typer.Option("--json", help="Print the summary as JSON.")] = False,
 ) -> None:
     """Leave-one-out: every scan is a query against all the others.
@@ -94,7 +131,7 @@ def evaluate(
     from ..evaluate.run import dataset_scans, write_outputs
 
     scans = dataset_scans(dataset)
-    places, ev, summary = leave_one_out(scans, config, workers)
+    places, ev, summary = leave_one_out(scans, config, workers, baselines)
     if out is not None:
         summary["files"] = write_outputs(ev, summary, out, places, scans)
     if json_out:

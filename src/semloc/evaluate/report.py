@@ -146,6 +146,62 @@ def condition_rows(summary: dict[str, Any], key: str = "by_condition") -> tuple[
     return ["method", *conds], rows
 
 
+CELL_FACETS = ("lighting", "viewpoint", "twins")
+
+
+def add_cells(summary: dict[str, Any], outcomes: dict[str, Sequence[Any]]) -> None:
+    """Accuracy of each method per combination of the facets the queries have (lighting
+    x viewpoint x twins), as ``summary["descriptors"][m]["cells"]`` (keys like
+    ``"dim / door / aliased"``) and ``summary["cell_facets"]``. outcomes: per method, its
+    :class:`~semloc.evaluate.protocol.QueryOutcome` list."""
+    facets = [f for f in CELL_FACETS if any(f in o.facets for v in outcomes.values() for o in v)]
+    if not facets:
+        return
+    summary["cell_facets"] = facets
+    for name, outs in outcomes.items():
+        groups: dict[str, list[Any]] = {}
+        for o in outs:
+            groups.setdefault(" / ".join(o.facets.get(f, "none") for f in facets), []).append(o)
+        cells = {}
+        for k, v in sorted(groups.items()):
+            c = sum(o.correct for o in v)
+            cells[k] = {"correct": c, "incorrect": len(v) - c, "accuracy": round(c / len(v), 4)}
+        if name in summary["descriptors"]:
+            summary["descriptors"][name]["cells"] = cells
+
+
+def cell_rows(summary: dict[str, Any]) -> tuple[list[str], list[list[str]]]:
+    """Rows: one per facet combination (lighting / viewpoint / twins), a column per method
+    (correct of the queries); ([], []) when the summary has no cells."""
+    methods = [m for m, e in summary["descriptors"].items() if "cells" in e]
+    if not methods:
+        return [], []
+    keys = sorted({k for m in methods for k in summary["descriptors"][m]["cells"]})
+    head = [" x ".join(summary.get("cell_facets", ["cell"])), "queries", *methods]
+    rows = []
+    for k in keys:
+        first = next(summary["descriptors"][m]["cells"][k] for m in methods
+                     if k in summary["descriptors"][m]["cells"])  # fmt: skip
+        row = [k, str(first["correct"] + first["incorrect"])]
+        for m in methods:
+            v = summary["descriptors"][m]["cells"].get(k)
+            row.append("-" if v is None else f"{v['correct']}/{v['correct'] + v['incorrect']}")
+        rows.append(row)
+    return head, rows
+
+
+def report_tables(summary: dict[str, Any]) -> list[tuple[str, str]]:
+    """(key, title) of the tables after Table I: by case, then by each facet, or by
+    condition when there are no facets (on simulated scans the condition is the
+    lighting: one table, not two)."""
+    facets = facet_keys(summary)
+    tables = [("by_case", "By case")]
+    if not facets:
+        tables.append(("by_condition", "By condition"))
+    tables += [(k, f"By {k[3:]}") for k in facets]
+    return tables
+
+
 def _html_table(head: Sequence[str], rows: Sequence[Sequence[str]]) -> str:
     th = "".join(f"<th>{html.escape(h)}</th>" for h in head)
     body = "".join(
@@ -179,13 +235,12 @@ def html_report(
         "A query whose place has no other scan is correct only when called a new place.</p>",
         "<h2>Accuracy (Table I)</h2>",
         _html_table(TABLE_HEAD, table_rows(summary)),
-        "<h2>By case</h2>",
-        _html_table(*condition_rows(summary, "by_case")),
-        "<h2>By condition</h2>",
-        _html_table(*condition_rows(summary, "by_condition")),
     ]
-    for key in facet_keys(summary):
-        parts += [f"<h2>By {html.escape(key[3:])}</h2>", _html_table(*condition_rows(summary, key))]
+    for key, name in report_tables(summary):
+        parts += [f"<h2>{html.escape(name)}</h2>", _html_table(*condition_rows(summary, key))]
+    head, rows = cell_rows(summary)
+    if rows:
+        parts += [f"<h2>Every method by {html.escape(head[0])}</h2>", _html_table(head, rows)]
     parts += [f"<p>{html.escape(n)}</p>" for n in notes]
     for caption, png in images:
         parts += [f"<h2>{html.escape(caption)}</h2>", _img(png, caption)]

@@ -170,7 +170,10 @@ def evaluate_dataset(
     methods: dict[str, MatchConfig] | None = None,
     on_scan: Callable[[int], None] | None = None,
     on_query: Callable[[int], None] | None = None,
+    baselines: Sequence[str] = (),
 ) -> tuple[Evaluation, dict[str, Any], list[Place], list[Path]]:
+    """Leave-one-out over a dataset folder; ``baselines`` (:data:`semloc.baselines.
+    BASELINES`) add their entries to the summary's ``descriptors``."""
     scans = dataset_scans(dataset)
     places = load_places(scans, on_scan)
     ev = evaluate_places(
@@ -181,4 +184,9 @@ def evaluate_dataset(
         truth_poses=truth_poses(scans),
         facets=scan_facets(scans),
     )
-    return ev, summarise(ev), places, scans
+    summary = summarise(ev)
+    if baselines:
+        from ..baselines.evaluate import add_to_summary, run_baselines
+
+        add_to_summary(summary, run_baselines(baselines, scans))
+    return ev, summary, places, scans

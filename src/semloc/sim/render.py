@@ -228,7 +228,6 @@ def geometry(room: Room) -> Geometry:
             room.uids,
             [o.color for o in objs],
             room.sizes,
-            face_gain,
         ),
     )
 

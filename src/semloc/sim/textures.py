@@ -111,13 +111,13 @@ def texture_table(
     uids: np.ndarray,
     object_colors: np.ndarray,
     sizes: np.ndarray,
-    face_gain: np.ndarray,
 ) -> TextureTable:
     """Texture parameters of a room's surfaces: floor, ceiling, 4 walls, then objects.
 
     kind: the room kind; room_colors (3, 3) uint8 wall, floor, ceiling; names (M,)
     sunrgbd37 class names; uids (M,) int; object_colors (M, 3) uint8; sizes (M, 3)
-    float (width, depth, height); face_gain (S * 6,) float32.
+    float (width, depth, height). Each face's brightness (0.92..1.08) comes from the
+    surface's seed, as the pattern does.
     """
     m = len(names)
     s = 6 + m
@@ -161,7 +161,9 @@ def texture_table(
         else:
             scale[k], amp[k] = 0.02 + 0.06 * hk, 0.12
     aux = hash01(seed, np.uint32(11))
-    return TextureTable(tk, seed, color, scale, amp, extent, np.asarray(face_gain, np.float32), aux)
+    face_gain = 0.92 + 0.16 * hash01(seed[:, None], np.arange(6, dtype=np.uint32)[None], 3)
+    face_gain = face_gain.reshape(-1).astype(np.float32)
+    return TextureTable(tk, seed, color, scale, amp, extent, face_gain, aux)
 
 
 # -- evaluation -------------------------------------------------------------------------

@@ -355,13 +355,14 @@ class InvertedIndex:
         start, stop = self.indptr[words], self.indptr[words + 1]
         lens = stop - start
         total = int(lens.sum())
-        out = np.zeros(self.n_images, np.float32)
         if total == 0:
-            return out
+            return np.zeros(self.n_images, np.float32)
         offs = np.repeat(start - np.cumsum(lens) + lens, lens) + np.arange(total)
         q = np.repeat(weights, lens)
-        np.add.at(out, self.image[offs], np.minimum(q, self.weight[offs]))
-        return out
+        out = np.bincount(
+            self.image[offs], weights=np.minimum(q, self.weight[offs]), minlength=self.n_images
+        )
+        return out.astype(np.float32)
 
 
 # -- the database and the decision ------------------------------------------------------

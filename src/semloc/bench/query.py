@@ -258,8 +258,11 @@ def run_query_bench(
     reference_queries: int = 1,
     workdir: str | os.PathLike[str] | None = None,
     report: Callable[[str], None] | None = None,
+    appearance: bool = True,
 ) -> dict[str, Any]:
-    """Run the benchmark; ``{"bench": "query", "results": [row per size], ...}``.
+    """Run the benchmark; ``{"bench": "query", "results": [row per size], ...}``;
+    ``appearance`` adds :mod:`semloc.bench.appearance`'s ``appearance`` and
+    ``bytes_per_place``.
 
     workdir: where the databases go (default: a temporary folder, removed afterwards).
     report: called with a line of progress text (default: logged at INFO).
@@ -269,7 +272,7 @@ def run_query_bench(
     with tempfile.TemporaryDirectory(prefix="semloc-bench-", dir=workdir) as tmp:
         for n in sizes:
             results.append(bench_size(int(n), queries, seed, Path(tmp), reference_queries, report))
-    return {
+    doc = {
         "bench": "query",
         "seed": seed,
         "words": N_WORDS,
@@ -277,3 +280,8 @@ def run_query_bench(
         "load_average": [round(x, 2) for x in os.getloadavg()],  # at the end: was it busy?
         "results": results,
     }
+    if appearance:  # the appearance baseline at the same sizes, bytes per place per method
+        from .appearance import add_to_query_doc
+
+        add_to_query_doc(doc, [int(n) for n in sizes], seed, report)
+    return doc

@@ -53,6 +53,14 @@ def query(
         ),
     ] = 1,
     seed: Annotated[int, typer.Option("--seed", help="Seed of the synthetic places.")] = 0,
+    appearance: Annotated[
+        bool,
+        typer.Option(
+            "--appearance/--no-appearance",
+            help="Also time the appearance baseline's query (ORB bag of words, a synthetic "
+            "inverted index) at the same sizes and print bytes per place per method.",
+        ),
+    ] = True,
     json_out: JsonDoc = False,
 ) -> None:
     """Database build time, bytes per place, index load and query latency p50/p99.
@@ -68,11 +76,44 @@ def query(
         seed,
         reference_queries=reference_queries,
         report=lambda line: err_console.print(f"[dim]{line}[/dim]"),
+        appearance=appearance,
     )
     if json_out:
         print_json(doc)
     else:
         print_query_table(doc)
+        if "appearance" in doc:
+            print_appearance_table(doc)
+
+
+def print_appearance_table(doc: dict[str, Any]) -> None:
+    """The appearance baseline's query times and bytes per place per method."""
+    from rich.console import Console
+    from rich.table import Table
+
+    a = doc["appearance"]
+    t = Table(title=f"appearance baseline query ({a['query_keyframes']} query keyframes, "
+                    f"{a['keyframes_per_place']} per place, {a['vocabulary']} words)")  # fmt: skip
+    t.add_column("")
+    for r in a["results"]:
+        t.add_column(f"{r['places']} places", justify="right")
+    rows = (
+        ("query p50 (ms)", "p50_ms", "{:.2f}"),
+        ("query p99 (ms)", "p99_ms", "{:.2f}"),
+        ("index bytes", "index_bytes", "{:,}"),
+        ("reference (ms)", "reference_p50_ms", "{:.0f}"),
+        ("speedup vs reference", "speedup_vs_reference", "{:.0f}x"),
+    )
+    for head, key, fmt in rows:
+        t.add_row(head, *(fmt.format(r[key]) if key in r else "-" for r in a["results"]))
+    b = Table(title="bytes per place")
+    b.add_column("method")
+    b.add_column("bytes", justify="right")
+    for k, v in doc["bytes_per_place"].items():
+        vals = v if isinstance(v, list) else [v]
+        b.add_row(k, " / ".join(f"{x:,.0f}" for x in vals if x is not None))
+    Console(highlight=False).print(t)
+    Console(highlight=False).print(b)
 
 
 def print_query_table(doc: dict[str, Any]) -> None:

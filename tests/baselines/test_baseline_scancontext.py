@@ -79,4 +79,8 @@ def test_cells_hold_the_max_height_by_hand():
     sc = scan_context(pts, None, cfg)
     assert sc.shape == (2, 4)
     assert sc[0, 0] == 1.0  # the higher of the two points in that cell
-    assert sc[0, 2] == 0.0 and sc[1, 1] == 0.0
+    # the centroid is (0.07, 0.07): (-1.3, 0.1) lies 1.37 m out at 179 degrees (ring 1,
+    # sector 1) 0.2 m high; every other cell holds points at height 0 or none
+    expected = np.zeros((2, 4), np.float32)
+    expected[0, 0], expected[1, 1] = 1.0, 0.2
+    np.testing.assert_array_equal(sc, expected)

@@ -44,6 +44,19 @@ def parse_baselines(text: str | None) -> list[str]:
     return list(dict.fromkeys(names))
 
 
+def check_inputs(names: Sequence[str], scan_dirs: Sequence[Path]) -> None:
+    """Fail before any work when a baseline cannot run: appearance needs OpenCV and every
+    scan's rgb/ images."""
+    if "appearance" in names:
+        from .appearance import _cv2
+
+        _cv2()
+        for s in scan_dirs:
+            rgb = Path(s) / "rgb"
+            if not rgb.is_dir() or not any(rgb.glob("*.png")):
+                raise InputError("the appearance baseline needs the scan's rgb/ images", rgb)
+
+
 def outcome_from_ranking(
     scan: str,
     place: str,

@@ -51,9 +51,10 @@ def leave_one_out(
     bars; ``config`` (a match config JSON) replaces the default decision; the queries
     run in ``workers`` processes; ``baselines`` (``"appearance,geometry,oracle"``) adds
     their rows (:mod:`semloc.baselines`). Returns (places, evaluation, summary)."""
-    from ..baselines.evaluate import parse_baselines
+    from ..baselines.evaluate import check_inputs, parse_baselines
 
     names = parse_baselines(baselines)
+    check_inputs(names, scans)
     from ..evaluate.protocol import METHODS, evaluate_places, summarise
     from ..evaluate.run import cloud_source, load_places, scan_facets, truth_poses
     from ..matching.config import load_config

@@ -72,8 +72,8 @@ def test_up_direction_other_than_z():
 
 def test_cells_hold_the_max_height_by_hand():
     cfg = ScanContextConfig(rings=2, sectors=4, max_radius=2.0)
-    # centroid at the origin: a point 0.5 m out at 45 degrees (ring 0, sector 0) and the
-    # mirror points that centre the cloud; heights above the lowest point (z = 0)
+    # two points 0.5 m out at 45 degrees (ring 0, sector 0); heights are above the
+    # lowest point (z = 0)
     pts = np.array([[0.35, 0.35, 1.0], [0.35, 0.35, 0.4], [-0.35, -0.35, 0.0],
                     [1.3, -0.1, 0.0], [-1.3, 0.1, 0.2]])  # fmt: skip
     sc = scan_context(pts, None, cfg)

@@ -11,6 +11,7 @@ everything succeeded, so a failed import leaves nothing half-written.
 from __future__ import annotations
 
 import contextlib
+import logging
 import os
 import shutil
 import tempfile
@@ -23,6 +24,8 @@ import numpy as np
 from ..errors import FormatError, InputError
 from ..io.ply import write_ply
 from ..io.scan import ScanInfo, write_scan_info
+
+log = logging.getLogger(__name__)
 
 #: options every importer accepts (the CLI's shared flags)
 COMMON_OPTIONS = frozenset({"voxel", "stride", "link", "depth_scale"})
@@ -469,14 +472,26 @@ def _write_depth_png(depth: np.ndarray, src: Path, dst: Path) -> None:
     Image.fromarray(depth.astype(np.uint16)).save(dst)
 
 
+def _intr_doc(intr: dict[str, float]) -> dict[str, float]:
+    return {
+        k: int(intr[k]) if k in ("width", "height") else float(intr[k])
+        for k in ("width", "height", "fx", "fy", "cx", "cy")
+    }
+
+
 @dataclass
 class Frame:
-    """One frame to write: its timestamp, camera-to-world pose, and image files."""
+    """One frame to write: its timestamp, camera-to-world pose, and image files.
+
+    intrinsics: this frame's own ``width height fx fy cx cy`` when the source gives
+    per-frame calibration (None: the scan's).
+    """
 
     stamp: float
     pose: np.ndarray
     rgb: Path
     depth: Path | None = None
+    intrinsics: dict[str, float] | None = None
 
 
 def write_scan(
@@ -527,7 +542,8 @@ def write_scan(
             assert f.depth is not None
             rgb = load_rgb(f.rgb)
             depth = load_depth(f.depth)
-            grid.add(*backproject(depth, depth_scale, intrinsics, f.pose, rgb, depth_intrinsics))
+            own = f.intrinsics or intrinsics
+            grid.add(*backproject(depth, depth_scale, own, f.pose, rgb, depth_intrinsics))
         else:
             image_size(f.rgb)
             if f.depth is not None:
@@ -571,6 +587,13 @@ def write_scan(
             k: int(depth_intrinsics[k]) if k in ("width", "height") else float(depth_intrinsics[k])
             for k in ("width", "height", "fx", "fy", "cx", "cy")
         }
+    per_frame = [_intr_doc(f.intrinsics or intrinsics) for f in frames]
+    if any(d != _intr_doc(intrinsics) for d in per_frame):
+        info.extra["frame_intrinsics"] = per_frame
+        log.warning(
+            "frames have different intrinsics: scan.json keeps each in frame_intrinsics; "
+            "'intrinsics' holds the first frame's"
+        )
     for key, value in (meta or {}).items():
         if key in ("place", "condition"):
             setattr(info, key, value)

@@ -2,9 +2,19 @@
 
 Inputs (in SRC): the cloud (``cloud=PATH`` or the single ``*.ply``; when there is none
 the cloud is back-projected from depth), the poses (``poses=PATH`` or the single
-``poses*.txt``), the images (``rgb/`` or ``image/``, optional ``depth/``; sorted file
-order = pose order, one image per pose) and the calibration (``calibration=PATH`` or the
-single ``*.yaml``/``*.yml``).
+``poses*.txt``), the images (``rgb/`` or ``image/``, optional ``depth/``) and the
+calibration: one file per image in ``calib/<id>.yaml`` (what a current ``rtabmap-export
+--images_id`` writes), else ``calibration=PATH`` or the single ``*.yaml``/``*.yml``.
+
+Pairing. Images are named by node id (``17.jpg``, ``154.jpg``, no zero padding) or by
+stamp, and are ordered by that number, never by the text of the name. Poses with node ids
+(9 values per line, the id last) pair with the image of the same id; poses with stamps
+pair with images named by the same stamp (within 1 ms); otherwise pose k pairs with the
+k-th image in numeric order, which needs as many images as poses. Poses or images left
+without a partner are skipped, counted, and named in one warning. Each frame keeps its
+own calibration: ``scan.json``'s ``intrinsics`` are the first frame's, and when frames
+differ ``frame_intrinsics`` lists every frame's (the cloud is back-projected with each
+frame's own).
 
 Pose layouts, detected from the number of values per line (``#`` lines skipped):
 12 values: a 3x4 row-major ``[R | t]``; 8 values: ``timestamp x y z qx qy qz qw``; 9
@@ -29,11 +39,14 @@ pose in the map frame):
   motion-capture convention).
 
 The importer inverts the format's transform to get P in the map frame (the frame of the
-exported cloud) and, for base-frame poses, appends ``O`` (``P_camera = P_base O``: a
-camera at the base origin, as for a hand-held sensor; a camera mounted with an offset
-must be exported with ``--poses_camera``). ``pose_format`` is ``auto`` (12 values: raw,
-8 or 9: ros; a KITTI or motion-capture export cannot be told from the numbers and must be
-named) or one of the four names; ``pose_frame`` is ``camera`` (default) or ``base``.
+exported cloud) and, for base-frame poses, appends the frame's ``local_transform`` from
+its calibration (``P_camera = P_base L``: the optical camera's pose on the robot base,
+optical rotation included; on RTAB-Map's own test frames the camera sits 0.43 m above
+the base, tilted 3.4 degrees). A calibration without ``local_transform`` falls back to
+``O`` (a camera at the base origin, as for a hand-held sensor), with a warning.
+``pose_format`` is ``auto`` (12 values: raw, 8 or 9: ros; a KITTI or motion-capture
+export cannot be told from the numbers and must be named) or one of the four names;
+``pose_frame`` is ``camera`` (default) or ``base``.
 """
 
 from __future__ import annotations
@@ -49,22 +62,53 @@ from ..errors import FormatError, InputError
 from ..io.ply import read_ply
 from ..io.poses import quat_to_matrix
 from ..io.scan import IMAGE_SUFFIXES
-from .base import Frame, Importer, ImportSummary, check_pose, register_importer, write_scan
+from .base import (
+    Frame,
+    Importer,
+    ImportSummary,
+    check_pose,
+    image_size,
+    register_importer,
+    write_scan,
+)
 
 log = logging.getLogger(__name__)
 
 
 def read_poses(path: Path) -> tuple[str, np.ndarray, np.ndarray]:
-    """(format, stamps (P,), poses (P, 4, 4)) of an RTAB-Map poses file.
+    """(format, stamps (P,), poses (P, 4, 4)) of an RTAB-Map poses file (see
+    :func:`read_pose_file`, which also gives the node ids)."""
+    fmt, stamps, poses, _ = read_pose_file(path)
+    return fmt, stamps, poses
 
-    format is "3x4" (raw / KITTI) or "tum". FormatError naming the file and line for a
-    line with another count of values, a non-number, a mixed file, or a non-rotation.
-    """
+
+def _read_text(path: Path) -> str:
+    """A text file's contents; FormatError naming the file (and the line) when it is not
+    readable text."""
     if not path.is_file():
         raise FormatError("file not found", path)
+    try:
+        data = path.read_bytes()
+    except OSError as exc:
+        raise FormatError(f"cannot read ({exc.strerror})", path) from None
+    try:
+        return data.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        line = data[: exc.start].count(b"\n") + 1
+        raise FormatError(f"line {line}: not UTF-8 text", path) from None
+
+
+def read_pose_file(path: Path) -> tuple[str, np.ndarray, np.ndarray, np.ndarray | None]:
+    """(format, stamps (P,), poses (P, 4, 4), node ids (P,) int64 or None).
+
+    format is "3x4" (raw / KITTI) or "tum"; ids are given by 9-value lines (``stamp x y z
+    qx qy qz qw id``, RTAB-Map's format 11) and must then be on every line. FormatError
+    naming the file and line for a line with another count of values, a non-number, a
+    mixed file, a non-integer or repeated id, or a non-rotation.
+    """
     fmt = None
-    stamps, poses = [], []
-    for lineno, line in enumerate(path.read_text().splitlines(), start=1):
+    stamps, poses, ids = [], [], []
+    for lineno, line in enumerate(_read_text(path).splitlines(), start=1):
         s = line.strip()
         if not s or s.startswith("#"):
             continue
@@ -81,6 +125,8 @@ def read_poses(path: Path) -> tuple[str, np.ndarray, np.ndarray]:
             )
         if fmt is not None and this != fmt:
             raise FormatError(f"line {lineno}: mixes pose formats ({fmt} then {this})", path)
+        if poses and (len(vals) == 9) != (ids != []):
+            raise FormatError(f"line {lineno}: node ids on some lines only", path)
         fmt = this
         if not np.isfinite(vals).all():
             raise FormatError(f"line {lineno}: non-finite value", path)
@@ -96,10 +142,19 @@ def read_poses(path: Path) -> tuple[str, np.ndarray, np.ndarray]:
             T[:3, :3] = quat_to_matrix(q)
             T[:3, 3] = vals[1:4]
             stamps.append(vals[0])
+            if len(vals) == 9:
+                if vals[8] != int(vals[8]):
+                    raise FormatError(
+                        f"line {lineno}: node id {parts[8]!r} is not an integer", path
+                    )
+                if int(vals[8]) in ids:
+                    raise FormatError(f"line {lineno}: node id {int(vals[8])} repeated", path)
+                ids.append(int(vals[8]))
         poses.append(check_pose(T, path, f"line {lineno}"))
     if fmt is None:
         raise FormatError("no poses in file", path)
-    return fmt, np.asarray(stamps), np.stack(poses)
+    node_ids = np.asarray(ids, dtype=np.int64) if ids else None
+    return fmt, np.asarray(stamps), np.stack(poses), node_ids
 
 
 #: RTAB-Map's optical rotation: optical camera frame (x right, y down, z forward) -> base
@@ -112,12 +167,18 @@ POSE_FRAMES = ("camera", "base")
 _LAYOUT = {"raw": "3x4", "kitti": "3x4", "ros": "tum", "rgbdslam": "tum"}
 
 
-def to_optical_camera(poses: np.ndarray, pose_format: str, pose_frame: str) -> np.ndarray:
+def to_optical_camera(
+    poses: np.ndarray,
+    pose_format: str,
+    pose_frame: str,
+    local_transforms: np.ndarray | None = None,
+) -> np.ndarray:
     """Optical camera-to-map poses (P, 4, 4) from RTAB-Map exported poses (P, 4, 4).
 
     pose_format: raw | ros | kitti | rgbdslam (see the module docstring: the exporter's
     ``E = P``, ``E = P``, ``E = O^-1 P O``, ``E = O^-1 W^-1 P O`` are inverted);
-    pose_frame: camera (already optical) or base (``P_base @ O`` appended).
+    pose_frame: camera (already optical) or base (``P_base @ L`` appended, L the frame's
+    local transform from ``local_transforms`` (P, 4, 4), or ``O`` when None).
     """
     poses = np.asarray(poses, dtype=np.float64)
     opt, opt_inv = OPTICAL, OPTICAL.T
@@ -132,7 +193,7 @@ def to_optical_camera(poses: np.ndarray, pose_format: str, pose_frame: str) -> n
             f"unknown pose format {pose_format!r} (known: {', '.join(POSE_FORMATS[1:])})"
         )
     if pose_frame == "base":
-        P = P @ opt
+        P = P @ (opt if local_transforms is None else np.asarray(local_transforms, np.float64))
     elif pose_frame != "camera":
         raise InputError(f"unknown pose frame {pose_frame!r} (known: {', '.join(POSE_FRAMES)})")
     return P
@@ -163,42 +224,60 @@ def view_share(
     return float(seen.mean()) if len(seen) else 0.0
 
 
-def read_calibration(path: Path) -> dict[str, float]:
-    """fx, fy, cx, cy (and width/height when given) from an OpenCV calibration YAML.
-
-    A small tolerant text parser: finds ``camera_matrix`` and its ``data: [...]`` (which
-    may span lines), and ``image_width`` / ``image_height``. No PyYAML needed.
-    """
-    if not path.is_file():
-        raise FormatError("file not found", path)
+def _yaml_matrix(text: str, key: str, path: Path, n: int) -> list[float] | None:
+    """The ``data: [...]`` numbers of the OpenCV YAML matrix ``key`` (None when absent)."""
+    m = re.search(rf"^\s*{key}\s*:", text, re.M)
+    if not m:
+        return None
+    d = re.search(r"data\s*:\s*\[([^\]]*)\]", text[m.end() :], re.S)
+    if not d:
+        raise FormatError(f"{key} has no 'data: [...]'", path)
     try:
-        text = path.read_text()
-    except (OSError, UnicodeDecodeError) as exc:
-        raise FormatError(f"cannot read calibration ({type(exc).__name__})", path) from None
+        vals = [float(v) for v in d.group(1).replace(",", " ").split()]
+    except ValueError:
+        raise FormatError(f"{key} data holds a non-number", path) from None
+    if len(vals) != n:
+        raise FormatError(f"{key} data needs {n} numbers, found {len(vals)}", path)
+    if not np.isfinite(vals).all():
+        raise FormatError(f"{key} data holds a non-finite number", path)
+    return vals
+
+
+def read_calibration_file(path: Path) -> tuple[dict[str, float], np.ndarray | None]:
+    """(intrinsics, local transform) of an RTAB-Map / OpenCV calibration YAML.
+
+    intrinsics: fx, fy, cx, cy (and width/height when given); local transform: the 4x4
+    optical-camera-to-base pose from ``local_transform`` (3x4 row-major), or None.
+    A small tolerant text parser (no PyYAML): finds each matrix's ``data: [...]`` (which
+    may span lines) and ``image_width`` / ``image_height``.
+    """
+    text = _read_text(path)
     out: dict[str, float] = {}
     for key, name in (("image_width", "width"), ("image_height", "height")):
         m = re.search(rf"^\s*{key}\s*:\s*([0-9.eE+-]+)", text, re.M)
         if m:
             try:
                 out[name] = int(float(m.group(1)))
-            except ValueError:
+            except (ValueError, OverflowError):
                 raise FormatError(f"{key} is not a number", path) from None
-    m = re.search(r"^\s*camera_matrix\s*:", text, re.M)
-    if not m:
+            if out[name] <= 0:
+                raise FormatError(f"{key} must be positive, found {out[name]}", path)
+    vals = _yaml_matrix(text, "camera_matrix", path, 9)
+    if vals is None:
         raise FormatError("no camera_matrix in calibration YAML", path)
-    d = re.search(r"data\s*:\s*\[([^\]]*)\]", text[m.end() :], re.S)
-    if not d:
-        raise FormatError("camera_matrix has no 'data: [...]'", path)
-    try:
-        vals = [float(v) for v in d.group(1).replace(",", " ").split()]
-    except ValueError:
-        raise FormatError("camera_matrix data holds a non-number", path) from None
-    if len(vals) != 9:
-        raise FormatError(f"camera_matrix data needs 9 numbers, found {len(vals)}", path)
     out.update(fx=vals[0], fy=vals[4], cx=vals[2], cy=vals[5])
     if min(out[k] for k in ("fx", "fy", "cx", "cy")) <= 0:
         raise FormatError("camera_matrix fx, fy, cx, cy must be positive", path)
-    return out
+    local = _yaml_matrix(text, "local_transform", path, 12)
+    L = None
+    if local is not None:
+        L = check_pose(np.reshape(local, (3, 4)), path, "local_transform", tol=1e-2)
+    return out, L
+
+
+def read_calibration(path: Path) -> dict[str, float]:
+    """fx, fy, cx, cy (and width/height when given) from an OpenCV calibration YAML."""
+    return read_calibration_file(path)[0]
 
 
 def _single(src: Path, patterns: tuple[str, ...], what: str, option: str) -> Path:
@@ -209,8 +288,96 @@ def _single(src: Path, patterns: tuple[str, ...], what: str, option: str) -> Pat
     return found[0]
 
 
+def node_key(path: Path) -> float | None:
+    """The number an exported image is named by (node id or stamp), or None."""
+    try:
+        v = float(path.stem)
+    except ValueError:
+        return None
+    return v if np.isfinite(v) else None
+
+
 def _images(folder: Path) -> list[Path]:
-    return sorted(p for p in folder.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)
+    """Image files ordered by the number in their name (ids, stamps), then by name."""
+    files = [p for p in folder.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES and p.is_file()]
+    return sorted(files, key=lambda p: (node_key(p) is None, node_key(p) or 0.0, p.name))
+
+
+def _folder(src: Path, names: tuple[str, ...]) -> Path | None:
+    """The first of ``src/NAME`` or ``src/*_NAME`` that is a folder."""
+    for n in names:
+        if (src / n).is_dir():
+            return src / n
+    for n in names:
+        found = sorted(p for p in src.glob(f"*_{n}") if p.is_dir())
+        if len(found) == 1:
+            return found[0]
+    return None
+
+
+def pair_frames(
+    fmt: str,
+    stamps: np.ndarray,
+    ids: np.ndarray | None,
+    images: list[Path],
+    poses_path: Path,
+) -> tuple[list[tuple[int, int]], str, dict[str, int]]:
+    """Pair poses with images: ([(pose index, image index)] in pose order, how, unpaired).
+
+    how is ``id`` (9-value lines: the image named by the same node id), ``stamp``
+    (images named by the pose stamps, within 1 ms; some name has a fraction) or
+    ``order`` (k-th pose, k-th image in numeric order; FormatError unless the counts
+    match). unpaired counts
+    ``pose_without_image`` and ``image_without_pose``.
+    """
+    keys = [node_key(p) for p in images]
+    if ids is not None:
+        by_key: dict[int, int] = {}
+        for j, k in enumerate(keys):
+            if k is not None and k == int(k):
+                by_key.setdefault(int(k), j)
+        if by_key:
+            pairs = [(i, by_key[int(n)]) for i, n in enumerate(ids) if int(n) in by_key]
+            used = {j for _, j in pairs}
+            return (
+                pairs,
+                "id",
+                {
+                    "pose_without_image": len(ids) - len(pairs),
+                    "image_without_pose": len(images) - len(used),
+                },
+            )
+    named_by_stamp = all(k is not None for k in keys) and any(k != int(k) for k in keys)
+    if fmt == "tum" and images and named_by_stamp:
+        ks = np.asarray(keys, dtype=np.float64)
+        order = np.argsort(ks, kind="stable")
+        pos = np.clip(np.searchsorted(ks[order], stamps), 0, len(ks) - 1)
+        pairs = []
+        for i, t in enumerate(stamps):
+            best = None
+            for c in (pos[i] - 1, pos[i]):
+                if 0 <= c < len(ks) and abs(ks[order[c]] - t) < 1e-3:
+                    if best is None or abs(ks[order[c]] - t) < abs(ks[order[best]] - t):
+                        best = int(c)
+            if best is not None:
+                pairs.append((i, int(order[best])))
+        if pairs and len({j for _, j in pairs}) == len(pairs):
+            return (
+                pairs,
+                "stamp",
+                {
+                    "pose_without_image": len(stamps) - len(pairs),
+                    "image_without_pose": len(images) - len(pairs),
+                },
+            )
+    if len(images) != len(stamps):
+        raise FormatError(
+            f"{len(stamps)} poses for {len(images)} images in {images[0].parent if images else '?'}"
+            " cannot be paired one to one: without node ids (9 values per line) or images "
+            "named by the pose stamps, pose k goes with the k-th image",
+            poses_path,
+        )
+    return [(i, i) for i in range(len(stamps))], "order", {}
 
 
 @register_importer
@@ -224,11 +391,6 @@ class RtabmapImporter(Importer):
             if opts.get("poses")
             else _single(src, ("poses*.txt",), "poses*.txt file", "--poses")
         )
-        calib_path = (
-            Path(opts["calibration"])
-            if opts.get("calibration")
-            else _single(src, ("*.yaml", "*.yml"), "calibration .yaml", "--calibration")
-        )
         pose_format = opts.get("pose_format") or "auto"
         pose_frame = opts.get("pose_frame") or "camera"
         if pose_format not in POSE_FORMATS:
@@ -239,7 +401,7 @@ class RtabmapImporter(Importer):
             raise InputError(
                 f"--pose-frame must be one of {', '.join(POSE_FRAMES)}, found {pose_frame!r}"
             )
-        fmt, stamps, poses = read_poses(poses_path)
+        fmt, stamps, poses, ids = read_pose_file(poses_path)
         if pose_format == "auto":
             pose_format = "raw" if fmt == "3x4" else "ros"
         elif _LAYOUT[pose_format] != fmt:
@@ -249,30 +411,76 @@ class RtabmapImporter(Importer):
                 f"{'12' if fmt == '3x4' else '8 or 9'}",
                 poses_path,
             )
-        poses = to_optical_camera(poses, pose_format, pose_frame)
-        intr = read_calibration(calib_path)
-        img_dir = next((src / d for d in ("rgb", "image") if (src / d).is_dir()), None)
+        img_dir = _folder(src, ("rgb", "image"))
         if img_dir is None:
             raise FormatError("no images folder (rgb/ or image/)", src)
         rgbs = _images(img_dir)
-        if len(rgbs) != len(poses):
-            raise FormatError(f"{len(poses)} poses for {len(rgbs)} images in {img_dir}", poses_path)
-        depths: list[Path | None] = [None] * len(rgbs)
-        if (src / "depth").is_dir():
-            dl = _images(src / "depth")
-            if len(dl) != len(poses):
-                raise FormatError(
-                    f"{len(poses)} poses for {len(dl)} depth images in {src / 'depth'}", poses_path
+        if not rgbs:
+            raise FormatError("no .png/.jpg images", img_dir)
+        pairs, how, unpaired = pair_frames(fmt, stamps, ids, rgbs, poses_path)
+        depth_dir = _folder(src, ("depth",))
+        depth_of: dict[int, Path] = {}
+        if depth_dir is not None:
+            dl = _images(depth_dir)
+            if how == "order":
+                if len(dl) != len(rgbs):
+                    raise FormatError(
+                        f"{len(poses)} poses for {len(dl)} depth images in {depth_dir}",
+                        poses_path,
+                    )
+                depth_of = dict(enumerate(dl))
+            else:
+                by_stem = {p.stem: p for p in dl}
+                by_num = {node_key(p): p for p in dl if node_key(p) is not None}
+                for j, r in enumerate(rgbs):
+                    d = by_stem.get(r.stem) or by_num.get(node_key(r))
+                    if d is not None:
+                        depth_of[j] = d
+                missing = [j for _, j in pairs if j not in depth_of]
+                if missing:
+                    unpaired["image_without_depth"] = len(missing)
+                    pairs = [(i, j) for i, j in pairs if j in depth_of]
+        if not pairs:
+            raise FormatError(
+                f"no pose pairs with an image in {img_dir} (paired by {how})", poses_path
+            )
+        lost = {k: v for k, v in unpaired.items() if v}
+        if lost:
+            log.warning(
+                "%s: images and poses do not pair one to one (by %s): %s; importing the %d pairs",
+                poses_path,
+                how,
+                ", ".join(f"{v} {k.replace('_', ' ')}" for k, v in lost.items()),
+                len(pairs),
+            )
+        pairs = pairs[:: opts["stride"]]
+        intr_list, locals_ = self._calibrations(src, opts, [rgbs[j] for _, j in pairs])
+        P = np.stack([poses[i] for i, _ in pairs])
+        L = None
+        if pose_frame == "base":
+            if all(loc is not None for loc in locals_):
+                L = np.stack(locals_)  # type: ignore[arg-type]
+            else:
+                log.warning(
+                    "%s: the calibration has no local_transform: base-frame poses are taken "
+                    "as a camera at the base origin (give --pose-frame camera if the export "
+                    "used --poses_camera)",
+                    src,
                 )
-            depths = list(dl)
+        cams = to_optical_camera(P, pose_format, pose_frame, L)
         frames = [
-            Frame(stamp=float(t), pose=T, rgb=r, depth=d)
-            for t, T, r, d in zip(stamps, poses, rgbs, depths)
-        ][:: opts["stride"]]
-        if "width" not in intr or "height" not in intr:
-            from .base import image_size
-
-            intr["width"], intr["height"] = image_size(frames[0].rgb)
+            Frame(
+                stamp=float(stamps[i]),
+                pose=T,
+                rgb=rgbs[j],
+                depth=depth_of.get(j),
+                intrinsics=intr,
+            )
+            for (i, j), T, intr in zip(pairs, cams, intr_list)
+        ]
+        if any(f.depth is None for f in frames):
+            for f in frames:
+                f.depth = None
         cloud_path = Path(opts["cloud"]) if opts.get("cloud") else None
         if cloud_path is None:
             plys = sorted(src.glob("*.ply"))
@@ -287,14 +495,21 @@ class RtabmapImporter(Importer):
             cloud = (c.points, c.colors, {})
         elif frames[0].depth is None:
             raise InputError("no cloud .ply and no depth/ images to build one", src)
-        intrinsics = {k: intr[k] for k in ("width", "height", "fx", "fy", "cx", "cy")}
+        intrinsics = dict(intr_list[0])
         extra: dict[str, Any] = {
             "pose_format": pose_format,
             "pose_frame": pose_frame,
             "pose_layout": fmt,
+            "paired_by": how,
+            "local_transform": L is not None,
         }
+        if how != "order":
+            extra["node_ids" if how == "id" else "image_stamps"] = [
+                node_key(rgbs[j]) if how == "stamp" else int(ids[i])  # type: ignore[index]
+                for i, j in pairs
+            ]
         if cloud is not None:
-            share = view_share(cloud[0], np.stack([f.pose for f in frames]), intrinsics)
+            share = view_share(cloud[0], cams, intrinsics)
             extra["cloud_in_view"] = round(share, 4)
             if share < 0.05:
                 log.warning(
@@ -312,6 +527,46 @@ class RtabmapImporter(Importer):
             cloud=cloud,
             voxel=opts["voxel"],
             link=opts["link"],
-            skipped={},
+            skipped=dict(unpaired),
             extra=extra,
         )
+
+    @staticmethod
+    def _calibrations(
+        src: Path, opts: dict[str, Any], images: list[Path]
+    ) -> tuple[list[dict[str, float]], list[np.ndarray | None]]:
+        """Per image: intrinsics (width and height filled from the image when the file
+        has none) and local transform. ``calibration=PATH`` (one file for every image),
+        else ``calib/<stem>.yaml`` per image, else the single ``*.yaml`` in SRC."""
+        per_image = None if opts.get("calibration") else _folder(src, ("calib",))
+        if per_image is not None:
+            files = []
+            for img in images:
+                cands = [per_image / f"{img.stem}{ext}" for ext in (".yaml", ".yml")]
+                found = next((c for c in cands if c.is_file()), None)
+                if found is None:
+                    raise FormatError(
+                        f"no calibration {img.stem}.yaml for image {img.name}", per_image
+                    )
+                files.append(found)
+        else:
+            one = (
+                Path(opts["calibration"])
+                if opts.get("calibration")
+                else _single(
+                    src, ("*.yaml", "*.yml"), "calibration .yaml (or calib/)", "--calibration"
+                )
+            )
+            files = [one] * len(images)
+        cache: dict[Path, tuple[dict[str, float], np.ndarray | None]] = {}
+        intrs, locs = [], []
+        for img, f in zip(images, files):
+            if f not in cache:
+                cache[f] = read_calibration_file(f)
+            intr, loc = cache[f]
+            intr = dict(intr)
+            if "width" not in intr or "height" not in intr:
+                intr["width"], intr["height"] = image_size(img)
+            intrs.append({k: intr[k] for k in ("width", "height", "fx", "fy", "cx", "cy")})
+            locs.append(loc)
+        return intrs, locs

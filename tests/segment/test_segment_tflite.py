@@ -22,7 +22,7 @@ pytest.importorskip("ai_edge_litert", reason="needs the tflite extra: pip instal
 REPO = Path(__file__).resolve().parents[2]
 MODELS = Path(os.environ.get("SEMLOC_MODELS", REPO.parent / "shared" / "models"))
 MODEL = MODELS / "ade20k-deeplabv3-mobilenetv2" / "model.tflite"
-SIDECAR = REPO / "docs" / "sidecars" / "deeplabv3-mobilenetv2-ade20k.tflite.json"
+SIDECAR = REPO / "src/semloc/segment/sidecars/deeplabv3-mobilenetv2-ade20k.tflite.json"
 
 needs_model = pytest.mark.skipif(
     not MODEL.is_file(), reason=f"ADE20K TFLite model not found at {MODEL} (set SEMLOC_MODELS)"
@@ -100,3 +100,37 @@ def test_not_a_tflite_model(tmp_path, frames_scan, capsys):
     _, err = capsys.readouterr()
     assert code == 1 and "bad.tflite" in err and "not a TFLite model" in err
     assert len(err.strip().splitlines()) == 1
+
+
+TUM = REPO.parent / "shared" / "realdata" / "tum-fr1-rpy"
+
+
+@needs_model
+@pytest.mark.skipif(not TUM.is_dir(), reason=f"real TUM frames not found at {TUM}")
+def test_no_sidecar_gives_the_sidecars_maps_on_real_frames(tmp_path, frames_scan, capsys):
+    """The shipped sidecar is found by the model's hash: the bare model file segments
+    real TUM frames exactly as the model with the sidecar beside it."""
+    from PIL import Image
+
+    names = sorted((TUM / "rgb").glob("*.png"))[:2]
+    rgbs = [np.asarray(Image.open(p).convert("RGB")) for p in names]
+    bare = tmp_path / "bare" / "model.tflite"
+    bare.parent.mkdir()
+    bare.symlink_to(MODEL)
+    with_sidecar = tmp_path / "side" / "model.tflite"
+    with_sidecar.parent.mkdir()
+    with_sidecar.symlink_to(MODEL)
+    (tmp_path / "side" / "model.tflite.json").write_text(SIDECAR.read_text())
+    maps = []
+    for k, m in enumerate((bare, with_sidecar)):
+        scan = frames_scan(tmp_path / f"s{k}", rgbs, cloud=False)
+        code = main(["segment", str(scan), "--model", f"tflite:{m}", "--json"])
+        out, err = capsys.readouterr()
+        assert code == 0, err
+        doc = json.loads(out)
+        assert doc["config_source"].startswith(("shipped", "sidecar")[k])
+        assert "normalise" not in err
+        maps.append([np.load(p)["probs"] for p in sorted((scan / "semantics").glob("*.npz"))])
+    assert len(maps[0]) == 2
+    for a, b in zip(*maps, strict=True):
+        np.testing.assert_array_equal(a, b)

@@ -16,10 +16,22 @@ The sidecar is a JSON file next to the model named ``PATH.json`` (``model.tflite
 
 Every key is optional (:class:`ModelConfig` has the defaults); ``scale`` and ``offset``
 (``x * scale + offset``) may replace ``mean``/``std``. Command-line flags override it.
+
+Where the configuration comes from, first found wins (``describe()["config_source"]``):
+
+1. the sidecar next to the model (``PATH.json``);
+2. a sidecar shipped with semloc for a known public model, found by the SHA-256 of the
+   model file (``semloc/segment/sidecars/*.json``, key ``sha256``);
+3. the model's own metadata (:mod:`.metadata`: TFLite Support metadata, ONNX
+   ``metadata_props``): normalisation, input size, colour order, and the output labels,
+   matched by name to a label set;
+4. the defaults, with one warning per model when nothing said how to normalise the
+   input (the default is ``x / 255``).
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
 import logging
 from dataclasses import dataclass, fields, replace
@@ -38,6 +50,10 @@ from .preprocess import FITS, fit_image, normalise, resample
 log = logging.getLogger(__name__)
 
 OUTPUTS = ("logits", "probabilities")
+#: sidecars shipped for known public models, each naming its model files' SHA-256
+SIDECAR_DIR = Path(__file__).parent / "sidecars"
+NORMALISATION_KEYS = ("mean", "std", "scale", "offset")
+_WARNED: set[str] = set()
 
 
 @dataclass(frozen=True)
@@ -105,8 +121,7 @@ def _triple(doc: dict, key: str, path: Path) -> tuple[float, float, float]:
     return float(v[0]), float(v[1]), float(v[2])
 
 
-def read_sidecar(path: Path) -> ModelConfig:
-    """Parse a model sidecar; :class:`FormatError` naming the file and the key."""
+def _sidecar_doc(path: Path) -> dict[str, Any]:
     try:
         doc = json.loads(path.read_text())
     except OSError as exc:
@@ -115,7 +130,23 @@ def read_sidecar(path: Path) -> ModelConfig:
         raise FormatError(f"not valid JSON ({exc})", path) from None
     if not isinstance(doc, dict):
         raise FormatError("must hold a JSON object", path)
-    known = {f.name for f in fields(ModelConfig)} | {"scale", "offset", "format", "about"}
+    return doc
+
+
+def read_sidecar(path: Path) -> ModelConfig:
+    """Parse a model sidecar; :class:`FormatError` naming the file and the key."""
+    return config_from_doc(_sidecar_doc(path), path)
+
+
+def config_from_doc(doc: dict[str, Any], path: Path) -> ModelConfig:
+    """A :class:`ModelConfig` from a sidecar document (``path`` names it in errors)."""
+    known = {f.name for f in fields(ModelConfig)} | {
+        "scale",
+        "offset",
+        "format",
+        "about",
+        "sha256",
+    }
     unknown = sorted(set(doc) - known)
     if unknown:
         raise FormatError(f"unknown key(s) {', '.join(unknown)}", path)
@@ -308,6 +339,7 @@ class ModelSegmenter(Segmenter):
             "fit": cfg.fit,
             "scores": cfg.score_method,
             "threads": self.threads,
+            "config_source": getattr(self, "config_source", "defaults"),
         }
 
     @classmethod
@@ -317,13 +349,121 @@ class ModelSegmenter(Segmenter):
         if not arg:
             raise InputError(f"--model {cls.name}:PATH needs the model file's path")
         path = Path(arg)
-        sidecar = path.with_name(path.name + ".json")
-        cfg = read_sidecar(sidecar) if sidecar.is_file() else ModelConfig()
-        if not sidecar.is_file():
-            log.info("%s: no sidecar %s, using defaults and flags", path, sidecar)
+        if not path.is_file():
+            raise FormatError("model file not found", path)
+        cfg, source, normalised, meta_error = resolve_config(path, cls.read_metadata)
         cfg = cfg.with_options(options)
         try:
             check_config(cfg)
         except ValueError as exc:
             raise InputError(str(exc)) from None
-        return cls(path, cfg, options.threads)
+        seg = cls(path, cfg, options.threads)
+        seg.config_source = source
+        if meta_error:
+            log.warning("%s: model metadata ignored: %s", path, meta_error)
+        floating = np.issubdtype(np.dtype(seg.input_dtype), np.floating)
+        if not normalised and floating and str(path.resolve()) not in _WARNED:
+            _WARNED.add(str(path.resolve()))
+            log.warning(
+                "%s: no sidecar, shipped sidecar or model metadata says how to normalise "
+                "the input; assuming (x - %s) / %s of 0..255 %s values (write %s to say)",
+                path,
+                _fmt3(cfg.mean),
+                _fmt3(cfg.std),
+                cfg.channel_order.upper(),
+                path.name + ".json",
+            )
+        return seg
+
+    @classmethod
+    def read_metadata(cls, path: Path) -> dict[str, Any]:
+        """Sidecar keys the model file itself carries (backends override)."""
+        return {}
+
+
+def _fmt3(v: tuple[float, float, float]) -> str:
+    vals = [f"{x:g}" for x in v]
+    return vals[0] if len(set(vals)) == 1 else "(" + ", ".join(vals) + ")"
+
+
+def file_sha256(path: Path) -> str:
+    """Hex SHA-256 of a file, read in 1 MiB blocks."""
+    h = hashlib.sha256()
+    try:
+        with open(path, "rb") as f:
+            for block in iter(lambda: f.read(1 << 20), b""):
+                h.update(block)
+    except OSError as exc:
+        raise FormatError(f"cannot read ({exc.strerror})", path) from None
+    return h.hexdigest()
+
+
+def packaged_sidecars() -> dict[str, Path]:
+    """SHA-256 -> shipped sidecar file, for every sidecar in :data:`SIDECAR_DIR`."""
+    out: dict[str, Path] = {}
+    for f in sorted(SIDECAR_DIR.glob("*.json")):
+        doc = _sidecar_doc(f)
+        hashes = doc.get("sha256", [])
+        for h in [hashes] if isinstance(hashes, str) else hashes:
+            out[str(h).lower()] = f
+    return out
+
+
+def find_packaged_sidecar(model: Path) -> Path | None:
+    """The shipped sidecar for this model file (by its SHA-256), or None."""
+    table = packaged_sidecars()
+    if not table:
+        return None
+    return table.get(file_sha256(model))
+
+
+def resolve_config(path: Path, read_metadata) -> tuple[ModelConfig, str, bool, str | None]:
+    """(config, where it came from, whether anything said how to normalise, why the
+    metadata could not be read or None) for the model file ``path``: its sidecar, a
+    shipped sidecar by hash, its metadata, or defaults. Unreadable metadata is left for
+    the caller to report once the runtime has accepted the file.
+
+    read_metadata: ``path -> dict`` of sidecar keys from the model file (may hold
+    ``labels``, matched to a label set by name).
+    """
+    from .metadata import label_set_for_names
+
+    sidecar = path.with_name(path.name + ".json")
+    if sidecar.is_file():
+        doc = _sidecar_doc(sidecar)
+        return config_from_doc(doc, sidecar), f"sidecar {sidecar}", _normalised(doc), None
+    shipped = find_packaged_sidecar(path)
+    if shipped is not None:
+        doc = _sidecar_doc(shipped)
+        return config_from_doc(doc, shipped), f"shipped {shipped.name}", _normalised(doc), None
+    try:
+        meta = dict(read_metadata(path))
+    except FormatError as exc:
+        return ModelConfig(), "defaults", False, str(exc)
+    if meta:
+        labels = meta.pop("labels", None)
+        if labels and "label_set" not in meta:
+            found = label_set_for_names(list(labels))
+            if found is not None:
+                meta["label_set"] = found
+            else:
+                log.warning(
+                    "%s: the model's %d output labels match no known label set (first: %s); "
+                    "give label_set in %s or --labels",
+                    path,
+                    len(labels),
+                    ", ".join(map(str, labels[:3])),
+                    path.name + ".json",
+                )
+        if meta:
+            try:
+                cfg = config_from_doc(meta, path)
+            except FormatError as exc:
+                return ModelConfig(), "defaults", False, str(exc)
+            return cfg, "metadata", _normalised(meta), None
+    log.info("%s: no sidecar %s, no shipped sidecar, no metadata: defaults", path, sidecar)
+    return ModelConfig(), "defaults", False, None
+
+
+def _normalised(doc: dict[str, Any]) -> bool:
+    return any(k in doc for k in NORMALISATION_KEYS)

@@ -44,6 +44,13 @@ class ONNXSegmenter(ModelSegmenter):
     extra = "onnx"
     default_layout = "nchw"
 
+    @classmethod
+    def read_metadata(cls, path: Path) -> dict[str, Any]:
+        """Sidecar keys from the model's ``metadata_props``."""
+        from .metadata import read_onnx_metadata
+
+        return read_onnx_metadata(path)
+
     def _open(self, path: Path, threads: int) -> tuple[list[Any], Any]:
         ort = _ort()
         opts = ort.SessionOptions()

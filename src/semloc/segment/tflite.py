@@ -35,6 +35,13 @@ class TFLiteSegmenter(ModelSegmenter):
     extra = "tflite"
     default_layout = "nhwc"
 
+    @classmethod
+    def read_metadata(cls, path: Path) -> dict[str, Any]:
+        """TFLite Support metadata (normalisation, input size, labels)."""
+        from .metadata import read_tflite_metadata
+
+        return read_tflite_metadata(path)
+
     def _open(self, path: Path, threads: int) -> tuple[list[Any], Any]:
         Interpreter = _interpreter_class()
         try:

@@ -15,11 +15,22 @@ def register(app: typer.Typer) -> None:
 
 
 def import_(
-    kind: Annotated[str, typer.Argument(help="Source layout: tum, scannet, 3rscan, rtabmap.")],
-    src: Annotated[Path, typer.Argument(help="Source folder.")],
-    out: Annotated[
-        Path, typer.Argument(help="Scan folder to create (must not exist or be empty).")
+    kind: Annotated[
+        str,
+        typer.Argument(
+            help="Source layout: tum, scannet, 3rscan, rtabmap (an export folder), "
+            "rtabmap-db (an rtabmap.db file), rosbag (a ROS 1 .bag, a ROS 2 bag folder, "
+            ".db3 or .mcap)."
+        ),
     ],
+    src: Annotated[Path, typer.Argument(help="Source folder (or file: rtabmap-db, rosbag).")],
+    out: Annotated[
+        Path | None,
+        typer.Argument(
+            help="Scan folder to create (must not exist or be empty); rosbag without "
+            "--rgb lists the bag's topics instead."
+        ),
+    ] = None,
     voxel: Annotated[
         float, typer.Option(help="Voxel size (m) for a cloud built from depth; 0 keeps all.")
     ] = 0.02,
@@ -49,17 +60,59 @@ def import_(
         Path | None,
         typer.Option(help="3rscan: the dataset's 3RScan.json (adds place and truth.pose)."),
     ] = None,
+    links: Annotated[
+        bool,
+        typer.Option(
+            help="rtabmap-db: also write the graph's links (loop closures) to links.json."
+        ),
+    ] = False,
+    rgb: Annotated[
+        str | None,
+        typer.Option(help="rosbag: colour topic (sensor_msgs/Image or CompressedImage)."),
+    ] = None,
+    depth: Annotated[
+        str | None,
+        typer.Option(help="rosbag: depth topic (Image 16UC1 in mm or 32FC1 in m, or compressed)."),
+    ] = None,
+    camera_info: Annotated[
+        str | None, typer.Option(help="rosbag: sensor_msgs/CameraInfo topic of the colour camera.")
+    ] = None,
+    odom: Annotated[
+        str | None,
+        typer.Option(help="rosbag: nav_msgs/Odometry (or PoseStamped) topic of the camera pose."),
+    ] = None,
+    tf: Annotated[
+        str | None,
+        typer.Option(help="rosbag: PARENT:CHILD, the camera pose from /tf (and /tf_static)."),
+    ] = None,
+    max_dt: Annotated[
+        float | None,
+        typer.Option(help="rosbag: largest rgb-depth stamp difference (s) paired; default 0.02."),
+    ] = None,
     depth_scale: Annotated[float | None, typer.Option(help="Override the depth scale.")] = None,
     link: Annotated[bool, typer.Option(help="Hard-link images instead of copying them.")] = False,
     json_: Annotated[bool, typer.Option("--json", help="Print a JSON summary.")] = False,
 ) -> None:
-    """Import a TUM RGB-D, ScanNet, 3RScan or RTAB-Map folder as a semloc scan folder."""
+    """Import a TUM RGB-D, ScanNet, 3RScan or RTAB-Map folder, an RTAB-Map database or a
+    ROS bag as a semloc scan folder."""
     from ..importers import get_importer, importer_names
 
     if kind not in importer_names():
         raise typer.BadParameter(
             f"unknown importer {kind!r} (known: {', '.join(importer_names())})", param_hint="KIND"
         )
+    if kind == "rosbag" and rgb is None:
+        from ..importers.rosbag import list_topics
+
+        topics = list_topics(src)
+        if json_:
+            print_json({"bag": str(src), "topics": topics})
+        else:
+            for t in topics:
+                print(f"{t['topic']}\t{t['type']}\t{t['count']}")
+        return
+    if out is None:
+        raise typer.BadParameter("missing the scan folder to create", param_hint="OUT")
     options = {
         "voxel": voxel,
         "stride": stride,
@@ -72,6 +125,13 @@ def import_(
         "pose_format": pose_format,
         "pose_frame": pose_frame,
         "meta": meta,
+        "links": links or None,
+        "rgb": rgb,
+        "depth": depth,
+        "camera_info": camera_info,
+        "odom": odom,
+        "tf": tf,
+        "max_dt": max_dt,
     }
     imp = get_importer(kind)
     from ..importers.base import COMMON_OPTIONS

@@ -62,6 +62,8 @@ class Importer:
     name: ClassVar[str] = ""
     #: importer-specific option names accepted by :meth:`run` besides COMMON_OPTIONS
     options: ClassVar[frozenset[str]] = frozenset()
+    #: what SRC is: ``folder``, ``file`` or ``path`` (either)
+    source_kind: ClassVar[str] = "folder"
 
     def run(self, src: Path, out: Path, **options: Any) -> ImportSummary:
         """Import ``src`` into a new scan folder ``out`` (which must not exist or be empty)."""
@@ -79,8 +81,12 @@ class Importer:
             raise InputError(f"--voxel must be >= 0, found {opts['voxel']}")
         if opts["stride"] < 1:
             raise InputError(f"--stride must be >= 1, found {opts['stride']}")
-        if not src.is_dir():
+        if self.source_kind == "folder" and not src.is_dir():
             raise FormatError("source folder not found", src)
+        if self.source_kind == "file" and not src.is_file():
+            raise FormatError("source file not found", src)
+        if self.source_kind == "path" and not src.exists():
+            raise FormatError("source not found", src)
         if out.exists() and (not out.is_dir() or any(out.iterdir())):
             raise InputError("output exists and is not an empty folder", out)
         out.parent.mkdir(parents=True, exist_ok=True)

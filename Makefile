@@ -15,7 +15,7 @@ $(VENV)/.installed: pyproject.toml | $(BIN)/python
 	touch $@
 
 $(VENV)/.installed-dev: pyproject.toml | $(BIN)/python
-	$(BIN)/python -m pip install --quiet -e '.[dev,onnx,tflite,fast]'
+	$(BIN)/python -m pip install --quiet -e '.[dev,onnx,tflite,fast,rosbag]'
 	touch $@ $(VENV)/.installed
 
 install: $(VENV)/.installed

@@ -28,4 +28,4 @@ __all__ = [
 
 def _load_builtin() -> None:
     """Import the built-in importer modules so they register themselves."""
-    from . import rscan, rtabmap, rtabmap_db, scannet, tum  # noqa: F401
+    from . import rosbag, rscan, rtabmap, rtabmap_db, scannet, tum  # noqa: F401

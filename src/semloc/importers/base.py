@@ -91,19 +91,51 @@ class Importer:
             raise InputError("output exists and is not an empty folder", out)
         out.parent.mkdir(parents=True, exist_ok=True)
         tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".importing", dir=out.parent))
+        held = _HeldWarnings()
         try:
-            summary = self.build(src, tmp, name=out.name, **opts)
+            with held:
+                summary = self.build(src, tmp, name=out.name, **opts)
             if out.exists():
                 out.rmdir()
             os.replace(tmp, out)
         except BaseException:
             shutil.rmtree(tmp, ignore_errors=True)
             raise
+        held.release()
         summary.out = out
         return summary
 
     def build(self, src: Path, tmp: Path, *, name: str, **options: Any) -> ImportSummary:
         raise NotImplementedError
+
+
+class _HeldWarnings(logging.Handler):
+    """Holds the importers' log records while an import runs: they are passed on when
+    it succeeds and dropped when it fails, so a failed import says one line (its error)."""
+
+    def __init__(self) -> None:
+        super().__init__(logging.DEBUG)
+        self.records: list[logging.LogRecord] = []
+        self.logger = logging.getLogger("semloc.importers")
+
+    def emit(self, record: logging.LogRecord) -> None:
+        self.records.append(record)
+
+    def __enter__(self) -> _HeldWarnings:
+        self._propagate = self.logger.propagate
+        self.logger.addHandler(self)
+        self.logger.propagate = False
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.logger.removeHandler(self)
+        self.logger.propagate = self._propagate
+
+    def release(self) -> None:
+        for record in self.records:
+            if self.logger.parent is not None:
+                self.logger.parent.handle(record)
+        self.records = []
 
 
 _REGISTRY: dict[str, type[Importer]] = {}

@@ -271,15 +271,12 @@ def model_files(tmp_path_factory) -> dict[str, bytes]:
     except pytest.skip.Exception:
         pass
     try:
-        import onnx
-
         from test_model_metadata import onnx_model
 
         p = tmp_path_factory.mktemp("onnx") / "m.onnx"
         onnx_model(p, {"mean": "0", "std": "255", "labels": '["void", "wall"]'})
         out["onnx"] = p.read_bytes()
-        del onnx
-    except ImportError:
+    except (ImportError, pytest.skip.Exception):
         pass
     if not out:
         pytest.skip("neither flatbuffers nor onnx is installed")

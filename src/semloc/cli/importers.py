@@ -39,7 +39,11 @@ def import_(
     cloud: Annotated[Path | None, typer.Option(help="tum/rtabmap: registered cloud .ply.")] = None,
     poses: Annotated[Path | None, typer.Option(help="rtabmap: poses file.")] = None,
     calibration: Annotated[
-        Path | None, typer.Option(help="rtabmap: OpenCV calibration YAML.")
+        Path | None,
+        typer.Option(
+            help="rtabmap: one OpenCV calibration YAML for every image (default: calib/<id>.yaml "
+            "per image, else the single *.yaml)."
+        ),
     ] = None,
     pose_format: Annotated[
         str | None,

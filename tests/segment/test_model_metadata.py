@@ -8,6 +8,7 @@ import hashlib
 import io
 import json
 import logging
+import struct
 import zipfile
 from pathlib import Path
 
@@ -38,6 +39,7 @@ def tflite_with_metadata(
     size=(513, 513),
     labels: list[str] | None = None,
     corrupt_metadata: bool = False,
+    base_model: bytes | None = None,
 ) -> bytes:
     """A TFLite Model FlatBuffer (no subgraphs: enough for the metadata reader) whose
     TFLITE_METADATA buffer holds a TFLite Support ModelMetadata, written with the
@@ -120,6 +122,8 @@ def tflite_with_metadata(
     meta = bytes(b.Output())
     if corrupt_metadata:
         meta = meta[:12] + b"\xff" * (len(meta) - 12)
+    if base_model is not None:
+        return with_metadata_buffer(base_model, meta, labels)
 
     m = flatbuffers.Builder(1024)
     data = m.CreateNumpyVector(np.frombuffer(meta, np.uint8))
@@ -157,6 +161,117 @@ def tflite_with_metadata(
             zf.writestr("labels.txt", "\n".join(labels) + "\n")
         model += z.getvalue()
     return model
+
+
+def with_metadata_buffer(model: bytes, meta: bytes, labels: list[str] | None) -> bytes:
+    """A real TFLite model with a TFLITE_METADATA buffer added, without rewriting it: a new
+    root Model table is put in front of the unchanged file (shifted by a multiple of 16,
+    so buffer alignment holds), pointing forward into the old tables for everything but
+    two vectors, buffers and metadata, each the old entries plus a new one."""
+    from semloc.segment.metadata import _Fb
+
+    fb = _Fb(model, Path("base.tflite"), "model")
+    root = fb.root()
+
+    def vec_tables(index: int) -> list[int]:
+        return fb.tables(root, index)
+
+    refs = {i: fb.table(root, i) for i in (1, 2, 3, 7)}  # opcodes, subgraphs, description, sigs
+    version = fb.scalar(root, 0, "<I")
+    old_buffers, old_meta = vec_tables(4), vec_tables(6)
+    head = bytearray()
+
+    def here() -> int:
+        return len(head)
+
+    def u32(v: int) -> None:
+        head.extend(struct.pack("<I", v))
+
+    def align(n: int) -> None:
+        while len(head) % n:
+            head.append(0)
+
+    # plan: [root u32]["TFL3"][vtable][Model][buffers vec][metadata vec][Metadata][Buffer]
+    #       [name string][data vector] ... padding ... [old model]
+    fixups: list[tuple[int, str, int]] = []  # (position, kind, target) resolved at the end
+    u32(0)
+    head.extend(b"TFL3")
+    vt = here()
+    head.extend(struct.pack("<HH", 4 + 2 * 8, 4 + 4 * 7))
+    head.extend(struct.pack("<8H", 4, 8, 12, 16, 20, 0, 24, 28))
+    table = here()
+    head[0:4] = struct.pack("<I", table)
+    head.extend(struct.pack("<i", table - vt))
+    u32(version)
+    for i in (1, 2, 3):
+        fixups.append((here(), "old", refs[i] if refs[i] is not None else -1))
+        u32(0)
+    buffers_field = here()
+    u32(0)
+    metadata_field = here()
+    u32(0)
+    fixups.append((here(), "old", refs[7] if refs[7] is not None else -1))
+    u32(0)
+    for i, slot in ((1, 1), (2, 2), (3, 3), (7, 7)):
+        if refs[i] is None:  # an absent field: no vtable entry
+            head[vt + 4 + 2 * slot : vt + 6 + 2 * slot] = b"\0\0"
+
+    def set_ref(field: int, target: int) -> None:
+        head[field : field + 4] = struct.pack("<I", target - field)
+
+    align(4)
+    set_ref(buffers_field, here())
+    u32(len(old_buffers) + 1)
+    for t in old_buffers:
+        fixups.append((here(), "old", t))
+        u32(0)
+    buf_slot = here()
+    u32(0)
+    set_ref(metadata_field, here())
+    u32(len(old_meta) + 1)
+    for t in old_meta:
+        fixups.append((here(), "old", t))
+        u32(0)
+    meta_slot = here()
+    u32(0)
+    # Metadata {name, buffer}
+    mvt = here()
+    head.extend(struct.pack("<HHHH", 8, 12, 4, 8))
+    mtable = here()
+    set_ref(meta_slot, mtable)
+    head.extend(struct.pack("<i", mtable - mvt))
+    name_field = here()
+    u32(0)
+    u32(len(old_buffers))
+    # Buffer {data}
+    bvt = here()
+    head.extend(struct.pack("<HHH", 6, 8, 4))
+    align(4)
+    btable = here()
+    set_ref(buf_slot, btable)
+    head.extend(struct.pack("<i", btable - bvt))
+    data_field = here()
+    u32(0)
+    set_ref(name_field, here())
+    u32(len(b"TFLITE_METADATA"))
+    head.extend(b"TFLITE_METADATA\0")
+    align(16)
+    head.extend(b"\0" * 12)
+    set_ref(data_field, here())
+    u32(len(meta))
+    head.extend(meta)
+    align(16)
+    shift = len(head)
+    for pos, _kind, target in fixups:
+        if target >= 0:
+            head[pos : pos + 4] = struct.pack("<I", shift + target - pos)
+    out = bytes(head) + model
+    if labels is not None:
+        z = io.BytesIO()
+        with zipfile.ZipFile(z, "w") as zf:
+            zf.writestr("labels.txt", "\n".join(labels) + "\n")
+        out += z.getvalue()
+    return out
 
 
 ADE_LABELS = ["background", *(n.replace("_", " ") for n in ADE20K150)]
@@ -332,3 +447,42 @@ def test_the_shipped_sidecars_are_in_the_package_and_valid():
     for f in set(table.values()):
         cfg = model_mod.read_sidecar(f)
         assert cfg.label_set in ("ade20k150", "nyu40", "sunrgbd37", "scannet20")
+
+
+REAL = REPO.parent / "shared" / "models" / "ade20k-deeplabv3-mobilenetv2" / "model.tflite"
+TUM = REPO.parent / "shared" / "realdata" / "tum-fr1-rpy"
+
+
+@pytest.mark.skipif(not REAL.is_file(), reason=f"ADE20K TFLite model not found at {REAL}")
+@pytest.mark.skipif(not TUM.is_dir(), reason=f"real TUM frames not found at {TUM}")
+def test_real_model_configured_by_its_own_metadata(tmp_path, frames_scan, capsys):
+    """The real DeepLab model given TFLite metadata (normalisation, size, ADE20K labels)
+    and no sidecar (its hash is no longer the shipped one's) segments real frames exactly
+    as the plain model with the project's sidecar."""
+    pytest.importorskip("ai_edge_litert", reason="needs the tflite extra")
+    from PIL import Image
+
+    meta_model = tmp_path / "m" / "deeplab-meta.tflite"
+    meta_model.parent.mkdir()
+    meta_model.write_bytes(tflite_with_metadata(labels=ADE_LABELS, base_model=REAL.read_bytes()))
+    meta = read_tflite_metadata(meta_model)
+    assert meta["mean"] == [127.5] * 3 and meta["input_size"] == [513, 513]
+    assert label_set_for_names(meta["labels"]) == "ade20k150"
+    plain = tmp_path / "p" / "model.tflite"
+    plain.parent.mkdir()
+    plain.symlink_to(REAL)
+    (tmp_path / "p" / "model.tflite.json").write_text(
+        (model_mod.SIDECAR_DIR / "deeplabv3-mobilenetv2-ade20k.tflite.json").read_text()
+    )
+    rgb = [np.asarray(Image.open(sorted((TUM / "rgb").glob("*.png"))[10]).convert("RGB"))]
+    maps = []
+    for k, m in enumerate((meta_model, plain)):
+        scan = frames_scan(tmp_path / f"s{k}", rgb, cloud=False)
+        code = main(["segment", str(scan), "--model", f"tflite:{m}", "--json"])
+        out, err = capsys.readouterr()
+        assert code == 0, err
+        doc = json.loads(out)
+        assert doc["config_source"] == ("metadata", f"sidecar {plain}.json")[k]
+        maps.append(_maps(scan))
+    for a, b in zip(*maps, strict=True):
+        np.testing.assert_array_equal(a, b)

@@ -291,14 +291,30 @@ def _local(L: np.ndarray | None, path: Path, what: str) -> np.ndarray | None:
 def _connect(path: Path) -> sqlite3.Connection:
     try:
         con = sqlite3.connect(f"file:{path}?mode=ro", uri=True)
+        # text that is not UTF-8 (a damaged file) reads with replacement characters
+        con.text_factory = lambda b: b.decode("utf-8", "replace")
         con.execute("SELECT count(*) FROM sqlite_master").fetchone()
-    except sqlite3.Error as exc:
-        raise FormatError(f"not an SQLite database ({exc})", path) from None
+    except _DB_ERRORS as exc:
+        raise FormatError(f"not an SQLite database ({_why(exc)})", path) from None
     return con
 
 
-def _columns(con: sqlite3.Connection, table: str) -> set[str]:
-    return {row[1] for row in con.execute(f"PRAGMA table_info({table})")}
+#: what reading a damaged SQLite file can raise
+_DB_ERRORS = (sqlite3.Error, ValueError, OverflowError, MemoryError)
+
+
+def _why(exc: BaseException) -> str:
+    if isinstance(exc, UnicodeDecodeError):
+        return "damaged: text that is not UTF-8"
+    text = str(exc).strip().splitlines()
+    return text[0][:200] if text and text[0] else type(exc).__name__
+
+
+def _columns(con: sqlite3.Connection, table: str, path: Path) -> set[str]:
+    try:
+        return {row[1] for row in con.execute(f"PRAGMA table_info({table})")}
+    except _DB_ERRORS as exc:
+        raise FormatError(f"cannot read ({_why(exc)})", path) from None
 
 
 class RtabmapDatabase:
@@ -307,7 +323,7 @@ class RtabmapDatabase:
     def __init__(self, path: Path) -> None:
         self.path = Path(path)
         self.con = _connect(self.path)
-        tables = {r[0] for r in self.con.execute("SELECT name FROM sqlite_master")}
+        tables = {r[0] for r in self._all("SELECT name FROM sqlite_master")}
         missing = {"Admin", "Node", "Data"} - tables
         if missing:
             raise FormatError(
@@ -323,14 +339,14 @@ class RtabmapDatabase:
     def _one(self, sql: str, args: tuple = ()):
         try:
             return self.con.execute(sql, args).fetchone()
-        except sqlite3.Error as exc:
-            raise FormatError(f"cannot read ({exc})", self.path) from None
+        except _DB_ERRORS as exc:
+            raise FormatError(f"cannot read ({_why(exc)})", self.path) from None
 
     def _all(self, sql: str, args: tuple = ()):
         try:
             return self.con.execute(sql, args).fetchall()
-        except sqlite3.Error as exc:
-            raise FormatError(f"cannot read ({exc})", self.path) from None
+        except _DB_ERRORS as exc:
+            raise FormatError(f"cannot read ({_why(exc)})", self.path) from None
 
     def nodes(self) -> list[tuple[int, int, float, np.ndarray | None]]:
         """(id, map_id, stamp, odometry base pose 4x4 or None), by id."""
@@ -348,7 +364,7 @@ class RtabmapDatabase:
 
     def optimised_poses(self) -> dict[int, np.ndarray] | None:
         """id -> optimised base pose from Admin.opt_ids / opt_poses, or None."""
-        cols = _columns(self.con, "Admin")
+        cols = _columns(self.con, "Admin", self.path)
         if not {"opt_ids", "opt_poses"} <= cols:
             return None
         row = self._one("SELECT opt_ids, opt_poses FROM Admin")

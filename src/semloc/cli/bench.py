@@ -156,7 +156,9 @@ def fusion(
     seed: Annotated[int, typer.Option("--seed", help="Seed of the synthetic scene.")] = 0,
     engine: Annotated[
         str,
-        typer.Option("--engine", help="auto (numba when installed: semloc[fast]), numpy or numba."),
+        typer.Option(
+            "--engine", help="auto (numba when installed: semloc[fast]), numpy or numba."
+        ),
     ] = "auto",
     json_out: JsonDoc = False,
 ) -> None:

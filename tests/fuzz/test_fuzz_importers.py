@@ -6,10 +6,10 @@ from __future__ import annotations
 
 import contextlib
 import io
-import itertools
 import shutil
 import sqlite3
 import sys
+import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -31,7 +31,11 @@ CASES = settings(
     suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow],
     database=None,
 )
-_count = itertools.count()
+
+
+def case_dir(factory, kind: str) -> Path:
+    """A fresh folder for one fuzz case (removed by the case when it passes)."""
+    return Path(tempfile.mkdtemp(prefix=f"case-{kind}-", dir=factory.getbasetemp()))
 
 
 def run_cli(argv: list[str]) -> tuple[int, str]:
@@ -127,7 +131,7 @@ def rtab_export(tmp_path_factory) -> Path:
     frame=st.sampled_from(["camera", "base"]),
 )
 def test_fuzz_import_rtabmap(rtab_export, tmp_path_factory, poses, calib, frame):
-    work = tmp_path_factory.getbasetemp() / f"rt{next(_count)}"
+    work = case_dir(tmp_path_factory, "rt")
     src = work / "src"
     src.mkdir(parents=True)
     for d in ("rgb", "depth"):
@@ -185,8 +189,7 @@ COLUMN = st.sampled_from(
 def test_fuzz_import_rtabmap_db(
     rtab_dbs, tmp_path_factory, version, how, column, value, edits, cut
 ):
-    work = tmp_path_factory.getbasetemp() / f"db{next(_count)}"
-    work.mkdir()
+    work = case_dir(tmp_path_factory, "db")
     db = work / "rtabmap.db"
     shutil.copyfile(rtab_dbs[version], db)
     if how == "value":
@@ -236,13 +239,12 @@ def _bag_file(bag: Path) -> Path:
     listing=st.booleans(),
 )
 def test_fuzz_import_rosbag(bags, tmp_path_factory, kind, edits, cut, listing):
-    work = tmp_path_factory.getbasetemp() / f"bag{next(_count)}"
+    work = case_dir(tmp_path_factory, "bag")
     src = bags[kind]
     if src.is_dir():
         shutil.copytree(src, work / src.name)
         bag = work / src.name
     else:
-        work.mkdir()
         bag = work / src.name
         shutil.copyfile(src, bag)
     f = _bag_file(bag)
@@ -290,7 +292,7 @@ def test_fuzz_model_metadata_readers(model_files, tmp_path_factory, kind, edits,
 
     if kind not in model_files:
         return
-    p = tmp_path_factory.getbasetemp() / f"m{next(_count)}.{kind}"
+    p = case_dir(tmp_path_factory, "meta") / f"m.{kind}"
     p.write_bytes(mutate(model_files[kind], edits, cut))
     reader = read_tflite_metadata if kind == "tflite" else read_onnx_metadata
     try:
@@ -299,4 +301,4 @@ def test_fuzz_model_metadata_readers(model_files, tmp_path_factory, kind, edits,
         assert p.name in str(exc) and "\n" not in str(exc)
     else:
         assert isinstance(meta, dict)
-    p.unlink()
+    shutil.rmtree(p.parent, ignore_errors=True)

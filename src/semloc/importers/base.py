@@ -11,6 +11,7 @@ everything succeeded, so a failed import leaves nothing half-written.
 from __future__ import annotations
 
 import contextlib
+import logging
 import os
 import shutil
 import tempfile
@@ -27,6 +28,8 @@ from ..io.text import read_lines
 
 #: pose translations beyond this many metres are not a room's camera path: rejected
 MAX_TRANSLATION = 1e6
+
+log = logging.getLogger(__name__)
 
 #: options every importer accepts (the CLI's shared flags)
 COMMON_OPTIONS = frozenset({"voxel", "stride", "link", "depth_scale"})
@@ -63,6 +66,8 @@ class Importer:
     name: ClassVar[str] = ""
     #: importer-specific option names accepted by :meth:`run` besides COMMON_OPTIONS
     options: ClassVar[frozenset[str]] = frozenset()
+    #: what SRC is: ``folder``, ``file`` or ``path`` (either)
+    source_kind: ClassVar[str] = "folder"
 
     def run(self, src: Path, out: Path, **options: Any) -> ImportSummary:
         """Import ``src`` into a new scan folder ``out`` (which must not exist or be empty)."""
@@ -80,25 +85,61 @@ class Importer:
             raise InputError(f"--voxel must be >= 0, found {opts['voxel']}")
         if opts["stride"] < 1:
             raise InputError(f"--stride must be >= 1, found {opts['stride']}")
-        if not src.is_dir():
+        if self.source_kind == "folder" and not src.is_dir():
             raise FormatError("source folder not found", src)
+        if self.source_kind == "file" and not src.is_file():
+            raise FormatError("source file not found", src)
+        if self.source_kind == "path" and not src.exists():
+            raise FormatError("source not found", src)
         if out.exists() and (not out.is_dir() or any(out.iterdir())):
             raise InputError("output exists and is not an empty folder", out)
         out.parent.mkdir(parents=True, exist_ok=True)
         tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".importing", dir=out.parent))
+        held = _HeldWarnings()
         try:
-            summary = self.build(src, tmp, name=out.name, **opts)
+            with held:
+                summary = self.build(src, tmp, name=out.name, **opts)
             if out.exists():
                 out.rmdir()
             os.replace(tmp, out)
         except BaseException:
             shutil.rmtree(tmp, ignore_errors=True)
             raise
+        held.release()
         summary.out = out
         return summary
 
     def build(self, src: Path, tmp: Path, *, name: str, **options: Any) -> ImportSummary:
         raise NotImplementedError
+
+
+class _HeldWarnings(logging.Handler):
+    """Holds the importers' log records while an import runs: they are passed on when
+    it succeeds and dropped when it fails, so a failed import says one line (its error)."""
+
+    def __init__(self) -> None:
+        super().__init__(logging.DEBUG)
+        self.records: list[logging.LogRecord] = []
+        self.logger = logging.getLogger("semloc.importers")
+
+    def emit(self, record: logging.LogRecord) -> None:
+        self.records.append(record)
+
+    def __enter__(self) -> _HeldWarnings:
+        self._propagate = self.logger.propagate
+        self.logger.addHandler(self)
+        self.logger.propagate = False
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.logger.removeHandler(self)
+        self.logger.propagate = self._propagate
+
+    def release(self) -> None:
+        for record in self.records:
+            if self.logger.parent is not None:
+                self.logger.parent.handle(record)
+        self.records = []
 
 
 _REGISTRY: dict[str, type[Importer]] = {}
@@ -480,14 +521,26 @@ def _write_depth_png(depth: np.ndarray, src: Path, dst: Path) -> None:
     Image.fromarray(depth.astype(np.uint16)).save(dst)
 
 
+def _intr_doc(intr: dict[str, float]) -> dict[str, float]:
+    return {
+        k: int(intr[k]) if k in ("width", "height") else float(intr[k])
+        for k in ("width", "height", "fx", "fy", "cx", "cy")
+    }
+
+
 @dataclass
 class Frame:
-    """One frame to write: its timestamp, camera-to-world pose, and image files."""
+    """One frame to write: its timestamp, camera-to-world pose, and image files.
+
+    intrinsics: this frame's own ``width height fx fy cx cy`` when the source gives
+    per-frame calibration (None: the scan's).
+    """
 
     stamp: float
     pose: np.ndarray
     rgb: Path
     depth: Path | None = None
+    intrinsics: dict[str, float] | None = None
 
 
 def write_scan(
@@ -538,7 +591,8 @@ def write_scan(
             assert f.depth is not None
             rgb = load_rgb(f.rgb)
             depth = load_depth(f.depth)
-            grid.add(*backproject(depth, depth_scale, intrinsics, f.pose, rgb, depth_intrinsics))
+            own = f.intrinsics or intrinsics
+            grid.add(*backproject(depth, depth_scale, own, f.pose, rgb, depth_intrinsics))
         else:
             image_size(f.rgb)
             if f.depth is not None:
@@ -582,6 +636,13 @@ def write_scan(
             k: int(depth_intrinsics[k]) if k in ("width", "height") else float(depth_intrinsics[k])
             for k in ("width", "height", "fx", "fy", "cx", "cy")
         }
+    per_frame = [_intr_doc(f.intrinsics or intrinsics) for f in frames]
+    if any(d != _intr_doc(intrinsics) for d in per_frame):
+        info.extra["frame_intrinsics"] = per_frame
+        log.warning(
+            "frames have different intrinsics: scan.json keeps each in frame_intrinsics; "
+            "'intrinsics' holds the first frame's"
+        )
     for key, value in (meta or {}).items():
         if key in ("place", "condition"):
             setattr(info, key, value)

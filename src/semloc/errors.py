@@ -22,6 +22,11 @@ class InputError(SemlocError):
     """A file or value given to semloc is malformed, missing or inconsistent."""
 
 
+class ConfigError(InputError, ValueError):
+    """An option or config value out of its range or choices (a ValueError too, for
+    callers of the stage cores): the CLI prints its one line, naming the option."""
+
+
 class FormatError(InputError):
     """A file is not in the format it claims to be (PLY, scan.json, place.json, ...)."""
 

@@ -62,7 +62,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .errors import ShapeError, check_shape
+from .errors import ConfigError, ShapeError, check_shape
 
 log = logging.getLogger(__name__)
 
@@ -182,18 +182,18 @@ class FusionConfig:
 
     def __post_init__(self) -> None:
         if self.engine not in ENGINES:
-            raise ValueError(f"engine must be one of {', '.join(ENGINES)}, found {self.engine!r}")
+            raise ConfigError(f"engine must be one of {', '.join(ENGINES)}, found {self.engine!r}")
         if not 0 < self.floor < 1:
-            raise ValueError(f"floor must lie in (0, 1), found {self.floor}")
+            raise ConfigError(f"floor must lie in (0, 1), found {self.floor}")
         if self.splat is not None and self.splat < 1:
-            raise ValueError(f"splat must be >= 1, found {self.splat}")
+            raise ConfigError(f"splat must be >= 1, found {self.splat}")
         if self.shift_every < 1:
-            raise ValueError(f"shift_every must be >= 1, found {self.shift_every}")
+            raise ConfigError(f"shift_every must be >= 1, found {self.shift_every}")
         if self.max_splat < 1:
-            raise ValueError(f"max_splat must be >= 1, found {self.max_splat}")
+            raise ConfigError(f"max_splat must be >= 1, found {self.max_splat}")
         t = self.confidence_temperature
         if t is not None and not 0 < t < float("inf"):
-            raise ValueError(f"confidence_temperature must be positive, found {t}")
+            raise ConfigError(f"confidence_temperature must be positive, found {t}")
 
 
 def _intrinsics(K) -> tuple[float, float, float, float]:
@@ -505,7 +505,7 @@ def scores_to_probs(
         raise ShapeError(f"scores: expected (..., C), found shape {s.shape}")
     if method == "softmax":
         if not temperature > 0:
-            raise ValueError(f"temperature must be positive, found {temperature}")
+            raise ConfigError(f"temperature must be positive, found {temperature}")
         e = np.exp((s - s.max(axis=-1, keepdims=True)) / np.float32(temperature))
         return e / e.sum(axis=-1, keepdims=True)
     if method == "paper":

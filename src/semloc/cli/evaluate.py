@@ -131,6 +131,10 @@ def evaluate(
     """
     from ..evaluate.run import dataset_scans, write_outputs
 
+    if config is not None:  # a bad config fails before any scan is read
+        from ..matching.config import load_config
+
+        load_config(str(config))
     scans = dataset_scans(dataset)
     places, ev, summary = leave_one_out(scans, config, workers, baselines)
     if "default" in ev.outcomes:  # why each wrong query of the default decision failed

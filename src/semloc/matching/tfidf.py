@@ -17,6 +17,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..errors import ConfigError
+
 WEIGHTINGS = ("paper", "idf", "none")
 
 
@@ -45,7 +47,7 @@ def idf_weights(
     elif weighting == "none":
         out[col_total > 0] = 1.0
     else:
-        raise ValueError(f"unknown weighting {weighting!r} (known: {', '.join(WEIGHTINGS)})")
+        raise ConfigError(f"unknown weighting {weighting!r} (known: {', '.join(WEIGHTINGS)})")
     return out
 
 
@@ -61,7 +63,7 @@ def term_frequency(counts: np.ndarray, transform: str = "linear") -> np.ndarray:
     if transform == "sqrt":
         return np.sqrt(tf)
     if transform != "linear":
-        raise ValueError(f"unknown tf transform {transform!r} (known: linear, sqrt)")
+        raise ConfigError(f"unknown tf transform {transform!r} (known: linear, sqrt)")
     return tf
 
 

@@ -39,7 +39,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from ..errors import FormatError, LabelSetError, ShapeError
+from ..errors import ConfigError, FormatError, LabelSetError, ShapeError
 from ..fusion import scores_to_probs
 from ..labels import get_label_set
 from ..labels.mapping import channel_offset, to_sunrgbd37
@@ -222,20 +222,20 @@ def check_config(cfg: ModelConfig) -> None:
     """ValueError (or LabelSetError) naming the first bad field of a config."""
     get_label_set(cfg.label_set)
     if cfg.channel_order not in ("rgb", "bgr"):
-        raise ValueError(f"channel_order must be 'rgb' or 'bgr', found {cfg.channel_order!r}")
+        raise ConfigError(f"channel_order must be 'rgb' or 'bgr', found {cfg.channel_order!r}")
     if cfg.layout not in (None, "nhwc", "nchw"):
-        raise ValueError(f"layout must be 'nhwc' or 'nchw', found {cfg.layout!r}")
+        raise ConfigError(f"layout must be 'nhwc' or 'nchw', found {cfg.layout!r}")
     if cfg.outputs not in OUTPUTS:
-        raise ValueError(f"outputs must be one of {', '.join(OUTPUTS)}, found {cfg.outputs!r}")
+        raise ConfigError(f"outputs must be one of {', '.join(OUTPUTS)}, found {cfg.outputs!r}")
     if cfg.fit not in FITS:
-        raise ValueError(f"fit must be one of {', '.join(FITS)}, found {cfg.fit!r}")
+        raise ConfigError(f"fit must be one of {', '.join(FITS)}, found {cfg.fit!r}")
     if cfg.scores not in (None, "softmax", "paper", "probs"):
-        raise ValueError(f"scores must be softmax, paper or probs, found {cfg.scores!r}")
+        raise ConfigError(f"scores must be softmax, paper or probs, found {cfg.scores!r}")
     if any(s == 0 for s in cfg.std):
-        raise ValueError("std must not be 0")
+        raise ConfigError("std must not be 0")
     t = cfg.temperature
     if not isinstance(t, int | float) or isinstance(t, bool) or not t > 0:
-        raise ValueError(f"temperature must be a positive number, found {t!r}")
+        raise ConfigError(f"temperature must be a positive number, found {t!r}")
 
 
 class ModelSegmenter(Segmenter):

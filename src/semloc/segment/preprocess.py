@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..errors import ShapeError
+from ..errors import ConfigError, ShapeError
 
 FITS = ("letterbox", "stretch")
 Region = tuple[float, float, float, float]  # x0, y0, x1, y1
@@ -32,7 +32,7 @@ def fit_region(image_size: tuple[int, int], input_size: tuple[int, int], fit: st
     if fit == "stretch":
         return 0.0, 0.0, float(w), float(h)
     if fit != "letterbox":
-        raise ValueError(f"unknown fit {fit!r} (known: {', '.join(FITS)})")
+        raise ConfigError(f"unknown fit {fit!r} (known: {', '.join(FITS)})")
     s = min(w / W, h / H)
     rw, rh = max(1, min(w, round(W * s))), max(1, min(h, round(H * s)))
     x0, y0 = (w - rw) // 2, (h - rh) // 2
@@ -109,7 +109,7 @@ def resample(
     Only the taps are read, so a large map costs little.
     """
     if method not in ("auto", "bilinear", "nearest"):
-        raise ValueError(f"unknown resampling method {method!r}")
+        raise ConfigError(f"unknown resampling method {method!r}")
     if scores.ndim != 3:
         raise ShapeError(f"scores: expected 3 dimensions, found shape {scores.shape}")
     h, w = (scores.shape[1], scores.shape[2]) if channels_first else scores.shape[:2]
@@ -154,7 +154,7 @@ def parse_size(text: str, what: str = "size") -> tuple[int, int]:
     try:
         w, h = (int(p) for p in parts)
     except ValueError:
-        raise ValueError(f"{what} must be WIDTHxHEIGHT, e.g. 640x480, found {text!r}") from None
+        raise ConfigError(f"{what} must be WIDTHxHEIGHT, e.g. 640x480, found {text!r}") from None
     if w < 1 or h < 1:
-        raise ValueError(f"{what} must be positive, found {text!r}")
+        raise ConfigError(f"{what} must be positive, found {text!r}")
     return w, h

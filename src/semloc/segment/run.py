@@ -109,7 +109,8 @@ def segment_scan(
     if isinstance(model, Segmenter):
         segmenter = model
     else:
-        segmenter = create_segmenter(model, options or SegmentOptions()) if todo else None
+        # made even when every frame is done: a bad model or parameter file is an error
+        segmenter = create_segmenter(model, options or SegmentOptions())
     if segmenter is not None and tta is not None:
         from .tta import with_tta
 

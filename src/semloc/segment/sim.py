@@ -47,7 +47,7 @@ from typing import Any
 
 import numpy as np
 
-from ..errors import ShapeError
+from ..errors import ConfigError, ShapeError
 from ..labels import N_CLASSES, SUNRGBD37
 from .base import Frame, Segmenter, SegmentOptions, register_segmenter
 
@@ -148,14 +148,14 @@ class SimSegConfig:
         for f in ("region_rate", "region_rescan", "blob_rate", "dark_margin", "dark_blob"):
             v = getattr(self, f)
             if not 0 <= v <= 1:
-                raise ValueError(f"{f} must lie in [0, 1], found {v}")
+                raise ConfigError(f"{f} must lie in [0, 1], found {v}")
         lo, hi = self.region_weight
         if not 0 <= lo <= hi <= 1:
-            raise ValueError(f"region_weight must be 0 <= low <= high <= 1, found {lo, hi}")
+            raise ConfigError(f"region_weight must be 0 <= low <= high <= 1, found {lo, hi}")
         if not 0 <= self.dark_lum < self.bright_lum <= 1:
-            raise ValueError("need 0 <= dark_lum < bright_lum <= 1")
+            raise ConfigError("need 0 <= dark_lum < bright_lum <= 1")
         if self.blob_cells < 1 or self.temperature <= 0 or self.margin <= 0:
-            raise ValueError("blob_cells, temperature and margin must be positive")
+            raise ConfigError("blob_cells, temperature and margin must be positive")
 
 
 def _mix64(x: np.ndarray) -> np.ndarray:
@@ -334,7 +334,7 @@ def config_from_json(doc: dict[str, Any], base: SimSegConfig | None = None) -> S
     names = {f.name for f in fields(SimSegConfig)}
     unknown = sorted(set(doc) - names)
     if unknown:
-        raise ValueError(f"unknown sim parameter(s) {', '.join(unknown)}")
+        raise ConfigError(f"unknown sim parameter(s) {', '.join(unknown)}")
     doc = dict(doc)
     if "region_weight" in doc:
         doc["region_weight"] = tuple(doc["region_weight"])

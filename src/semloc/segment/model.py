@@ -144,7 +144,7 @@ def _sidecar_schema():
             "offset": triple(offset),
             "scale": triple(scale),
             "temperature": S.Num(0, 1e6, lo_open=True),
-            "sha256": S.Str(max_len=128),
+            "sha256": S.Either((S.Str(max_len=128), S.Arr(S.Str(max_len=128), max_len=64))),
             "format": S.Anything(),
             "about": S.Anything(),
         },

@@ -1,6 +1,7 @@
 """Fuzzing the readers of `import rtabmap`, `import rtabmap-db`, `import rosbag` and the
 model metadata readers: on any input, exit 0, or exit 1 with exactly one line on stderr
-and no traceback (hypothesis, 1,000 cases per reader; slow)."""
+and no traceback (hypothesis; ``SEMLOC_FUZZ_EXAMPLES`` cases per reader, 40 under `make
+test` and 1,000 under `make fuzz`; slow)."""
 
 from __future__ import annotations
 
@@ -23,10 +24,12 @@ from semloc.errors import FormatError
 
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parent / "importers"))  # the database builder of those tests
+sys.path.insert(0, str(HERE))
+from fuzz_support import FUZZ_EXAMPLES  # noqa: E402
 
 pytestmark = pytest.mark.slow
 CASES = settings(
-    max_examples=int(__import__("os").environ.get("SEMLOC_FUZZ_CASES", "1000")),
+    max_examples=FUZZ_EXAMPLES,  # 40 under `make test`, 1000 under `make fuzz`
     deadline=None,
     suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow],
     database=None,

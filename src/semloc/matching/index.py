@@ -168,9 +168,9 @@ class Decision:
     the best candidate and of the best candidate of another place (None if none);
     accepted: whether ``best`` is taken as a match (else: a new place); ratio: the paper's
     joint-likelihood ratio runner-up / best; margin: best - runner-up score;
-    verification / verified: set by :func:`semloc.matching.match.verified_decision`;
-    refinement: by :func:`semloc.matching.match.refine_decision` (or
-    :func:`semloc.matching.match.dense_decision`, which also sets ``screened``: the
+    verification / verified: set by the verify stage of
+    :class:`semloc.matching.matcher.Matcher`; refinement: by its align stage (which, for
+    ``align.method == "dense"``, also sets ``screened``: the
     coarse ICP result of every candidate it aligned).
     """
 

@@ -729,6 +729,14 @@ def test_check_lists_every_damaged_row(tmp_path):
         assert any("row id 6: scan name is a bytes" in p for p in problems)
         with pytest.raises(DatabaseError, match=r"row .*semloc db check"):
             db.query(places[0], DEFAULT)
+    with sqlite3.connect(path) as conn:  # statistics of the wrong type
+        conn.execute("UPDATE stats SET places = x'01' WHERE descriptor = 'bosw'")
+        conn.execute("UPDATE stats SET col_total = 2.5 WHERE descriptor = 'boswp'")
+    with PlaceDatabase.open(path) as db:
+        problems = db.check()
+        assert any("statistics row 'bosw' damaged" in p for p in problems), problems
+        with pytest.raises(DatabaseError, match="statistics row"):
+            db.index()
 
 
 def test_graph_sizes_and_up_round_trip(tmp_path):

@@ -420,14 +420,23 @@ class PlaceDatabase:
     def stats(self) -> dict[str, DescriptorStats]:
         """The stored tf-idf statistics per descriptor (``bosw``, ``boswp``)."""
         rows = self._execute("SELECT descriptor, places, col_total, doc_freq FROM stats")
-        return {
-            d: DescriptorStats(
+        out = {}
+        for d, m, tot, df in rows:
+            ok = (
+                isinstance(m, int) and m >= 0 and isinstance(tot, bytes)
+                and isinstance(df, bytes) and len(tot) % 8 == 0 and len(df) % 8 == 0
+            )  # fmt: skip
+            if not ok:
+                raise DatabaseError(
+                    f"statistics row {d!r} damaged (semloc db check lists every damaged row)",
+                    self.path,
+                )
+            out[d] = DescriptorStats(
                 int(m),
                 np.frombuffer(tot, dtype="<i8").astype(np.int64),
                 np.frombuffer(df, dtype="<i8").astype(np.int64),
             )
-            for d, m, tot, df in rows
-        }
+        return out
 
     def info(self) -> dict[str, Any]:
         """A summary: path, format, created, scans (rows), places (distinct), bytes on
@@ -480,7 +489,11 @@ class PlaceDatabase:
                 f"SELECT id, scan, place, condition, bosw, boswp, objects, {graph} "
                 "FROM places ORDER BY id"
             ).fetchall()
-            stored = self.stats()
+            try:
+                stored = self.stats()
+            except DatabaseError as exc:
+                problems.append(exc.message)
+                stored = {}
             clouds = []
             if "clouds" in self._tables():
                 clouds = self._execute("SELECT scan, cloud FROM clouds").fetchall()

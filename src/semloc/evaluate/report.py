@@ -215,14 +215,10 @@ def _img(png: bytes, alt: str) -> str:
     return f'<img alt="{html.escape(alt)}" src="data:image/png;base64,{data}">'
 
 
-def html_report(
-    summary: dict[str, Any],
-    images: Sequence[tuple[str, bytes]],
-    title: str = "semloc evaluation",
-    notes: Sequence[str] = (),
-) -> str:
-    """A self-contained HTML page (images inlined as data URIs)."""
-    parts = [
+def html_head(title: str) -> list[str]:
+    """The opening lines of a self-contained semloc HTML page titled ``title``: doctype,
+    the shared style sheet, and the heading (the caller closes with ``</body></html>``)."""
+    return [
         "<!doctype html><html><head><meta charset='utf-8'>",
         f"<title>{html.escape(title)}</title>",
         "<style>body{font-family:system-ui,sans-serif;max-width:1000px;margin:2em auto;"
@@ -231,6 +227,18 @@ def html_report(
         "td:first-child,th:first-child{text-align:left}th{background:#f3f3f3}"
         "img{max-width:100%;border:1px solid #eee;margin:0.5em 0}</style></head><body>",
         f"<h1>{html.escape(title)}</h1>",
+    ]
+
+
+def html_report(
+    summary: dict[str, Any],
+    images: Sequence[tuple[str, bytes]],
+    title: str = "semloc evaluation",
+    notes: Sequence[str] = (),
+) -> str:
+    """A self-contained HTML page (images inlined as data URIs)."""
+    parts = [
+        *html_head(title),
         f"<p>{summary['queries']} leave-one-out queries: each scan against all the others. "
         "A query whose place has no other scan is correct only when called a new place.</p>",
         "<h2>Accuracy (Table I)</h2>",

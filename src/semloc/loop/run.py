@@ -234,9 +234,8 @@ def _config_json(cfg: LoopConfig) -> dict[str, Any]:
 
 
 def _write_report(path: Path, doc, seq: Sequence, result, pairs, closer, loop_true) -> None:
-    import html
 
-    from ..evaluate.report import _html_table, _img
+    from ..evaluate.report import _html_table, _img, html_head
     from ..io.atomic import atomic_open
 
     frames = [(c.frames[0], c.frames[1]) for c in closer.constraints]
@@ -274,14 +273,7 @@ def _write_report(path: Path, doc, seq: Sequence, result, pairs, closer, loop_tr
     ]  # fmt: skip
     title = f"semloc loop: {seq.info.name}"
     parts = [
-        "<!doctype html><html><head><meta charset='utf-8'>",
-        f"<title>{html.escape(title)}</title>",
-        "<style>body{font-family:system-ui,sans-serif;max-width:1000px;margin:2em auto;"
-        "padding:0 1em;color:#222}table{border-collapse:collapse;margin:1em 0}"
-        "td,th{border:1px solid #ccc;padding:4px 10px;text-align:right}"
-        "td:first-child,th:first-child{text-align:left}th{background:#f3f3f3}"
-        "img{max-width:100%;border:1px solid #eee;margin:0.5em 0}</style></head><body>",
-        f"<h1>{html.escape(title)}</h1>",
+        *html_head(title),
         f"<p>{doc['frames']} frames cut into {doc['submaps']} submaps; each submap is "
         "queried against the earlier ones (its recent neighbours in time left out). "
         "Accepted loops enter the pose graph with a robust kernel.</p>",

@@ -105,6 +105,8 @@ class LabelledCloud:
     points: (N, 3) float64; labels: (N,) integer class ids (any label set, same in both
     clouds). Built once per scan and reused for every match against it. Normals are
     estimated only where a correspondence needs them (:meth:`normals_at`), and kept.
+    ``memo``: what other stages derive from this cloud once and keep with it (the
+    global registration's target maps, :func:`semloc.matching.register.register_source`).
     """
 
     def __init__(self, points: np.ndarray, labels: np.ndarray, voxel: float = 0.04) -> None:
@@ -121,6 +123,7 @@ class LabelledCloud:
         self.tree = cKDTree(self._lift(self.points, self.labels))
         self._normals = np.full((len(self.points), 3), np.nan)
         self._tree3 = None
+        self.memo: dict = {}
 
     @property
     def tree3(self):

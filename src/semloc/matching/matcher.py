@@ -415,7 +415,7 @@ class Matcher:
         cache = prepared if prepared is not None else {}
         if key not in cache:
             cache[key] = Source(source.points @ R0.T, source.labels, ut, cfg.register)
-        hyps = register_source(cache[key], target.points, target.labels)
+        hyps = register_source(cache[key], target.points, target.labels, memo=target.memo)
         inits = [h.pose @ rigid(R0, np.zeros(3)) for h in hyps]
         inits.extend(np.asarray(T, float) for T in seeds)
         best: IcpResult | None = None

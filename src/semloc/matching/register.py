@@ -30,7 +30,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..errors import check_shape
+from ..errors import ShapeError, check_shape
 from ..labels import CEILING, FLOOR, WALL
 
 
@@ -176,16 +176,30 @@ class Source:
         self.radius = r + cell
         self.nq = math.ceil(2 * self.radius / cell) + 1
         self._spectra: dict[tuple, np.ndarray] = {}
+        self._small: dict[float, np.ndarray] = {}
 
     def maps(self, yaw: float, shape: tuple[int, int]) -> np.ndarray:
         """(2, H, W) complex64 source maps turned by ``yaw`` (radians), each channel
-        weighted by its weight over its occupied cells (module doc)."""
+        weighted by its weight over its occupied cells (module doc). shape: at least
+        (nq, nq), as every grid of :func:`register_source` is."""
+        if shape[0] < self.nq or shape[1] < self.nq:
+            raise ShapeError(f"maps: grid {shape} smaller than the source's ({self.nq}, {self.nq})")
+        out = np.zeros((2, *shape), np.complex64)
+        out[:, : self.nq, : self.nq] = self._small_maps(yaw)
+        return out
+
+    def _small_maps(self, yaw: float) -> np.ndarray:
+        """:meth:`maps` on the (nq, nq) grid that holds every turned cell (a larger grid
+        only adds zeros), computed once per yaw and kept."""
+        found = self._small.get(yaw)
+        if found is not None:
+            return found
         config = self.config
         c, s = math.cos(yaw), math.sin(yaw)
         rot = self.qxy @ np.array([[c, s], [-s, c]])  # rows: R @ x
         cells = np.floor((rot + self.radius) / config.cell).astype(np.int64)
         idx, lab = _unique_cells(cells, self.qlab)
-        q = _rasterise(idx, lab, shape, self.phases)
+        q = _rasterise(idx, lab, (self.nq, self.nq), self.phases)
         n_wall = max(int(np.count_nonzero(q[0].real)), 1)
         n_obj = max(int(np.count_nonzero(q[0].imag)), 1)
         n_lab = max(int(np.count_nonzero(q[1])), 1)
@@ -194,18 +208,21 @@ class Source:
             config.object_weight / n_obj
         ) * q[0].imag
         out[1] = (config.label_weight / n_lab) * q[1]
+        self._small[yaw] = out
         return out
 
     def spectra(self, yaws: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
-        """(Y, 2, H, W) complex64 2-D spectra of :meth:`maps` for each of ``yaws``."""
+        """(Y, 2, H, W) complex64 2-D spectra of :meth:`maps` for each of ``yaws``: the
+        maps zero-padded from their (nq, nq) grid by the transform itself (the same
+        numbers as transforming the padded maps)."""
         import scipy.fft as sfft
 
         key = (shape, np.asarray(yaws, np.float64).tobytes())
         if key not in self._spectra:
             F = np.empty((len(yaws), 2, *shape), np.complex64)
             for chunk in np.array_split(np.arange(len(yaws)), max(1, len(yaws) // 12)):
-                Q = np.stack([self.maps(float(yaws[k]), shape) for k in chunk])
-                F[chunk] = sfft.fft2(Q, workers=-1)
+                Q = np.stack([self._small_maps(float(yaws[k])) for k in chunk])
+                F[chunk] = sfft.fft2(Q, s=shape, workers=-1)
             while len(self._spectra) >= _SPECTRA_KEPT:
                 self._spectra.pop(next(iter(self._spectra)))
             self._spectra[key] = F
@@ -240,22 +257,47 @@ class _Grids:
     dz: float  # height offset target - source floors
 
 
-def _prepare(source: Source, tp: np.ndarray, tl: np.ndarray) -> _Grids | None:
+def _prepare(
+    source: Source, tp: np.ndarray, tl: np.ndarray, memo: dict | None = None
+) -> _Grids | None:
+    """The target's grids for ``source``; ``memo``: a dict kept with the target (its
+    distinct cells per plane frame, and its maps and spectrum per grid shape, are
+    computed once and reused by every source met later)."""
     import scipy.fft as sfft
 
-    t3 = tp @ source.B.T
     cell = source.config.cell
-    tkeep = _useful(tl)
-    if not source.usable or not tkeep.any():
+    if not source.usable:
         return None
-    txy = t3[tkeep, :2]
-    lo = txy.min(axis=0) - cell
-    span = txy.max(axis=0) + cell - lo
+    memo = {} if memo is None else memo
+    frame = ("register", source.B.tobytes(), cell)
+    if frame not in memo:
+        t3 = tp @ source.B.T
+        tkeep = _useful(tl)
+        if not tkeep.any():
+            memo[frame] = None
+        else:
+            txy = t3[tkeep, :2]
+            lo = txy.min(axis=0) - cell
+            span = txy.max(axis=0) + cell - lo
+            cells = _unique_cells(np.floor((txy - lo) / cell).astype(np.int64), tl[tkeep])
+            memo[frame] = (lo, span, cells, _floor_height(t3[:, 2], tl), {})
+    found = memo[frame]
+    if found is None:
+        return None
+    lo, span, (ti, tlab), floor, grids = found
     shape = tuple(_grid_len(math.ceil(s / cell) + source.nq + 1) for s in span)
-    ti, tlab = _unique_cells(np.floor((txy - lo) / cell).astype(np.int64), tl[tkeep])
-    D = _smooth(_rasterise(ti, tlab, shape, source.phases))
-    dz = _floor_height(t3[:, 2], tl) - source.floor
-    return _Grids(source, lo, shape, D, sfft.fft2(D, workers=-1), dz)
+    key = (shape, source.config.seed)
+    if key not in grids:
+        D = _smooth(_rasterise(ti, tlab, shape, source.phases))
+        while len(grids) >= _TARGET_GRIDS_KEPT:
+            grids.pop(next(iter(grids)))
+        grids[key] = (D, sfft.fft2(D, workers=-1))
+    D, FD = grids[key]
+    return _Grids(source, lo, shape, D, FD, floor - source.floor)
+
+
+# grid shapes whose target maps and spectrum a target keeps (queries of a few sizes)
+_TARGET_GRIDS_KEPT = 2
 
 
 def correlation_scores(g: _Grids, yaws: np.ndarray) -> np.ndarray:
@@ -292,15 +334,21 @@ def register(
 
 
 def register_source(
-    source: Source, target_points: np.ndarray, target_labels: np.ndarray
+    source: Source,
+    target_points: np.ndarray,
+    target_labels: np.ndarray,
+    *,
+    memo: dict | None = None,
 ) -> list[Hypothesis]:
-    """:func:`register` of a prepared source (its up and config) against one target."""
+    """:func:`register` of a prepared source (its up and config) against one target.
+    memo: a dict kept with the target across calls (:func:`_prepare`); the hypotheses
+    are the same with or without it."""
     config = source.config
     tp = np.asarray(target_points, np.float64)
     check_shape("target_points", tp, (None, 3))
     tl = np.asarray(target_labels).ravel().astype(np.int64)
     check_shape("target_labels", tl, (len(tp),))
-    g = _prepare(source, tp, tl)
+    g = _prepare(source, tp, tl, memo)
     if g is None:
         return []
     yaws = np.radians(np.arange(0.0, 360.0, config.yaw_step))

@@ -43,8 +43,77 @@ def place_vectors(
     return {d: np.asarray(get[d](), dtype=np.float64) for d in descriptors}
 
 
+class _Weighted:
+    """The term frequencies of one descriptor under one transform, kept as places are
+    added: a merged part (csr rows, their squares, and the csc inverted index) and a
+    tail of the blocks added since, merged once the tail holds more than
+    ``_TAIL_FRACTION`` of the rows (and ``_TAIL_MIN`` rows at least). Every per-row
+    number (its tf, its norm, its dot product with a query) is computed in the same
+    order whether a row is in the merged part or in the tail, so scores do not depend
+    on how the places were added."""
+
+    def __init__(self, dim: int) -> None:
+        self.dim = dim
+        self.csr = sp.csr_matrix((0, dim))
+        self.sq = sp.csr_matrix((0, dim))
+        self.csc = sp.csc_matrix((0, dim))
+        self.tail: list[tuple[sp.csr_matrix, sp.csr_matrix]] = []  # (tf, tf**2) blocks
+        self.tail_rows = 0
+        self.dense: np.ndarray | None = None  # (capacity, W) Fortran, rows [0, m) set
+        self.m = 0
+
+    def add(self, tf: sp.csr_matrix, sq: sp.csr_matrix, dense: bool) -> None:
+        """Append rows: ``tf`` (K, W) with sorted column indices, ``sq`` its squares
+        (in the order the norms sum them)."""
+        self.tail.append((tf, sq))
+        self.tail_rows += tf.shape[0]
+        if dense:
+            need = self.m + tf.shape[0]
+            if self.dense is None or self.dense.shape[0] < need:
+                grown = np.zeros((max(need, 2 * self.m, 64), self.dim), order="F")
+                if self.dense is not None:
+                    grown[: self.m] = self.dense[: self.m]
+                self.dense = grown
+            self.dense[self.m : need] = tf.toarray()
+        self.m += tf.shape[0]
+        if self.tail_rows > max(_TAIL_MIN, _TAIL_FRACTION * (self.m - self.tail_rows)):
+            self.merge()
+
+    def merge(self) -> None:
+        if not self.tail:
+            return
+        self.csr = sp.vstack([self.csr, *(b for b, _ in self.tail)], format="csr")
+        self.sq = sp.vstack([self.sq, *(q for _, q in self.tail)], format="csr")
+        self.csc = self.csr.tocsc()
+        self.tail, self.tail_rows = [], 0
+
+    def norms(self, idf2: np.ndarray) -> np.ndarray:
+        """(M,) tf-idf norms of every row: sqrt(sum_w tf_w**2 idf_w**2)."""
+        parts = [self.sq @ idf2, *(q @ idf2 for _, q in self.tail)]
+        return np.sqrt(np.concatenate(parts))
+
+    def dots(self, w: np.ndarray, nz: np.ndarray) -> np.ndarray:
+        """(M,) dot products of every row with ``w`` (W,), zero outside ``nz``: the
+        inverted index (columns ``nz`` of the csc) for the merged rows, the tail's csr
+        rows (the same sums: the zeros of ``w`` add nothing) for the others."""
+        head = np.asarray(self.csc[:, nz] @ w[nz], dtype=np.float64).ravel()
+        if not self.tail:
+            return head
+        return np.concatenate(
+            [head, *(np.asarray(b @ w, np.float64).ravel() for b, _ in self.tail)]
+        )
+
+
+# the tail of rows added since the last merge is merged once it exceeds this share of
+# the merged rows, and this count (a merge rebuilds the inverted index: O(nnz))
+_TAIL_FRACTION, _TAIL_MIN = 0.125, 256
+
+
 class _Descriptor:
-    """Counts of one descriptor for all places plus incremental column statistics."""
+    """Counts of one descriptor for all places plus incremental column statistics, and
+    the term frequencies per transform, kept incrementally (:class:`_Weighted`): adding
+    places costs the new rows, and a query after an add rebuilds nothing (the norms,
+    which every row's idf changes, are one sparse product)."""
 
     def __init__(self, dim: int) -> None:
         self.dim = dim
@@ -52,9 +121,9 @@ class _Descriptor:
         self.doc_freq = np.zeros(dim, dtype=np.int64)
         self._rows: list[sp.csr_matrix] = []
         self._csr = sp.csr_matrix((0, dim))
-        self._cache: dict[tuple[str, str], tuple[sp.csc_matrix, np.ndarray, np.ndarray]] = {}
-        self._tf: dict[str, sp.csr_matrix] = {}
-        self._dense: dict[str, np.ndarray] = {}
+        self._weighted: dict[str, _Weighted] = {}
+        self._norms: dict[tuple[str, str], tuple[int, np.ndarray]] = {}  # key -> (M, 1/norm)
+        self.m = 0
 
     def add_matrix(
         self,
@@ -83,9 +152,9 @@ class _Descriptor:
             self.col_total += np.asarray(counts.sum(axis=0)).ravel()
             self.doc_freq += np.bincount(counts.indices[counts.data > 0], minlength=self.dim)
         self._rows.append(counts)
-        self._cache.clear()
-        self._tf.clear()
-        self._dense.clear()
+        self.m += counts.shape[0]
+        for transform, weighted in self._weighted.items():
+            weighted.add(*_tf(counts, transform), self.dim <= DENSE_MAX_DIM)
 
     @property
     def counts(self) -> sp.csr_matrix:
@@ -94,21 +163,24 @@ class _Descriptor:
             self._rows = []
         return self._csr
 
+    def weighted(self, transform: str) -> _Weighted:
+        """The term frequencies under ``transform``, built from every row on first use
+        and kept up to date by every later add."""
+        if transform not in self._weighted:
+            w = _Weighted(self.dim)
+            w.add(*_tf(self.counts, transform), self.dim <= DENSE_MAX_DIM)
+            w.merge()
+            self._weighted[transform] = w
+        return self._weighted[transform]
+
     def tf(self, transform: str) -> sp.csr_matrix:
-        """(M, W) term frequencies (optionally sqrt), cached."""
-        if transform not in self._tf:
-            c = self.counts
-            total = np.asarray(c.sum(axis=1)).ravel()
-            inv = np.divide(1.0, total, out=np.zeros_like(total), where=total > 0)
-            tf = sp.diags(inv) @ c
-            tf = sp.csr_matrix(tf)
-            if transform == "sqrt":
-                tf.data = np.sqrt(tf.data)
-            self._tf[transform] = tf
-        return self._tf[transform]
+        """(M, W) term frequencies (optionally sqrt)."""
+        w = self.weighted(transform)
+        w.merge()
+        return w.csr
 
     def stats(self, exclude: int | None) -> tuple[np.ndarray, np.ndarray, int]:
-        m = self.counts.shape[0]
+        m = self.m
         if exclude is None:
             return self.col_total, self.doc_freq, m
         row = self.counts.getrow(exclude).toarray().ravel()
@@ -120,20 +192,18 @@ class _Descriptor:
         """Cosine similarity of query counts q (W,) to every place (M,) under tf-idf."""
         col_total, doc_freq, m = self.stats(exclude)
         idf = idf_weights(col_total, doc_freq, m, weighting)
+        weighted = self.weighted(transform)
         key = (weighting, transform)
-        if exclude is None and key in self._cache:
-            csc, norms, inv_norms = self._cache[key]
+        kept = self._norms.get(key)
+        if exclude is None and kept is not None and kept[0] == self.m:
+            inv_norms = kept[1]
         else:
-            tf = self.tf(transform)
-            csc = tf.tocsc() if key not in self._cache else self._cache[key][0]
-            sq = tf.copy()
-            sq.data **= 2
-            norms = np.sqrt(sq @ (idf * idf))
+            norms = weighted.norms(idf * idf)
             inv_norms = np.divide(1.0, norms, out=np.zeros_like(norms), where=norms > 0)
             if exclude is None:
-                self._cache[key] = (csc, norms, inv_norms)
+                self._norms[key] = (self.m, inv_norms)
         total = q.sum()
-        n_rows = csc.shape[0]
+        n_rows = self.m
         if total <= 0 or n_rows == 0:
             return np.zeros(n_rows)
         qtf = q / total
@@ -144,20 +214,34 @@ class _Descriptor:
         nz = np.flatnonzero(qw)
         if qn == 0 or nz.size == 0:
             return np.zeros(n_rows)
-        if self.dim <= DENSE_MAX_DIM:
-            if transform not in self._dense:
-                self._dense[transform] = np.asfortranarray(self.tf(transform).toarray())
-            dots = self._dense[transform] @ (qw * idf)
+        if weighted.dense is not None:
+            dots = weighted.dense[:n_rows] @ (qw * idf)
             dots *= inv_norms  # in place, no masks: rows with norm 0 get 0
             dots *= 1.0 / qn
             return dots
         # inverted index: only the columns (words) the query holds are read; scipy's
         # column gather + matvec runs in compiled code (measured 2.4x faster than a
         # Python loop over the postings with one bincount)
-        dots = np.asarray(csc[:, nz] @ (qw[nz] * idf[nz]), dtype=np.float64).ravel()
+        dots = weighted.dots(qw * idf, nz)
         dots *= inv_norms
         dots *= 1.0 / qn
         return dots
+
+
+def _tf(counts: sp.csr_matrix, transform: str) -> tuple[sp.csr_matrix, sp.csr_matrix]:
+    """(K, W) term frequencies of count rows (K, W), each row over its total and square
+    rooted for ``sqrt``, with sorted column indices; and their squares, whose rows keep
+    the order of the product that made them (the order the norms were always summed
+    in: every per-row number is the one an index built at once computes)."""
+    total = np.asarray(counts.sum(axis=1)).ravel()
+    inv = np.divide(1.0, total, out=np.zeros_like(total), where=total > 0)
+    tf = sp.csr_matrix(sp.diags(inv) @ counts)
+    if transform == "sqrt":
+        tf.data = np.sqrt(tf.data)
+    sq = tf.copy()
+    sq.data **= 2
+    tf.sort_indices()
+    return tf, sq
 
 
 @dataclass

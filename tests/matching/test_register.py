@@ -158,3 +158,42 @@ def test_interleaved_places_hand_case():
     assert interleaved_places((graph, score), groups, 3, 2, score) == [4, 3, 0, 1, 2]
     assert interleaved_places((graph, score), groups, 1, 1, score) == [4]
     assert interleaved_places((score,), groups, 2, 1, score) == [0, 2]
+
+
+def _padded_spectra(source, yaws: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
+    """The straightforward spectra: each turned map rasterised on the whole grid."""
+    import scipy.fft as sfft
+
+    return np.stack([sfft.fft2(source.maps(float(y), shape)) for y in yaws])
+
+
+def test_source_spectra_equal_those_of_the_padded_maps(box_room):
+    """The kept small maps, zero-padded by the transform, give the spectra of the maps
+    rasterised on the whole grid, bit for bit; a grid smaller than the source's fails."""
+    from semloc.matching.register import Source
+
+    pts, labs = box_room()
+    src = Source(transform(rigid(_yaw(20.0), np.array([0.4, -0.3, 0.0])), pts), labs)
+    yaws = np.radians(np.arange(0.0, 360.0, 45.0))
+    for shape in ((src.nq + 3, src.nq + 40), (src.nq + 64, src.nq + 1)):
+        np.testing.assert_array_equal(src.spectra(yaws, shape), _padded_spectra(src, yaws, shape))
+    with pytest.raises(ShapeError, match="smaller"):
+        src.maps(0.0, (src.nq - 1, src.nq + 10))
+
+
+def test_target_memo_gives_the_same_hypotheses(box_room):
+    """register_source with a target memo kept across sources (its cells, maps and
+    spectra reused) returns exactly the hypotheses computed afresh for each source."""
+    from semloc.matching.register import Source, register_source
+
+    pts, labs = box_room()
+    memo: dict = {}
+    for k, (yaw, shift) in enumerate([(30.0, (1.0, 0.5, 0.0)), (-100.0, (-2.0, 1.0, 0.1))] * 2):
+        src_pts = transform(rigid(_yaw(yaw), np.array(shift)), pts)
+        fresh = register(src_pts, labs, pts, labs)
+        kept = register_source(Source(src_pts, labs), pts, labs, memo=memo)
+        assert len(kept) == len(fresh) >= 1
+        for a, b in zip(kept, fresh):
+            np.testing.assert_array_equal(a.pose, b.pose)
+            assert (a.score, a.yaw) == (b.score, b.yaw)
+    assert any(k[0] == "register" for k in memo)

@@ -113,9 +113,19 @@ class VerifyStageConfig:
         check(self.top >= 0, "verify.top must be >= 0")
 
 
-# The coarse ICP that screens every registration hypothesis: fewer points, no 5 cm stage.
+# The coarse ICP that screens every registration hypothesis: fewer points, no 5 cm stage;
+# a start with under 40% of its sampled object points within 10 cm of a same-label point
+# after the 40 cm stage is not refined further (docs/benchmarks.md: on the bench's rooms
+# every hopeless start had at most 30%, every start of a true match at least 52%, and
+# the first stage's overlap is within 0.07 of the screen's).
 _SCREEN_ICP = IcpConfig(
-    dof=4, samples=1500, radii=(0.4, 0.2, 0.1), iterations=8, tol=1e-3, overlap_samples=4000
+    dof=4,
+    samples=1500,
+    radii=(0.4, 0.2, 0.1),
+    iterations=8,
+    tol=1e-3,
+    overlap_samples=4000,
+    abandon=0.4,
 )
 
 

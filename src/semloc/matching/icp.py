@@ -45,9 +45,10 @@ class IcpConfig:
     structure: labels of the room's structure (sunrgbd37 wall, floor, ceiling), left out
     of ``object_overlap``; covisible_dist: a source point with any target point this
     close (metres) lies where the target scan saw the room (``covisible_overlap``);
-    abandon: after the first stage, a start whose share of sampled points with a
-    same-label partner within that stage's radius is below this stops there (a hopeless
-    start is not refined further; 0: never)."""
+    abandon: after the first stage, a start whose share of sampled object points (labels
+    not in ``structure``) with a same-label partner within the last stage's radius is
+    below this stops there (a hopeless start is not refined further; its overlap is
+    measured where the first stage left it; 0: never)."""
 
     voxel: float = 0.04
     samples: int = 3000
@@ -202,13 +203,11 @@ def icp(
     total, converged = 0, False
     for stage, radius in enumerate(config.radii):
         converged = False
-        share = 1.0
         for _ in range(config.iterations):
             total += 1
             x = transform(T, sp)
             d, j = target.nearest(x, sl, radius)
             ok = np.isfinite(d)
-            share = ok.mean() if ok.size else 0.0
             if ok.sum() < config.min_pairs:
                 break
             x, q, n = x[ok], target.points[j[ok]], target.normals_at(j[ok])
@@ -219,8 +218,9 @@ def icp(
             if np.linalg.norm(delta) < config.tol:
                 converged = True
                 break
-        if stage == 0 and share < config.abandon:
-            break  # a hopeless start: measured as it is
+        if stage == 0 and config.abandon > 0 and len(config.radii) > 1:
+            if _object_share(target, T, sp, sl, config) < config.abandon:
+                break  # a hopeless start: measured as it is
     # overlap and residual on a fixed subset (its share estimates the whole cloud's
     # to about half a percent)
     check = (
@@ -243,3 +243,16 @@ def icp(
     return IcpResult(
         T, rmse, pairs / max(len(check), 1), pairs, total, converged, obj_overlap, covisible
     )
+
+
+def _object_share(
+    target: LabelledCloud, T: np.ndarray, sp: np.ndarray, sl: np.ndarray, config: IcpConfig
+) -> float:
+    """Share of the sampled object points sp (K, 3), sl (K,) (labels not in
+    ``config.structure``) with a same-label target point within the last radius, at pose
+    T (4, 4); 1 when the sample holds no object point (nothing to judge by)."""
+    objects = ~np.isin(sl, config.structure)
+    if not objects.any():
+        return 1.0
+    d, _ = target.nearest(transform(T, sp[objects]), sl[objects], config.radii[-1])
+    return float(np.isfinite(d).mean())

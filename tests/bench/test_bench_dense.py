@@ -10,7 +10,8 @@ from semloc.bench.dense import run_dense_bench
 from semloc.cli.app import main
 
 KEYS = {"scans", "clouds", "queries", "p50_ms", "p90_ms", "reference_p50_ms",
-        "same_decisions", "speedup_vs_reference", "accepted_right"}  # fmt: skip
+        "same_decisions", "speedup_vs_reference", "accepted_right", "p50_cpu_ms",
+        "first_p50_ms", "reference_p50_cpu_ms", "same_decisions_first"}  # fmt: skip
 
 
 @pytest.mark.slow
@@ -19,7 +20,8 @@ def test_dense_bench_small(tmp_path):
     (row,) = doc["results"]
     assert doc["bench"] == "query-dense" and KEYS <= row.keys()
     assert row["scans"] == 40 and row["queries"] == 2 and row["clouds"] == 4
-    assert row["same_decisions"] == 2  # prepared once or per query: the same answers
+    # prepared once or per query, hopeless starts abandoned or not: the same answers
+    assert row["same_decisions"] == row["same_decisions_first"] == 2
     assert list(tmp_path.iterdir()) == []
 
 

@@ -7,11 +7,18 @@ alignment). Each query is a held-out rescan of a stored room. The same queries r
 twice in the same process:
 
 - **this path**: the database's prepared-cloud cache (each stored cloud decoded and
-  prepared for ICP once per process, least recently used out);
+  prepared for ICP once per process, least recently used out, with what the global
+  registration derives from it), and the default screening, which abandons hopeless
+  starts after its first stage (``align.screen.abandon``);
 - **the reference**: the earlier path, every candidate's cloud decoded and prepared
-  again for each query (as it was read again from its scan folder).
+  again for each query (as it was read again from its scan folder), every screening
+  start refined to the end (``abandon`` 0).
 
-Both decisions are compared query by query (``same_decisions``).
+Both decisions are compared query by query (``same_decisions``). Times are wall and
+process CPU (``*_cpu_ms``: other jobs on the machine inflate the wall time); this path
+runs the queries twice, ``p50_ms`` being the second pass (every candidate's cloud
+prepared: the steady state of a long-running process) and ``first_p50_ms`` the first
+(clouds prepared as the queries meet them).
 """
 
 from __future__ import annotations
@@ -35,8 +42,9 @@ from .synth import synthetic_places
 
 log = logging.getLogger(__name__)
 
-# the same decision; only the cloud cache differs
-REFERENCE = DEFAULT
+# the decision before the screening abandoned hopeless starts (and, in the bench, with
+# no cloud kept across queries)
+REFERENCE = DEFAULT.updated({"align": {"screen": {"abandon": 0.0}}})
 
 
 def _sim_places(rooms: int, seed: int):
@@ -76,25 +84,31 @@ def bench_dense_size(
     row: dict[str, Any] = {"scans": n, "clouds": len(stored), "queries": len(queries),
                            "build_s": round(build_s, 2)}  # fmt: skip
     decisions: dict[str, list] = {}
-    for label, config, keep_cache in (("", DEFAULT, True), ("reference_", REFERENCE, False)):
-        matcher = Matcher(config)
-        times, out = [], []
-        with PlaceDatabase.open(path) as db:
-            db.index()
+    runs = (("first_", DEFAULT, True), ("", DEFAULT, True), ("reference_", REFERENCE, False))
+    with PlaceDatabase.open(path) as db:
+        db.index()
+        for label, config, keep_cache in runs:
+            matcher = Matcher(config)
+            times, cpu, out = [], [], []
             for i in queries:
                 if not keep_cache:
                     db._clouds.clear()  # the earlier path prepared every cloud per query
-                t = time.perf_counter()
+                t, c = time.perf_counter(), time.process_time()
                 m = db.match(places[i], matcher, query_cloud=qclouds[i])
                 times.append(time.perf_counter() - t)
+                cpu.append(time.process_time() - c)
                 out.append((m.accepted, m.scan))
-        decisions[label] = out
-        row[f"{label}p50_ms"] = round(float(np.percentile(times, 50)) * 1e3, 1)
-        row[f"{label}p90_ms"] = round(float(np.percentile(times, 90)) * 1e3, 1)
-        right = sum(ok and scan is not None and places[i].place_id in scan
-                    for (ok, scan), i in zip(out, queries))  # fmt: skip
-        row[f"{label}accepted_right"] = int(right)
+            decisions[label] = out
+            for key, values in (("ms", times), ("cpu_ms", cpu)):
+                row[f"{label}p50_{key}"] = round(float(np.percentile(values, 50)) * 1e3, 1)
+                row[f"{label}p90_{key}"] = round(float(np.percentile(values, 90)) * 1e3, 1)
+            right = sum(ok and scan is not None and places[i].place_id in scan
+                        for (ok, scan), i in zip(out, queries))  # fmt: skip
+            row[f"{label}accepted_right"] = int(right)
     row["same_decisions"] = sum(a == b for a, b in zip(decisions[""], decisions["reference_"]))
+    row["same_decisions_first"] = sum(
+        a == b for a, b in zip(decisions["first_"], decisions["reference_"])
+    )
     row["speedup_vs_reference"] = round(row["reference_p50_ms"] / max(row["p50_ms"], 1e-9), 2)
     return row
 

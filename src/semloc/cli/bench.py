@@ -158,13 +158,16 @@ def print_dense_table(doc: dict[str, Any]) -> None:
     from rich.table import Table
 
     table = Table(title="bench query --dense (simulated rooms with stored clouds)")
-    for h in ("scans", "clouds", "p50 ms", "p90 ms", "reference p50 ms", "speed-up",
-              "same decisions", "accepted right"):  # fmt: skip
+    heads = ("scans", "clouds", "p50 ms (CPU)", "p90 ms", "first pass p50 ms (CPU)",
+             "reference p50 ms (CPU)", "speed-up", "same decisions", "accepted right")  # fmt: skip
+    for h in heads:
         table.add_column(h, justify="right")
     for r in doc["results"]:
         table.add_row(
-            str(r["scans"]), str(r["clouds"]), f"{r['p50_ms']:.0f}", f"{r['p90_ms']:.0f}",
-            f"{r['reference_p50_ms']:.0f}", f"{r['speedup_vs_reference']:.2f}x",
+            str(r["scans"]), str(r["clouds"]), f"{r['p50_ms']:.0f} ({r['p50_cpu_ms']:.0f})",
+            f"{r['p90_ms']:.0f}", f"{r['first_p50_ms']:.0f} ({r['first_p50_cpu_ms']:.0f})",
+            f"{r['reference_p50_ms']:.0f} ({r['reference_p50_cpu_ms']:.0f})",
+            f"{r['speedup_vs_reference']:.2f}x",
             f"{r['same_decisions']}/{r['queries']}", f"{r['accepted_right']}/{r['queries']}",
         )  # fmt: skip
     Console().print(table)

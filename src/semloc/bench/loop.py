@@ -15,8 +15,8 @@ Two parts:
   submaps: synthetic places (:func:`semloc.bench.synth.synthetic_places`), whose clouds
   are those of the run's submaps, reused. ``ms_per_submap_query_at_scale`` is the
   median over ``--queries`` queries; ``ms_ranking_at_scale`` is the retrieval alone right
-  after an add, against a reference that rebuilds the retrieval index from all stored
-  places for every query (a store without incremental statistics).
+  after an add (wall and CPU), against a reference that rebuilds the retrieval index
+  from all stored places for every query (a store without incremental statistics).
 """
 
 from __future__ import annotations
@@ -53,7 +53,7 @@ def _scale(built: list, stored: int, queries: int, seed: int) -> dict[str, Any]:
     )
     fill_s = time.perf_counter() - t0
     match = RecogniseConfig().match
-    times, cpu_times, rank_times, ref_times = [], [], [], []
+    times, cpu_times, rank_times, ref_times, rank_cpu = [], [], [], [], []
     for k in range(queries):
         b = built[k % len(built)]
         q = replace(b.place, scan=f"{b.name}-q{k}", place=None)
@@ -63,9 +63,10 @@ def _scale(built: list, stored: int, queries: int, seed: int) -> dict[str, Any]:
         store.add(q.scan, q, qc, b.anchor_pose)
         times.append(time.perf_counter() - t0)
         cpu_times.append(time.process_time() - c0)
-        t0 = time.perf_counter()
-        store.index.scores(q, match)  # ranking alone, right after an add (caches cold)
+        t0, c0 = time.perf_counter(), time.process_time()
+        store.index.scores(q, match)  # ranking alone, right after an add
         rank_times.append(time.perf_counter() - t0)
+        rank_cpu.append(time.process_time() - c0)
         store.add(f"{q.scan}-again", q, qc, b.anchor_pose)
         t0 = time.perf_counter()
         PlaceIndex.from_places(store.places).scores(q, match)  # the reference
@@ -77,6 +78,7 @@ def _scale(built: list, stored: int, queries: int, seed: int) -> dict[str, Any]:
         "ms_per_submap_query_at_scale": round(1000 * statistics.median(times), 1),
         "ms_per_submap_query_at_scale_cpu": round(1000 * statistics.median(cpu_times), 1),
         "ms_ranking_at_scale": round(1000 * rank, 1),
+        "ms_ranking_at_scale_cpu": round(1000 * statistics.median(rank_cpu), 1),
         "reference_ms_ranking": round(1000 * ref, 1),
         "speedup_vs_reference": round(ref / rank, 1) if rank > 0 else None,
     }

@@ -131,3 +131,30 @@ def test_covisible_overlap_ignores_what_the_target_never_saw(box_room):
     both = LabelledCloud(np.vstack([here, here]), np.concatenate([lab, wrong]), voxel=0)
     r = icp(both, target, np.eye(4), cfg)
     assert r.covisible_overlap == pytest.approx(0.5, abs=0.05)
+
+
+def test_abandon_stops_only_hopeless_starts(box_room):
+    """With ``abandon`` a start whose object points find no same-label partner within the
+    last radius after the first stage stops there (fewer iterations, a low overlap); a
+    start near the truth runs to the end exactly as without ``abandon``."""
+    from semloc.matching.config import DEFAULT
+
+    pts, labs = box_room()
+    truth = rigid(so3_exp(np.array([0.0, 0.0, 0.5])), np.array([0.6, -0.3, 0.0]))
+    src = LabelledCloud(transform(np.linalg.inv(truth), pts), labs, 0.04)
+    dst = LabelledCloud(pts, labs, 0.04)
+    screen = DEFAULT.align.screen
+    assert screen.abandon > 0
+    never = IcpConfig(**{**screen.__dict__, "abandon": 0.0})
+    near = rigid(so3_exp(np.array([0.0, 0.0, np.radians(2)])), np.array([0.05, 0.0, 0.0])) @ truth
+    a, b = icp(src, dst, near, screen), icp(src, dst, near, never)
+    np.testing.assert_array_equal(a.pose, b.pose)
+    assert (a.iterations, a.object_overlap, a.covisible_overlap) == (
+        b.iterations,
+        b.object_overlap,
+        b.covisible_overlap,
+    )
+    far = rigid(so3_exp(np.array([0.0, 0.0, np.pi])), np.array([1.5, 1.0, 0.0])) @ truth
+    c, d = icp(src, dst, far, screen), icp(src, dst, far, never)
+    assert c.iterations <= screen.iterations < d.iterations
+    assert c.object_overlap < 0.3 and d.object_overlap < 0.3

@@ -188,7 +188,7 @@ def test_target_memo_gives_the_same_hypotheses(box_room):
 
     pts, labs = box_room()
     memo: dict = {}
-    for k, (yaw, shift) in enumerate([(30.0, (1.0, 0.5, 0.0)), (-100.0, (-2.0, 1.0, 0.1))] * 2):
+    for yaw, shift in [(30.0, (1.0, 0.5, 0.0)), (-100.0, (-2.0, 1.0, 0.1))] * 2:
         src_pts = transform(rigid(_yaw(yaw), np.array(shift)), pts)
         fresh = register(src_pts, labs, pts, labs)
         kept = register_source(Source(src_pts, labs), pts, labs, memo=memo)
@@ -197,3 +197,32 @@ def test_target_memo_gives_the_same_hypotheses(box_room):
             np.testing.assert_array_equal(a.pose, b.pose)
             assert (a.score, a.yaw) == (b.score, b.yaw)
     assert any(k[0] == "register" for k in memo)
+
+
+def test_dense_decision_the_same_with_and_without_abandon(box_room, make_place):
+    """The screening's early exit never changes the dense decision: the same best scan,
+    acceptance, pose and overlaps of the winner as when every start is refined."""
+    from semloc.matching.index import PlaceIndex
+
+    pts, labs = box_room()
+    other_labs = np.select([labs == 5, labs == 7], [7, 5], labs)
+    truth = rigid(_yaw(-50.0), np.array([0.3, -0.4, 0.0]))
+    q = LabelledCloud(transform(np.linalg.inv(truth), pts), labs)
+    bosw = np.zeros(34, np.int64)
+    bosw[[2, 4]] = 10
+    db = [make_place(bosw, scan="a", place="A"), make_place(bosw, scan="b", place="B")]
+    clouds = [LabelledCloud(pts, labs), LabelledCloud(pts, other_labs)]
+    index = PlaceIndex.from_places(db)
+    query = make_place(bosw, scan="q", place="A")
+    out = []
+    for abandon in (DEFAULT.align.screen.abandon, 0.0):
+        cfg = DEFAULT.updated({"align": {"screen": {"abandon": abandon}}})
+        m = Matcher(cfg).match(query, index, ListStore(db, lambda i: clouds[i]), query_cloud=q)
+        out.append(m)
+    fast, slow = out
+    assert DEFAULT.align.screen.abandon > 0
+    assert (fast.accepted, fast.scan) == (slow.accepted, slow.scan) == (True, "a")
+    np.testing.assert_array_equal(fast.pose, slow.pose)
+    best = fast.decision.best
+    a, b = fast.decision.screened[best], slow.decision.screened[best]
+    assert a.object_overlap == b.object_overlap

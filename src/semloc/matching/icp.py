@@ -219,7 +219,7 @@ def icp(
                 converged = True
                 break
         if stage == 0 and config.abandon > 0 and len(config.radii) > 1:
-            if _object_share(target, T, sp, sl, config) < config.abandon:
+            if _object_share(source, target, T, sp, sl, config) < config.abandon:
                 break  # a hopeless start: measured as it is
     # overlap and residual on a fixed subset (its share estimates the whole cloud's
     # to about half a percent)
@@ -246,13 +246,21 @@ def icp(
 
 
 def _object_share(
-    target: LabelledCloud, T: np.ndarray, sp: np.ndarray, sl: np.ndarray, config: IcpConfig
+    source: LabelledCloud,
+    target: LabelledCloud,
+    T: np.ndarray,
+    sp: np.ndarray,
+    sl: np.ndarray,
+    config: IcpConfig,
 ) -> float:
     """Share of the sampled object points sp (K, 3), sl (K,) (labels not in
-    ``config.structure``) with a same-label target point within the last radius, at pose
-    T (4, 4); 1 when the sample holds no object point (nothing to judge by)."""
+    ``config.structure``) with a same-label target point within the last radius (scaled
+    by ``cloud voxel / config.voxel`` for a cloud kept at a coarser voxel, whose points
+    are sparser), at pose T (4, 4); 1 when the sample holds no object point."""
     objects = ~np.isin(sl, config.structure)
     if not objects.any():
         return 1.0
-    d, _ = target.nearest(transform(T, sp[objects]), sl[objects], config.radii[-1])
+    coarse = max(source.voxel, target.voxel) / config.voxel if config.voxel > 0 else 1.0
+    radius = config.radii[-1] * max(1.0, coarse)
+    d, _ = target.nearest(transform(T, sp[objects]), sl[objects], radius)
     return float(np.isfinite(d).mean())

@@ -70,3 +70,46 @@ def test_trajectory_errors():
     noisy[:, :3, 3] += rng.normal(0, 0.05, (60, 3))
     e = trajectory_errors(noisy, truth, np.arange(60.0))
     assert 0.03 < e["ate"] < 0.1
+
+
+def test_world_voxels_and_covisibility_by_hand():
+    from semloc.loop.evaluate import covisibility, world_voxels
+
+    # four points in two 0.2 m voxels; moved 1 m along x by the pose
+    pts = np.array([[0.01, 0.01, 0.01], [0.05, 0.1, 0.1], [0.25, 0.01, 0.01], [0.3, 0.1, 0.1]])
+    pose = rigid(np.eye(3), np.array([1.0, 0.0, 0.0]))
+    v = world_voxels(pts, pose)
+    assert v.tolist() == [[5, 0, 0], [6, 0, 0]]
+    # 3 voxels against 2, one in common: 1 / min(3, 2)
+    w = np.array([[6, 0, 0], [7, 0, 0], [-3, 2, 9]])
+    assert covisibility(v, w) == 0.5 and covisibility(w, v) == 0.5
+    assert covisibility(v, v) == 1.0
+    assert covisibility(v, np.empty((0, 3), np.int64)) == 0.0
+    assert covisibility(v, np.array([[-40, 0, 0]])) == 0.0
+
+
+def test_geometric_truth_counts_corridors_and_needs_a_right_pose():
+    sim = _sim()
+    cov = np.eye(5)
+    cov[3, 0] = cov[0, 3] = 0.6  # room a twice: the same space
+    cov[4, 0] = cov[0, 4] = 0.0  # the twin of a stands elsewhere
+    cov[2, 1] = cov[1, 2] = 0.3  # corridor submap 1 sees into room b's doorway
+    loops = [(3, 0), (4, 0), (2, 1)]
+    ev = loop_truth(loops, SUBMAPS, STAMPS, sim, 5.0, covisible=cov, pose_ok=[True, True, True])
+    assert ev["rule"] == "covisibility"
+    assert ev["loop_true"] == [True, False, True]
+    assert ev["precision"] == round(2 / 3, 4)
+    assert ev["precision_room_rule"] == round(1 / 3, 4)  # the corridor loop is false by rooms
+    assert ev["loop_covisibility"] == [0.6, 0.0, 0.3]
+    # a possible partner only for 3 (with 0): 1 ends too shortly before 2 to be matched
+    assert ev["submaps_with_true_partner"] == 1 and ev["submap_recall"] == 1.0
+    wrong_pose = loop_truth(loops, SUBMAPS, STAMPS, sim, 5.0, covisible=cov,
+                            pose_ok=[False, True, True])  # fmt: skip
+    assert wrong_pose["loop_true"] == [False, False, True]
+    assert wrong_pose["revisits_found"] == 0  # the revisit's only loop has a wrong pose
+    below = cov.copy()
+    below[2, 1] = below[1, 2] = 0.19
+    ev = loop_truth(loops, SUBMAPS, STAMPS, sim, 5.0, covisible=below, pose_ok=[True] * 3)
+    assert ev["loop_true"] == [True, False, False]
+    with pytest.raises(ValueError, match="pose_ok"):
+        loop_truth(loops, SUBMAPS, STAMPS, sim, 5.0, covisible=cov, pose_ok=[True])

@@ -1,16 +1,28 @@
 """Evaluation of loop closure on a sequence with ground truth.
 
-* **Loops.** A submap's room is the majority room of its frames (sim.json
-  ``frame_room``; None when most of its frames are in no room). A loop is *true* iff its
-  two submaps have the same room (twin rooms have different ids). ``precision`` = true
-  loops / accepted loops; ``precision_rooms`` the same among the loops whose two
-  submaps both have a room (a corridor or doorway submap has none, so even a right
-  alignment of it counts as false by the rule above). ``recall`` = the share of
-  sim.json's revisits found: a revisit (a later visit to a room, counted once however
-  many earlier visits it has) is found when an accepted true loop joins one of its
-  submaps to a submap of an earlier visit of that room. ``submap_recall`` = the share of
-  submaps that have a true partner among the earlier submaps they may be matched with
-  (recent neighbours left out) and got a true loop.
+* **Loops, by geometry** (the headline ``precision``, when the sequence has true poses).
+  Each submap's cloud is placed in the world by the true pose of its anchor frame and
+  reduced to the set of :data:`TRUTH_VOXEL` (0.2 m) voxels it occupies. The
+  *co-visibility* of two submaps is the share of the smaller set that the other also
+  occupies, ``|V_a ∩ V_b| / min(|V_a|, |V_b|)``. A loop is *true* iff its submaps are
+  co-visible by at least :data:`TRUTH_OVERLAP` (0.2: they see the same stretch of the
+  building) **and** its relative pose is within :data:`POSE_OK_M` and
+  :data:`POSE_OK_DEG` of the truth (a right place with a wrong pose is a wrong
+  constraint). Twin rooms stand elsewhere in the world, so a twin taken for its twin
+  is false; a corridor or doorway submap joined to the right earlier stretch is true.
+* **Loops, by rooms** (``precision_room_rule``; the only rule without true poses). A
+  submap's room is the majority room of its frames (sim.json ``frame_room``; None when
+  most of its frames are in no room), and a loop is true iff its two submaps have the
+  same room (twin rooms have different ids). ``precision_rooms`` is the same among the
+  loops whose two submaps both have a room (by this rule even a right alignment of a
+  corridor submap counts as false, which is why geometry decides when it can).
+* **Recall.** ``recall`` = the share of sim.json's revisits found: a revisit (a later
+  visit to a room, counted once however many earlier visits it has) is found when an
+  accepted true loop joins one of its submaps to a submap of an earlier visit of that
+  room. ``submap_recall`` = the share of submaps that have a true partner among the
+  earlier submaps they may be matched with (recent neighbours left out; a partner is
+  co-visible by :data:`TRUTH_OVERLAP` under the geometric rule, in the same room under
+  the room rule) and got a true loop.
 * **Trajectory.** ATE: RMSE of the positions after a rigid (SE(3), no scale) alignment
   to the ground truth; RPE: RMSE of the relative translation error over 1 m of travel.
   Both by ``evo`` (installed with ``semloc[loop]``).
@@ -51,31 +63,100 @@ def submap_visits(submaps: Sequence[Submap], visits: Sequence[dict]) -> list[int
     return out
 
 
+#: voxel (m) of the ground-truth co-visibility of two submaps
+TRUTH_VOXEL = 0.2
+#: co-visibility from which two submaps see the same place (module docstring)
+TRUTH_OVERLAP = 0.2
+
+
+def world_voxels(points: np.ndarray, pose: np.ndarray, voxel: float = TRUTH_VOXEL) -> np.ndarray:
+    """The sorted unique voxels (K, 3) int64 that ``points`` (M, 3), in a submap's anchor
+    frame, occupy once placed in the world by ``pose`` (4, 4)."""
+    from ..errors import check_shape
+
+    check_shape("points", points, (None, 3))
+    check_shape("pose", pose, (4, 4))
+    world = np.asarray(points, np.float64) @ pose[:3, :3].T + pose[:3, 3]
+    return np.unique(np.floor(world / voxel).astype(np.int64), axis=0)
+
+
+def covisibility(a: np.ndarray, b: np.ndarray) -> float:
+    """``|a ∩ b| / min(|a|, |b|)`` of two voxel sets (K, 3) from :func:`world_voxels`;
+    0 when either is empty."""
+    if len(a) == 0 or len(b) == 0:
+        return 0.0
+    # one int64 key per voxel: offsets keep every coordinate within 21 bits
+    both = np.concatenate([a, b])
+    lo = both.min(axis=0)
+    span = both.max(axis=0) - lo + 1
+    if np.any(span >= 1 << 21):
+        raise ValueError("covisibility: voxel coordinates span too far for one key")
+
+    def keys(v: np.ndarray) -> np.ndarray:
+        d = v - lo
+        return (d[:, 0] << 42) | (d[:, 1] << 21) | d[:, 2]
+
+    common = np.intersect1d(keys(a), keys(b), assume_unique=True).size
+    return common / min(len(a), len(b))
+
+
+def covisibility_matrix(voxels: Sequence[np.ndarray]) -> np.ndarray:
+    """(N, N) symmetric co-visibility of every pair of submaps (ones on the diagonal)."""
+    n = len(voxels)
+    out = np.eye(n)
+    for i in range(n):
+        for j in range(i):
+            out[i, j] = out[j, i] = covisibility(voxels[i], voxels[j])
+    return out
+
+
 def loop_truth(
     loops: Sequence[tuple[int, int]],
     submaps: Sequence[Submap],
     stamps: np.ndarray,
     sim: dict[str, Any],
     exclude_seconds: float,
+    *,
+    covisible: np.ndarray | None = None,
+    pose_ok: Sequence[bool] | None = None,
 ) -> dict[str, Any]:
     """Precision and recall of accepted loops (query submap index, target submap index)
-    against sim.json's truth (module docstring). Returns the counts, the rates and the
-    truth of each loop (``true``: list of bool, in the order given)."""
+    against the truth (module docstring). covisible: (N, N) :func:`covisibility_matrix`
+    of the submaps at their true poses, and pose_ok: per loop, its pose within the
+    tolerance; with both, geometry decides (``rule`` "covisibility"), else the rooms
+    (``rule`` "rooms"). Returns the counts, the rates and the truth of each loop
+    (``loop_true``: list of bool, in the order given)."""
     rooms = submap_rooms(submaps, sim["frame_room"])
     visits = sim.get("visits", [])
     of_visit = submap_visits(submaps, visits) if visits else [None] * len(submaps)
-    truth = [rooms[q] is not None and rooms[q] == rooms[t] for q, t in loops]
+    by_rooms = [rooms[q] is not None and rooms[q] == rooms[t] for q, t in loops]
+    geometric = covisible is not None and pose_ok is not None
+    if geometric:
+        assert covisible is not None and pose_ok is not None
+        if len(pose_ok) != len(loops):
+            raise ValueError(f"pose_ok: expected {len(loops)} values, found {len(pose_ok)}")
+        truth = [
+            bool(covisible[q, t] >= TRUTH_OVERLAP and ok) for (q, t), ok in zip(loops, pose_ok)
+        ]
+
+        def partner(k: int, j: int) -> bool:
+            return bool(covisible[k, j] >= TRUTH_OVERLAP)
+    else:
+        truth = by_rooms
+
+        def partner(k: int, j: int) -> bool:
+            return rooms[k] is not None and rooms[j] == rooms[k]
+
     accepted = len(loops)
     tp = sum(truth)
     # per submap: a true partner exists among the ones it may be matched with
     possible = [
         k
         for k in range(len(submaps))
-        if rooms[k] is not None
-        and any(rooms[j] == rooms[k] for j in queryable(list(submaps), k, stamps, exclude_seconds))
+        if any(partner(k, j) for j in queryable(list(submaps), k, stamps, exclude_seconds))
     ]
     found_submaps = {q for (q, _), ok in zip(loops, truth) if ok}
-    in_rooms = [ok for (q, t), ok in zip(loops, truth) if rooms[q] and rooms[t]]
+    in_rooms = [ok for (q, t), ok in zip(loops, by_rooms) if rooms[q] and rooms[t]]
     # one revisit per later visit of a room (sim.json lists it once per earlier visit)
     revisits = sorted({int(r["visit"]) for r in sim.get("revisits", [])})
     found = 0
@@ -86,21 +167,28 @@ def loop_truth(
             ok and of_visit[q] == vi and of_visit[t] in earlier for (q, t), ok in zip(loops, truth)
         )
         found += bool(hit)
+
+    def rate(a: int, b: int) -> float | None:
+        return round(a / b, 4) if b else None
+
     return {
+        "rule": "covisibility" if geometric else "rooms",
         "accepted": accepted,
         "true": tp,
         "false": accepted - tp,
-        "precision": round(tp / accepted, 4) if accepted else None,
+        "precision": rate(tp, accepted),
+        "precision_room_rule": rate(sum(by_rooms), accepted),
         "loops_in_rooms": len(in_rooms),
-        "precision_rooms": round(sum(in_rooms) / len(in_rooms), 4) if in_rooms else None,
+        "precision_rooms": rate(sum(in_rooms), len(in_rooms)),
         "revisits": len(revisits),
         "revisits_found": found,
-        "recall": round(found / len(revisits), 4) if revisits else None,
+        "recall": rate(found, len(revisits)) if revisits else None,
         "submaps_with_true_partner": len(possible),
-        "submap_recall": round(len(found_submaps & set(possible)) / len(possible), 4)
-        if possible
-        else None,
+        "submap_recall": rate(len(found_submaps & set(possible)), len(possible)),
         "loop_true": truth,
+        "loop_covisibility": [round(float(covisible[q, t]), 4) for q, t in loops]
+        if covisible is not None
+        else None,
         "submap_rooms": rooms,
     }
 

@@ -79,8 +79,13 @@ def run_sequence(
     out_dir = Path(out) if out is not None else seq.path / "loop"
     reader = FrameReader(seq, model, seed)
     exported: dict[str, Path] = {}
+    voxels: dict[str, np.ndarray] = {}  # each submap's world voxels at its true pose
 
     def export(built) -> None:
+        if seq.truth is not None:
+            from .evaluate import world_voxels
+
+            voxels[built.name] = world_voxels(built.points, seq.truth[built.first])
         if on_submap is not None:
             on_submap(built)
         if export_submaps:
@@ -117,25 +122,36 @@ def run_sequence(
         "model": model,
     }
     loop_true: list[bool | None] = [None] * len(pairs)
+    pose_ok: list[bool] | None = None
+    if seq.truth is not None:
+        from .evaluate import loop_pose_errors, trajectory_errors
+
+        errs = loop_pose_errors(closer.constraints, seq.truth)
+        pose_ok = [e["ok"] for e in errs]
+        for d, e in zip(loops, errs, strict=True):
+            d["pose_error"] = e
     if seq.sim is not None:
-        truth = _loop_truth(pairs, submaps, seq, cfg)
+        covisible = None
+        if seq.truth is not None and all(r.name in voxels for r in closer.records):
+            from .evaluate import covisibility_matrix
+
+            covisible = covisibility_matrix([voxels[r.name] for r in closer.records])
+        truth = _loop_truth(pairs, submaps, seq, cfg, covisible, pose_ok)
         loop_true = list(truth.pop("loop_true"))
         rooms = truth.pop("submap_rooms")
-        for d, ok in zip(loops, loop_true, strict=True):
+        cvs = truth.pop("loop_covisibility") or [None] * len(loops)
+        for d, ok, cv in zip(loops, loop_true, cvs, strict=True):
             d["true"] = bool(ok)
+            if cv is not None:
+                d["covisibility"] = cv
         kept = [d["true"] for d in loops if not d["rejected"]]
         truth["precision_kept"] = round(sum(kept) / len(kept), 4) if kept else None
         doc["evaluation"] = truth
         doc["submap_rooms"] = rooms
     if seq.truth is not None:
-        from .evaluate import loop_pose_errors, trajectory_errors
-
-        errs = loop_pose_errors(closer.constraints, seq.truth)
-        for d, e in zip(loops, errs, strict=True):
-            d["pose_error"] = e
         if loops:
-            good = sum(e["ok"] for e in errs)
-            doc.setdefault("evaluation", {})["precision_pose"] = round(good / len(loops), 4)
+            assert pose_ok is not None
+            doc.setdefault("evaluation", {})["precision_pose"] = round(sum(pose_ok) / len(loops), 4)
 
         before = trajectory_errors(seq.poses, seq.truth, seq.stamps)
         after = trajectory_errors(result.poses, seq.truth, seq.stamps)
@@ -218,11 +234,12 @@ def _r(x: float) -> float | None:
     return round(float(x), 4) if np.isfinite(x) else None
 
 
-def _loop_truth(pairs, submaps, seq: Sequence, cfg: LoopConfig) -> dict[str, Any]:
+def _loop_truth(pairs, submaps, seq: Sequence, cfg: LoopConfig, covisible, pose_ok):
     from .evaluate import loop_truth
 
     assert seq.sim is not None
-    return loop_truth(pairs, submaps, seq.stamps, seq.sim, cfg.submap.exclude_seconds)
+    return loop_truth(pairs, submaps, seq.stamps, seq.sim, cfg.submap.exclude_seconds,
+                      covisible=covisible, pose_ok=pose_ok)  # fmt: skip
 
 
 def _config_json(cfg: LoopConfig) -> dict[str, Any]:

@@ -3,6 +3,9 @@ PYTHON ?= python3
 VENV ?= .venv
 BIN := $(VENV)/bin
 DEMO_OUT ?= demo-out
+# test processes (pytest-xdist): one per core; a test module stays in one process
+TEST_JOBS ?= auto
+PYTEST := $(BIN)/python -m pytest -n $(TEST_JOBS) --dist loadfile
 
 .PHONY: install dev demo test test-fast fuzz lint bench clean
 
@@ -27,16 +30,16 @@ demo: install
 
 test: dev
 	$(BIN)/ruff check .
-	$(BIN)/python -m pytest
+	$(PYTEST)
 
 test-fast: dev
 	$(BIN)/ruff check .
-	$(BIN)/python -m pytest -m 'not slow'
+	$(PYTEST) -m 'not slow'
 
 # the hostile-input suite with more cases per reader (make test runs it with fewer)
 FUZZ_EXAMPLES ?= 1000
 fuzz: dev
-	SEMLOC_FUZZ_EXAMPLES=$(FUZZ_EXAMPLES) $(BIN)/python -m pytest tests/fuzz
+	SEMLOC_FUZZ_EXAMPLES=$(FUZZ_EXAMPLES) $(PYTEST) tests/fuzz
 
 lint: dev
 	$(BIN)/ruff check .

@@ -19,15 +19,13 @@ import numpy as np
 import pytest
 from PIL import Image
 
+from data_paths import RTAB, TUM
 from semloc.cli.app import main
 from semloc.io.ply import read_ply
 from semloc.io.poses import quat_to_matrix, read_tum
 from semloc.io.scan import check_scan, read_scan_info
 
 REPO = Path(__file__).resolve().parents[2]
-REAL = REPO.parent / "shared" / "realdata"
-TUM = REAL / "tum-fr1-rpy"
-RTAB = REAL / "rtabmap-rgbd"
 
 needs_tum = pytest.mark.skipif(not TUM.is_dir(), reason=f"real TUM sample not found at {TUM}")
 needs_rtab = pytest.mark.skipif(

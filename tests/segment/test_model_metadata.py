@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from data_paths import ADE20K_TFLITE, TUM
 from semloc.cli.app import main
 from semloc.errors import FormatError
 from semloc.labels import NYU40
@@ -295,7 +296,7 @@ def test_tflite_without_metadata_and_not_tflite(tmp_path):
     p = tmp_path / "m.tflite"
     p.write_bytes(b"\x00" * 16)
     assert read_tflite_metadata(p) == {}
-    real = REPO.parent / "shared" / "models" / "ade20k-deeplabv3-mobilenetv2" / "model.tflite"
+    real = ADE20K_TFLITE
     if real.is_file():  # the shared model carries no metadata
         assert read_tflite_metadata(real) == {}
 
@@ -449,8 +450,7 @@ def test_the_shipped_sidecars_are_in_the_package_and_valid():
         assert cfg.label_set in ("ade20k150", "nyu40", "sunrgbd37", "scannet20")
 
 
-REAL = REPO.parent / "shared" / "models" / "ade20k-deeplabv3-mobilenetv2" / "model.tflite"
-TUM = REPO.parent / "shared" / "realdata" / "tum-fr1-rpy"
+REAL = ADE20K_TFLITE
 
 
 @pytest.mark.skipif(not REAL.is_file(), reason=f"ADE20K TFLite model not found at {REAL}")

@@ -5,19 +5,17 @@ data, the model or the tflite extra is absent."""
 from __future__ import annotations
 
 import json
-import os
 from pathlib import Path
 
 import numpy as np
 import pytest
 
+from data_paths import MODELS, TUM
 from semloc.cli.app import main
 from semloc.io.ply import read_ply
 from semloc.labels import SUNRGBD37
 
 REPO = Path(__file__).resolve().parents[2]
-TUM = REPO.parent / "shared" / "realdata" / "tum-fr1-rpy"
-MODELS = Path(os.environ.get("SEMLOC_MODELS", REPO.parent / "shared" / "models"))
 MODEL = MODELS / "ade20k-deeplabv3-mobilenetv2" / "model.tflite"
 
 pytestmark = [

@@ -1,26 +1,25 @@
 """The TFLite backend on the real ADE20K DeepLabv3 MobileNetV2 model.
 
 The model is not part of the project: it is looked up in ``$SEMLOC_MODELS`` or in
-``<repo>/../shared/models`` (``ade20k-deeplabv3-mobilenetv2/model.tflite``), and these
+the folder tests/data_paths.py names (``ade20k-deeplabv3-mobilenetv2/model.tflite``), and these
 tests skip with the reason when it is absent. The sidecar used is the one the docs ship.
 """
 
 from __future__ import annotations
 
 import json
-import os
 from pathlib import Path
 
 import numpy as np
 import pytest
 
+from data_paths import MODELS, TUM
 from semloc.cli.app import main
 from semloc.labels import SUNRGBD37
 
 pytest.importorskip("ai_edge_litert", reason="needs the tflite extra: pip install 'semloc[tflite]'")
 
 REPO = Path(__file__).resolve().parents[2]
-MODELS = Path(os.environ.get("SEMLOC_MODELS", REPO.parent / "shared" / "models"))
 MODEL = MODELS / "ade20k-deeplabv3-mobilenetv2" / "model.tflite"
 SIDECAR = REPO / "src/semloc/segment/sidecars/deeplabv3-mobilenetv2-ade20k.tflite.json"
 
@@ -100,9 +99,6 @@ def test_not_a_tflite_model(tmp_path, frames_scan, capsys):
     _, err = capsys.readouterr()
     assert code == 1 and "bad.tflite" in err and "not a TFLite model" in err
     assert len(err.strip().splitlines()) == 1
-
-
-TUM = REPO.parent / "shared" / "realdata" / "tum-fr1-rpy"
 
 
 @needs_model

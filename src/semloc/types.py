@@ -1,4 +1,4 @@
-"""The data that flows between stages: objects and places (no I/O, no stage logic)."""
+"""The data that flows between stages: frames, objects and places (no I/O, no stage logic)."""
 
 from __future__ import annotations
 
@@ -8,6 +8,55 @@ from typing import Any
 import numpy as np
 
 from .labels import N_WORDS
+
+
+@dataclass
+class Frame:
+    """One RGB-D frame in memory, as the stages hand it on: the simulator renders it, a
+    segmenter reads it, the loop closer fuses it. Every image is optional; a stage reads
+    what it needs (a segmenter lists it in ``needs``) and says so when it is missing.
+
+    index: position in the scan's or sequence's frame order; name: file stem ("" when
+    none); scan: the scan's name; place: its place (None if unset); stamp: seconds (None:
+    unknown); pose: (4, 4) float64 camera-to-world (None: unknown);
+    rgb: (H, W, 3) uint8; depth: (H', W') depth readings, 0 = none, in units of
+    ``1 / depth_scale`` metres (``depth_scale`` 1.0: float metres; 1000.0: the 16-bit
+    millimetres of a depth PNG); labels: (H, W) ground-truth sunrgbd37 ids (0 = none);
+    instances: (H, W) object instance ids (0 = none); probs: (h, w, 37) class
+    probabilities from a segmenter, sunrgbd37 order.
+    """
+
+    index: int = 0
+    name: str = ""
+    scan: str = ""
+    place: str | None = None
+    stamp: float | None = None
+    pose: np.ndarray | None = None
+    rgb: np.ndarray | None = None
+    depth: np.ndarray | None = None
+    depth_scale: float = 1.0
+    labels: np.ndarray | None = None
+    instances: np.ndarray | None = None
+    probs: np.ndarray | None = None
+
+    @property
+    def size(self) -> tuple[int, int]:
+        """(width, height) of the frame's images (rgb, labels or instances)."""
+        from .errors import InputError
+
+        for a in (self.rgb, self.labels, self.instances):
+            if a is not None:
+                return int(a.shape[1]), int(a.shape[0])
+        raise InputError(f"frame {self.name or self.index}: no image")
+
+    def depth_metres(self) -> np.ndarray:
+        """The depth in metres, (H', W') float32 (0 = no reading)."""
+        from .errors import InputError
+
+        if self.depth is None:
+            raise InputError(f"frame {self.name or self.index}: no depth")
+        d = np.asarray(self.depth, np.float32)
+        return d if self.depth_scale == 1.0 else d / np.float32(self.depth_scale)
 
 
 @dataclass
@@ -36,9 +85,7 @@ class Objects:
 
     @classmethod
     def empty(cls) -> Objects:
-        return cls(
-            np.empty(0, np.int16), np.empty((0, 3)), np.empty(0), np.empty(0, np.int64)
-        )
+        return cls(np.empty(0, np.int16), np.empty((0, 3)), np.empty(0), np.empty(0, np.int64))
 
 
 @dataclass

@@ -12,7 +12,8 @@ from hypothesis import strategies as st
 from PIL import Image
 
 from semloc.cli.app import main
-from semloc.importers import get_importer, matrix_to_quat
+from semloc.geometry import matrix_to_quat
+from semloc.importers import get_importer
 from semloc.importers.rtabmap import read_calibration, read_poses
 from semloc.io.ply import write_ply
 from semloc.io.poses import quat_to_matrix, read_tum

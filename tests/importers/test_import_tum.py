@@ -10,8 +10,9 @@ import pytest
 from PIL import Image
 
 from semloc.cli.app import main
+from semloc.geometry.camera import backproject
+from semloc.geometry.voxels import VoxelGrid
 from semloc.importers import get_importer
-from semloc.importers.base import VoxelGrid, backproject
 from semloc.importers.tum import associate
 from semloc.io.ply import read_ply
 from semloc.io.poses import quat_to_matrix, read_tum

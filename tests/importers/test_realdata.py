@@ -235,7 +235,7 @@ def test_rtabmap_ids_pair_and_warn_when_not_one_to_one(tmp_path, capsys, caplog)
     for d in ("rgb", "depth", "calib"):
         (src / d).symlink_to(RTAB / d)
     raw = np.loadtxt(RTAB / "poses.txt").reshape(-1, 3, 4)
-    from semloc.importers import matrix_to_quat
+    from semloc.geometry import matrix_to_quat
 
     lines = ["#timestamp x y z qx qy qz qw id"]
     for node, k in ((154, 1), (99, 0), (17, 0)):

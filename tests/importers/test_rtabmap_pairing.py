@@ -11,7 +11,7 @@ import pytest
 from PIL import Image
 
 from semloc.cli.app import main
-from semloc.importers import matrix_to_quat
+from semloc.geometry import matrix_to_quat
 from semloc.importers.rtabmap import _images, read_calibration_file
 from semloc.io.poses import quat_to_matrix, read_tum
 

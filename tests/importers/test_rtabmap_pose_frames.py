@@ -10,7 +10,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from semloc.cli.app import main
-from semloc.importers import matrix_to_quat
+from semloc.geometry import matrix_to_quat
 from semloc.importers.rtabmap import to_optical_camera
 from semloc.io.poses import quat_to_matrix, read_tum
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from semloc.importers.base import VoxelGrid
+from semloc.geometry.voxels import VoxelGrid
 
 
 def test_centroids_and_majority_labels():

@@ -8,17 +8,18 @@ import pytest
 from semloc.errors import InputError
 from semloc.geometry import rigid
 from semloc.labels import N_CLASSES
-from semloc.loop import FrameData, LoopCloser, LoopConfig, SubmapConfig, cut_submaps
+from semloc.loop import Frame, LoopCloser, LoopConfig, SubmapConfig, cut_submaps
 
 INTR = {"width": 32, "height": 24, "fx": 30.0, "fy": 30.0, "cx": 15.5, "cy": 11.5}
 
 
-def _frame(k: int, x: float) -> FrameData:
+def _frame(k: int, x: float) -> Frame:
     """A camera looking at a wall 2 m ahead (label wall everywhere), moved x along it."""
     probs = np.full((6, 8, N_CLASSES), 0.1 / (N_CLASSES - 1), np.float32)
     probs[..., 0] = 0.9  # sunrgbd37 id 1: wall
     depth = np.full((24, 32), 2.0, np.float32)
-    return FrameData(k, 0.2 * k, rigid(np.eye(3), np.array([x, 0.0, 0.0])), depth, probs)
+    pose = rigid(np.eye(3), np.array([x, 0.0, 0.0]))
+    return Frame(index=k, stamp=0.2 * k, pose=pose, depth=depth, probs=probs)
 
 
 def test_frames_are_cut_as_the_offline_cut_says():

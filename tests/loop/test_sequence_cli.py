@@ -10,7 +10,7 @@ from PIL import Image
 
 from semloc.cli.app import main
 from semloc.errors import FormatError, InputError
-from semloc.importers.base import write_tum
+from semloc.io.poses import write_tum
 from semloc.loop.sequence import read_sequence
 
 

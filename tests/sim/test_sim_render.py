@@ -9,7 +9,7 @@ import math
 import numpy as np
 import pytest
 
-from semloc.importers.base import backproject
+from semloc.geometry.camera import backproject
 from semloc.sim import SimConfig
 from semloc.sim.catalog import label_of
 from semloc.sim.dataset import plan_dataset, room_of

@@ -7,21 +7,13 @@
 
 from __future__ import annotations
 
-from .base import (
-    Importer,
-    ImportSummary,
-    get_importer,
-    importer_names,
-    matrix_to_quat,
-    register_importer,
-)
+from .base import Importer, ImportSummary, get_importer, importer_names, register_importer
 
 __all__ = [
     "ImportSummary",
     "Importer",
     "get_importer",
     "importer_names",
-    "matrix_to_quat",
     "register_importer",
 ]
 

@@ -38,7 +38,7 @@ import numpy as np
 
 from ..errors import DependencyError, FormatError, InputError
 from ..io.poses import quat_to_matrix
-from .base import Frame, Importer, ImportSummary, register_importer, write_scan
+from .base import FrameFiles, Importer, ImportSummary, register_importer, write_scan
 from .tum import associate
 
 log = logging.getLogger(__name__)
@@ -515,7 +515,7 @@ class RosbagImporter(Importer):
             if T is None:
                 skipped["no_pose"] += 1
                 continue
-            frames.append(Frame(stamp=t, pose=T, rgb=rgb_files[i], depth=dep_files[j]))
+            frames.append(FrameFiles(stamp=t, pose=T, rgb=rgb_files[i], depth=dep_files[j]))
         frames = frames[:: opts["stride"]]
         if not frames:
             raise InputError(

@@ -39,16 +39,9 @@ import numpy as np
 
 from ..errors import FormatError, InputError
 from ..io.ply import read_ply
+from ..io.poses import check_pose, read_matrix_text
 from ..labels import LABEL_SETS
-from .base import (
-    Frame,
-    Importer,
-    ImportSummary,
-    check_pose,
-    read_matrix_text,
-    register_importer,
-    write_scan,
-)
+from .base import FrameFiles, Importer, ImportSummary, register_importer, write_scan
 
 MESH = "labels.instances.annotated.v2.ply"
 INFO_INT_KEYS = ("m_colorWidth", "m_colorHeight", "m_depthWidth", "m_depthHeight")
@@ -224,11 +217,11 @@ class RScanImporter(Importer):
             if not depth_path.is_file():
                 skipped["no_depth"] += 1
                 continue
-            frames.append(Frame(stamp=float(i), pose=T, rgb=colors[i], depth=depth_path))
+            frames.append(FrameFiles(stamp=float(i), pose=T, rgb=colors[i], depth=depth_path))
         frames = frames[:: opts["stride"]]
         if not frames:
             raise InputError("no frame with a pose and a depth image", seq)
-        from .base import image_size, load_depth
+        from ..io.images import image_size, read_depth_raw
 
         w, h = image_size(frames[0].rgb)
         color = info["color"]
@@ -238,7 +231,7 @@ class RScanImporter(Importer):
                 frames[0].rgb,
             )
         assert frames[0].depth is not None
-        dh, dw = load_depth(frames[0].depth).shape
+        dh, dw = read_depth_raw(frames[0].depth).shape
         depth = info["depth"]
         if (dw, dh) != (depth["width"], depth["height"]):
             raise FormatError(

@@ -59,18 +59,11 @@ from typing import Any
 import numpy as np
 
 from ..errors import FormatError, InputError
+from ..io.images import image_size
 from ..io.ply import read_ply
-from ..io.poses import quat_to_matrix
+from ..io.poses import check_pose, quat_to_matrix
 from ..io.scan import IMAGE_SUFFIXES
-from .base import (
-    Frame,
-    Importer,
-    ImportSummary,
-    check_pose,
-    image_size,
-    register_importer,
-    write_scan,
-)
+from .base import FrameFiles, Importer, ImportSummary, register_importer, write_scan
 
 log = logging.getLogger(__name__)
 
@@ -469,7 +462,7 @@ class RtabmapImporter(Importer):
                 )
         cams = to_optical_camera(P, pose_format, pose_frame, L)
         frames = [
-            Frame(
+            FrameFiles(
                 stamp=float(stamps[i]),
                 pose=T,
                 rgb=rgbs[j],

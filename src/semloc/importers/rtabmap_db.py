@@ -50,15 +50,9 @@ import numpy as np
 
 from ..errors import FormatError, InputError
 from ..io.atomic import write_json
-from .base import (
-    Frame,
-    Importer,
-    ImportSummary,
-    check_pose,
-    image_size,
-    register_importer,
-    write_scan,
-)
+from ..io.images import image_size
+from ..io.poses import check_pose
+from .base import FrameFiles, Importer, ImportSummary, register_importer, write_scan
 from .rtabmap import OPTICAL
 
 log = logging.getLogger(__name__)
@@ -449,7 +443,7 @@ class RtabmapDbImporter(Importer):
             "multi_camera": 0,
         }
         stage = Path(tempfile.mkdtemp(prefix=".blobs.", dir=tmp))
-        frames: list[Frame] = []
+        frames: list[FrameFiles] = []
         node_ids: list[int] = []
         intr0: dict[str, float] | None = None
         for k, (nid, _map_id, stamp, odom) in enumerate(nodes):
@@ -501,7 +495,7 @@ class RtabmapDbImporter(Importer):
             _save_png16(d, dpath)
             L = local if local is not None else OPTICAL
             frames.append(
-                Frame(
+                FrameFiles(
                     stamp=stamp,
                     pose=base @ L,
                     rgb=rgb_path,

@@ -25,20 +25,12 @@ from typing import Any
 import numpy as np
 
 from ..errors import FormatError, InputError
+from ..io.images import image_size, read_depth_raw
 from ..io.ply import read_ply
+from ..io.poses import check_pose, read_matrix_text
 from ..io.text import read_lines
 from ..labels import LABEL_SETS
-from .base import (
-    Frame,
-    Importer,
-    ImportSummary,
-    check_pose,
-    image_size,
-    load_depth,
-    read_matrix_text,
-    register_importer,
-    write_scan,
-)
+from .base import FrameFiles, Importer, ImportSummary, register_importer, write_scan
 
 
 def _by_index(folder: Path, suffixes: tuple[str, ...]) -> dict[int, Path]:
@@ -141,7 +133,9 @@ class ScanNetImporter(Importer):
             if depths and i not in depths:
                 skipped["no_depth"] += 1
                 continue
-            frames.append(Frame(stamp=float(i), pose=A @ T, rgb=colors[i], depth=depths.get(i)))
+            frames.append(
+                FrameFiles(stamp=float(i), pose=A @ T, rgb=colors[i], depth=depths.get(i))
+            )
         frames = frames[:: opts["stride"]]
         if not frames:
             raise InputError("no frame with a valid pose", src / "pose")
@@ -152,7 +146,7 @@ class ScanNetImporter(Importer):
         kd_path = src / "intrinsic" / "intrinsic_depth.txt"
         if frames[0].depth is not None and kd_path.is_file():
             Kd = read_matrix_text(kd_path, (4, 4))
-            dh, dw = load_depth(frames[0].depth).shape
+            dh, dw = read_depth_raw(frames[0].depth).shape
             depth_intr = {"width": dw, "height": dh, "fx": Kd[0, 0], "fy": Kd[1, 1],
                           "cx": Kd[0, 2], "cy": Kd[1, 2]}  # fmt: skip
             _check_intrinsics(depth_intr, kd_path)

@@ -17,10 +17,11 @@ from typing import Any
 import numpy as np
 
 from ..errors import FormatError, InputError
+from ..io.images import image_size
 from ..io.ply import read_ply
 from ..io.poses import quat_to_matrix, read_tum
 from ..io.text import read_lines
-from .base import Frame, Importer, ImportSummary, image_size, register_importer, write_scan
+from .base import FrameFiles, Importer, ImportSummary, register_importer, write_scan
 
 DEFAULT_INTRINSICS = (525.0, 525.0, 319.5, 239.5)
 MAX_DIFFERENCE = 0.02
@@ -137,7 +138,7 @@ class TumImporter(Importer):
             for p, lst in ((rgb, "rgb.txt"), (dep, "depth.txt")):
                 if not _is_file(p):
                     raise FormatError(f"image listed in {lst} not found", str(p)[:300])
-            frames.append(Frame(stamp=rgb_t[i], pose=T, rgb=rgb, depth=dep))
+            frames.append(FrameFiles(stamp=rgb_t[i], pose=T, rgb=rgb, depth=dep))
         frames = frames[:: opts["stride"]]
         if not frames:
             raise InputError("no rgb frame has both a depth image and a pose within 0.02 s", src)

@@ -74,3 +74,20 @@ def read_depth(path: str | Path, scale: float) -> np.ndarray:
     if raw.dtype.kind == "i" and raw.size and raw.min() < 0:
         raise FormatError("depth image holds negative values", path)
     return raw.astype(np.float32) / np.float32(scale)
+
+
+def read_depth_raw(path: str | Path) -> np.ndarray:
+    """Decode a 16-bit depth PNG to (H, W) raw integer values; FormatError naming the file."""
+    with open_image(path) as im:
+        arr = np.asarray(im)
+    if arr.ndim != 2 or not np.issubdtype(arr.dtype, np.integer):
+        raise FormatError(
+            f"expected a single-channel 16-bit depth image, found {arr.dtype} {arr.shape}", path
+        )
+    return arr
+
+
+def image_size(path: Path) -> tuple[int, int]:
+    """(width, height) of an image, decoding it fully so a corrupt file is caught."""
+    with open_image(path) as im:
+        return im.size

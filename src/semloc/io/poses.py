@@ -1,4 +1,5 @@
-"""TUM RGB-D trajectories: ``timestamp tx ty tz qx qy qz qw`` per line, camera-to-world."""
+"""Poses in files: TUM RGB-D trajectories (``timestamp tx ty tz qx qy qz qw`` per line,
+camera-to-world), whitespace matrix files, and the check that a matrix is a rigid pose."""
 
 from __future__ import annotations
 
@@ -8,6 +9,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import FormatError
+from ..geometry import matrix_to_quat, quat_to_matrix
 from .text import read_lines
 
 #: translations beyond this many metres are not a room's camera path: rejected
@@ -57,21 +59,6 @@ def read_tum(path: str | os.PathLike[str], *, unit_tol: float = 1e-2) -> np.ndar
     return np.asarray(rows, dtype=np.float64).reshape(-1, 8)
 
 
-def quat_to_matrix(q: np.ndarray) -> np.ndarray:
-    """Rotation matrices from unit quaternions ``(..., 4)`` in ``qx qy qz qw`` order."""
-    q = np.asarray(q, dtype=np.float64)
-    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
-    x, y, z, w = np.moveaxis(q, -1, 0)
-    return np.stack(
-        [
-            np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)], -1),
-            np.stack([2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)], -1),
-            np.stack([2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)], -1),
-        ],
-        -2,
-    )
-
-
 def read_tum_poses(path: str | os.PathLike[str]) -> list[np.ndarray]:
     """A TUM trajectory as (4, 4) float64 camera-to-world matrices, in file order."""
     out = []
@@ -81,3 +68,78 @@ def read_tum_poses(path: str | os.PathLike[str]) -> list[np.ndarray]:
         T[:3, 3] = r[1:4]
         out.append(T)
     return out
+
+
+def check_pose(T: np.ndarray, path: Path, where: str = "", tol: float = 1e-3) -> np.ndarray:
+    """Validate a 4x4 (or 3x4) camera-to-world matrix; FormatError naming the file."""
+    T = np.asarray(T, dtype=np.float64)
+    if T.shape == (3, 4):
+        T = np.vstack([T, [0, 0, 0, 1]])
+    prefix = f"{where}: " if where else ""
+    if T.shape != (4, 4):
+        raise FormatError(f"{prefix}expected a 4x4 matrix, found shape {T.shape}", path)
+    if not np.isfinite(T).all():
+        raise FormatError(f"{prefix}non-finite value in pose", path)
+    if np.abs(T[:3, 3]).max() > MAX_TRANSLATION:
+        raise FormatError(
+            f"{prefix}pose translation lies beyond {MAX_TRANSLATION:g} m "
+            f"({', '.join(f'{v:.4g}' for v in T[:3, 3])})",
+            path,
+        )
+    R = T[:3, :3]
+    if np.abs(R).max() > 1 + tol:  # no rotation has such an entry (and R^T R may overflow)
+        raise FormatError(
+            f"{prefix}pose rotation is not a rotation matrix (entry "
+            f"{float(R.flat[np.abs(R).argmax()]):.4g} beyond +-1)",
+            path,
+        )
+    err = float(np.abs(R.T @ R - np.eye(3)).max())
+    if err > tol or np.linalg.det(R) <= 0:
+        raise FormatError(
+            f"{prefix}pose rotation is not a rotation matrix (|R^T R - I| = {err:.3g}, "
+            f"det = {np.linalg.det(R):.3g})",
+            path,
+        )
+    if not np.allclose(T[3], [0, 0, 0, 1], atol=1e-6):
+        raise FormatError(f"{prefix}last row of a pose must be 0 0 0 1", path)
+    return T
+
+
+def write_tum(
+    path: Path, stamps: np.ndarray, poses: np.ndarray, writer: str = "semloc import"
+) -> None:
+    """Write (P, 4, 4) camera-to-world poses as TUM lines ``t tx ty tz qx qy qz qw``."""
+    q = matrix_to_quat(poses[:, :3, :3]) if len(poses) else np.zeros((0, 4))
+    lines = [f"# timestamp tx ty tz qx qy qz qw (camera-to-world), written by {writer}"]
+    for t, T, qq in zip(stamps, poses, q):
+        vals = [*T[:3, 3], *qq]
+        lines.append(f"{t:.6f} " + " ".join(f"{v:.9g}" for v in vals))
+    path.write_text("\n".join(lines) + "\n")
+
+
+def read_matrix_text(path: Path, shape: tuple[int, int]) -> np.ndarray:
+    """A whitespace-separated matrix file (ScanNet pose/intrinsic .txt); FormatError on junk."""
+    if not path.is_file():
+        raise FormatError("file not found", path)
+    vals: list[float] = []
+    for lineno, line in read_lines(path):
+        s = line.strip()
+        if not s or s.startswith("#"):
+            continue
+        try:
+            row = [float(v) for v in s.split()]
+        except ValueError:
+            raise FormatError(f"line {lineno}: not a number in {s[:80]!r}", path) from None
+        if len(vals) + len(row) > shape[0] * shape[1]:
+            raise FormatError(
+                f"line {lineno}: more than {shape[0] * shape[1]} numbers "
+                f"({shape[0]}x{shape[1]} expected)",
+                path,
+            )
+        vals += row
+    if len(vals) != shape[0] * shape[1]:
+        raise FormatError(
+            f"expected {shape[0] * shape[1]} numbers ({shape[0]}x{shape[1]}), found {len(vals)}",
+            path,
+        )
+    return np.asarray(vals, dtype=np.float64).reshape(shape)

@@ -10,7 +10,8 @@ reads and writes g2o files; :mod:`.evaluate` scores loops and trajectories again
 ground truth.
 """
 
-from .build import BuildConfig, BuiltSubmap, FrameData, build_submap
+from ..types import Frame
+from .build import BuildConfig, BuiltSubmap, build_submap
 from .closer import GateConfig, LoopCloser, LoopConfig, LoopConstraint, SubmapRecord
 from .constraints import InformationConfig, alignment_information
 from .posegraph import (
@@ -30,7 +31,7 @@ __all__ = [
     "BuildConfig",
     "BuiltSubmap",
     "Edge",
-    "FrameData",
+    "Frame",
     "GateConfig",
     "GraphConfig",
     "InformationConfig",

@@ -20,7 +20,7 @@ import numpy as np
 from ..describe import DescribeConfig, describe_cloud
 from ..errors import InputError, check_shape
 from ..fusion import FusionConfig
-from ..types import Place
+from ..types import Frame, Place
 
 
 @dataclass(frozen=True)
@@ -39,24 +39,6 @@ class BuildConfig:
     def __post_init__(self) -> None:
         if not self.voxel > 0 or self.stride < 1:
             raise InputError("submap voxel must be > 0 and stride >= 1")
-
-
-@dataclass
-class FrameData:
-    """One frame handed to the loop closer.
-
-    index: frame number in the sequence; stamp: seconds; pose: (4, 4) odometry
-    camera-to-world; depth: (H, W) float metres (0 = no reading); probs: (h, w, 37)
-    class probabilities in sunrgbd37 order (any resolution); rgb: (H', W', 3) uint8 or
-    None (colours of the cloud).
-    """
-
-    index: int
-    stamp: float
-    pose: np.ndarray
-    depth: np.ndarray
-    probs: np.ndarray
-    rgb: np.ndarray | None = None
 
 
 @dataclass
@@ -88,16 +70,17 @@ def anchor_frame_poses(poses: np.ndarray) -> np.ndarray:
 
 
 def submap_cloud(
-    frames: list[FrameData], rel: np.ndarray, intrinsics: dict, config: BuildConfig
+    frames: list[Frame], rel: np.ndarray, intrinsics: dict, config: BuildConfig
 ) -> tuple[np.ndarray, np.ndarray]:
     """Points (M, 3) and colours (M, 3) uint8 of the frames' depth back-projected with
     ``rel`` (F, 4, 4), voxel-averaged."""
-    from ..importers.base import VoxelGrid, backproject
+    from ..geometry.camera import backproject
+    from ..geometry.voxels import VoxelGrid
 
     st = config.stride
     grid = VoxelGrid(config.voxel)
     for fr, T in zip(frames, rel, strict=True):
-        depth = np.asarray(fr.depth)
+        depth = fr.depth_metres()
         sub = depth[::st, ::st]
         h, w = depth.shape
         sub_intr = {
@@ -116,7 +99,7 @@ def submap_cloud(
 
 def build_submap(
     name: str,
-    frames: list[FrameData],
+    frames: list[Frame],
     intrinsics: dict,
     config: BuildConfig | None = None,
     *,
@@ -142,7 +125,7 @@ def build_submap(
     width, height = int(intrinsics["width"]), int(intrinsics["height"])
     fuser = Fuser(points, K, width, height, N_CLASSES, cfg.fusion)
     for fr, T in zip(frames, rel, strict=True):
-        fuser.add_frame(T, fr.probs, fr.depth)
+        fuser.add_frame(T, fr.probs, fr.depth_metres())
     probs, counts = fuser.result()
     labels, conf = labels_from_probs(probs, counts)
     described = labels

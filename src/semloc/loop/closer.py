@@ -21,7 +21,8 @@ from typing import Any
 import numpy as np
 
 from ..errors import InputError
-from .build import BuildConfig, BuiltSubmap, FrameData, build_submap
+from ..types import Frame
+from .build import BuildConfig, BuiltSubmap, build_submap
 from .constraints import InformationConfig, alignment_information
 from .posegraph import Edge, GraphConfig, OdometryNoise, PoseGraph, odometry_graph
 from .recognise import LoopMatch, RecogniseConfig, SubmapStore, recognise
@@ -152,7 +153,7 @@ class LoopCloser:
         self.store = SubmapStore()
         self.records: list[SubmapRecord] = []
         self.constraints: list[LoopConstraint] = []
-        self._frames: dict[int, FrameData] = {}
+        self._frames: dict[int, Frame] = {}
         self._pending: deque[tuple[SubmapRecord, Any, Any]] = deque()
         self._stamps: list[float] = []
         self._poses: list[np.ndarray] = []
@@ -162,8 +163,12 @@ class LoopCloser:
 
     # -- input
 
-    def add_frame(self, frame: FrameData) -> list[LoopConstraint]:
-        """Add the next frame; returns the loops found when it closes a submap."""
+    def add_frame(self, frame: Frame) -> list[LoopConstraint]:
+        """Add the next frame (its ``stamp``, odometry ``pose``, ``depth`` and ``probs`` are
+        needed); returns the loops found when it closes a submap."""
+        missing = [k for k in ("stamp", "pose", "depth", "probs") if getattr(frame, k) is None]
+        if missing:
+            raise InputError(f"frame {frame.index}: the loop closer needs {', '.join(missing)}")
         if self._stamps and not frame.stamp > self._stamps[-1]:
             raise InputError(
                 f"frame {frame.index}: time {frame.stamp:g} is not after {self._stamps[-1]:g} "
@@ -191,7 +196,7 @@ class LoopCloser:
             found += self._process(sub)
         return found
 
-    def add_submap(self, frames: list[FrameData]) -> list[LoopConstraint]:
+    def add_submap(self, frames: list[Frame]) -> list[LoopConstraint]:
         """Add one whole submap (frames in time order; the first is the anchor), cut by
         the caller; returns the loop found for it ([] or one constraint). Do not mix
         with :meth:`add_frame` in one closer."""
@@ -241,7 +246,7 @@ class LoopCloser:
 
     # -- the work per submap
 
-    def _process(self, sub: Submap, frames: list[FrameData] | None = None) -> list[LoopConstraint]:
+    def _process(self, sub: Submap, frames: list[Frame] | None = None) -> list[LoopConstraint]:
         cfg = self.config
         name = f"{self.prefix}-{sub.index:04d}"
         if frames is None:

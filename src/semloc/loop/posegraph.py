@@ -243,7 +243,7 @@ def write_g2o(path: str | os.PathLike[str], graph: PoseGraph) -> None:
     ``EDGE_SE3:QUAT i j x y z qx qy qz qw`` + the upper triangle of the information
     (21 numbers, g2o's order: translation, then rotation) per edge (odometry first, then
     loops, each in graph order). Written atomically."""
-    from ..importers.base import matrix_to_quat
+    from ..geometry import matrix_to_quat
     from ..io.atomic import atomic_open
 
     def fmt(T: np.ndarray) -> str:
@@ -319,7 +319,7 @@ def write_tum_trajectory(
     path: str | os.PathLike[str], stamps: np.ndarray, poses: np.ndarray
 ) -> None:
     """(N, 4, 4) camera-to-world poses as TUM ``t tx ty tz qx qy qz qw`` lines (atomic)."""
-    from ..importers.base import matrix_to_quat
+    from ..geometry import matrix_to_quat
     from ..io.atomic import atomic_open
 
     poses = np.asarray(poses, dtype=np.float64)

@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import InputError
-from .build import FrameData
+from ..types import Frame
 from .closer import LoopCloser, LoopConfig
 from .sequence import Sequence, read_sequence
 
@@ -42,7 +42,7 @@ class FrameReader:
             raise InputError(f"--model {model} needs labels/ images", seq.path)
         self.segment_s = 0.0
 
-    def frame(self, i: int) -> FrameData:
+    def frame(self, i: int) -> Frame:
         from ..io.images import read_depth
         from ..segment.run import default_output_size, load_frame
 
@@ -52,7 +52,8 @@ class FrameReader:
         probs = self.segmenter.segment(fr, default_output_size(fr.size))
         self.segment_s += time.perf_counter() - t0
         depth = read_depth(seq.depth[i], seq.info.depth_scale)
-        return FrameData(i, float(seq.stamps[i]), seq.poses[i], depth, probs, fr.rgb)
+        return Frame(index=i, name=fr.name, scan=seq.info.name, stamp=float(seq.stamps[i]),
+                     pose=seq.poses[i], rgb=fr.rgb, depth=depth, probs=probs)  # fmt: skip
 
 
 def run_sequence(

@@ -72,9 +72,9 @@ def write_stitched_sequence(
 ) -> Path:
     """Render the visits into the sequence folder ``out`` (module docstring); returns it.
     ``progress(done, total)`` counts frames."""
-    from ..importers.base import write_tum
     from ..io.atomic import write_json
     from ..io.png import FILTER_NONE, write_png
+    from ..io.poses import write_tum
     from ..sim import SimConfig
     from ..sim.rgbd import plan_rgbd, render_frames
 

@@ -16,34 +16,7 @@ from typing import Any, ClassVar
 import numpy as np
 
 from ..errors import InputError
-
-
-@dataclass
-class Frame:
-    """One frame handed to a segmenter.
-
-    scan: the scan's name (scan.json); place: its place (scan.json, None if unset);
-    index: position in pose order; name: file stem;
-    rgb: (H, W, 3) uint8; labels: (H, W) ground-truth sunrgbd37 ids (0 = none) or None;
-    instances: (H, W) object instance ids (0 = none) or None. ``labels`` and
-    ``instances`` are read only for segmenters that list them in ``needs``.
-    """
-
-    scan: str
-    index: int
-    name: str
-    rgb: np.ndarray | None = None
-    labels: np.ndarray | None = None
-    instances: np.ndarray | None = None
-    place: str | None = None
-
-    @property
-    def size(self) -> tuple[int, int]:
-        """(width, height) of the frame."""
-        for a in (self.rgb, self.labels, self.instances):
-            if a is not None:
-                return int(a.shape[1]), int(a.shape[0])
-        raise InputError(f"frame {self.name}: no image")
+from ..types import Frame
 
 
 @dataclass(frozen=True)

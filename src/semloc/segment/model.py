@@ -43,7 +43,8 @@ from ..errors import ConfigError, FormatError, LabelSetError, ShapeError
 from ..fusion import scores_to_probs
 from ..labels import get_label_set
 from ..labels.mapping import channel_offset, to_sunrgbd37
-from .base import Frame, Segmenter, SegmentOptions
+from ..types import Frame
+from .base import Segmenter, SegmentOptions
 from .preprocess import FITS, fit_image, normalise, resample
 
 log = logging.getLogger(__name__)

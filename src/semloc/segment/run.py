@@ -16,7 +16,8 @@ from typing import Any
 import numpy as np
 
 from ..errors import FormatError, InputError
-from .base import Frame, Segmenter, SegmentOptions, create_segmenter, parse_model_spec
+from ..types import Frame
+from .base import Segmenter, SegmentOptions, create_segmenter, parse_model_spec
 
 OUTPUT_DIVISOR = 4  # default map resolution: the image's size / 4 (160x120 for 640x480)
 

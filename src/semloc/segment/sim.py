@@ -49,7 +49,8 @@ import numpy as np
 
 from ..errors import ConfigError, ShapeError
 from ..labels import N_CLASSES, SUNRGBD37
-from .base import Frame, Segmenter, SegmentOptions, register_segmenter
+from ..types import Frame
+from .base import Segmenter, SegmentOptions, register_segmenter
 
 #: similar classes of each sunrgbd37 class, the confusions a network makes most
 SIMILAR_NAMES: dict[str, tuple[str, ...]] = {

@@ -21,7 +21,8 @@ from typing import Any
 import numpy as np
 
 from ..errors import InputError
-from .base import Frame, Segmenter
+from ..types import Frame
+from .base import Segmenter
 
 
 @dataclass(frozen=True)

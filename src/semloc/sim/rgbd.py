@@ -46,11 +46,14 @@ from typing import Any
 import numpy as np
 
 from ..errors import InputError
-from ..importers.base import VoxelGrid, backproject, write_tum
+from ..geometry.camera import backproject
+from ..geometry.voxels import VoxelGrid
 from ..io.atomic import write_json
 from ..io.ply import write_ply
 from ..io.png import FILTER_NONE, write_png
+from ..io.poses import write_tum
 from ..io.scan import ScanInfo, write_scan_info
+from ..types import Frame
 from .config import SimConfig
 from .dataset import (
     MANIFEST,
@@ -132,18 +135,6 @@ def plan_rgbd(config: SimConfig) -> Iterator[RgbdScan]:
         )
 
 
-@dataclass
-class Frame:
-    """One rendered frame: rgb (H, W, 3) uint8, depth (H, W) uint16 (mm), labels (H, W)
-    uint8, instances (H, W) uint16, pose (4, 4) camera-to-room (true)."""
-
-    rgb: np.ndarray
-    depth: np.ndarray
-    labels: np.ndarray
-    instances: np.ndarray
-    pose: np.ndarray
-
-
 def render_frames(
     scan: RgbdScan,
     config: SimConfig,
@@ -171,7 +162,8 @@ def render_frames(
             depth = sense_depth(fr, bank, model)
             if scan.cut is not None:  # a partial scan: nothing beyond the cut reads depth
                 depth[~scan.cut.keep(fr.points[..., :2])] = 0
-            yield Frame(rgb, depth, fr.labels, fr.instances, pose)
+            yield Frame(pose=pose, rgb=rgb, depth=depth, depth_scale=1000.0,
+                        labels=fr.labels, instances=fr.instances)  # fmt: skip
 
     return true, recorded, frames(), lighting.to_json()
 

@@ -53,9 +53,10 @@ import numpy as np
 
 from ..errors import InputError
 from ..geometry import kabsch
-from ..importers.base import write_tum
 from ..io.atomic import atomic_open, write_json
+from ..io.poses import write_tum
 from ..io.scan import ScanInfo, write_scan_info
+from ..types import Frame
 from .catalog import label_of
 from .config import SimConfig
 from .lighting import LIGHTINGS, make_lighting, shade, tone_lut
@@ -717,16 +718,10 @@ def _render_chunk(job: tuple) -> int:
         inst = fr.instances.astype(np.uint16)
         if base:
             inst = np.where(inst > 0, inst + np.uint16(base), 0).astype(np.uint16)
-        _save_frame(Path(out), f"{f:06d}", _Frame(rgb, depth, fr.labels, inst))
+        frame = Frame(index=f, rgb=rgb, depth=depth, depth_scale=1000.0, labels=fr.labels,
+                      instances=inst)  # fmt: skip
+        _save_frame(Path(out), f"{f:06d}", frame)
     return len(frames)
-
-
-@dataclass
-class _Frame:
-    rgb: np.ndarray
-    depth: np.ndarray
-    labels: np.ndarray
-    instances: np.ndarray
 
 
 @dataclass

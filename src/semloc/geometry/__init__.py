@@ -11,7 +11,7 @@ import warnings
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from .errors import check_shape
+from ..errors import check_shape
 
 
 def rigid(R: np.ndarray, t: np.ndarray) -> np.ndarray:
@@ -37,6 +37,24 @@ def pose_error(T_est: np.ndarray, T_true: np.ndarray) -> tuple[float, float]:
     ``T_true``, both (4, 4): the angle and length of ``inv(T_true) @ T_est``."""
     D = np.linalg.inv(T_true) @ T_est
     return float(np.degrees(rotation_angle(D[:3, :3]))), float(np.linalg.norm(D[:3, 3]))
+
+
+def quat_to_matrix(q: np.ndarray) -> np.ndarray:
+    """Rotation matrices (..., 3, 3) from quaternions (..., 4) in ``qx qy qz qw`` order
+    (normalised first)."""
+    q = np.asarray(q, dtype=np.float64)
+    shape = q.shape[:-1]
+    return Rotation.from_quat(q.reshape(-1, 4)).as_matrix().reshape(*shape, 3, 3)
+
+
+def matrix_to_quat(R: np.ndarray) -> np.ndarray:
+    """Unit quaternions (..., 4) in ``qx qy qz qw`` order, ``qw >= 0``, from rotation
+    matrices (..., 3, 3); the inverse of :func:`quat_to_matrix`."""
+    R = np.asarray(R, dtype=np.float64)
+    shape = R.shape[:-2]
+    q = Rotation.from_matrix(R.reshape(-1, 3, 3)).as_quat()
+    q[q[:, 3] < 0] *= -1
+    return q.reshape(*shape, 4)
 
 
 def so3_exp(w: np.ndarray) -> np.ndarray:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 
 import numpy as np
+import pytest
 
 from semloc.cli.app import main
 from semloc.evaluate.endtoend import fused_label_image
@@ -35,6 +36,7 @@ def test_fused_label_image_nearest_point_and_depth():
     assert half[0, 1] == 5 and half[2, 3] == 9
 
 
+@pytest.mark.slow
 def test_demo_end_to_end_small(tmp_path, capsys):
     out = tmp_path / "demo"
     code = main(["demo", "--out", str(out), "--rooms", "3", "--scans", "2", "--frames", "4",
@@ -44,6 +46,11 @@ def test_demo_end_to_end_small(tmp_path, capsys):
     seg = doc["segmentation"]
     assert 0 < seg["single_frame_miou"] <= 1 and 0 < seg["fused_miou"] <= 1
     assert seg["pixels"] > 0
+    # floors (measured: single-frame mIoU 41.2%, fused 44.3%, fused pixels 73.1% right,
+    # default 3 of 6): fusion must help, and the default must decide half the queries
+    assert seg["fused_miou"] > seg["single_frame_miou"]
+    assert seg["fused_accuracy"] > seg["single_frame_accuracy"] and seg["fused_accuracy"] > 0.6
+    assert doc["descriptors"]["default"]["accuracy"] >= 0.5
     assert {"bosw", "boswp", "joint", "graph", "default"} <= doc["descriptors"].keys()
     assert "by_lighting" in doc["descriptors"]["default"]
     page = (out / "report.html").read_text()

@@ -764,3 +764,58 @@ def test_graph_sizes_and_up_round_trip(tmp_path):
         assert db.get("g0").objects.extents is None and db.get("g0").up is None
     assert np.all(np.abs(back.objects.extents - ext) <= ext[:, :1] / 255 + 1e-6)
     np.testing.assert_allclose(back.up, place.up, atol=1e-3)
+
+
+@settings(max_examples=40)
+@given(
+    st.dictionaries(
+        st.text("abcdefgh_", min_size=1, max_size=8),
+        st.tuples(
+            st.sampled_from(["<u1", "<u2", "<i4", "<i8", "<f8", "|b1"]),
+            st.lists(st.integers(0, 5), min_size=0, max_size=3),
+        ),
+        max_size=5,
+    )
+)
+def test_array_container_round_trip(spec):
+    from semloc.database.codec import pack_arrays, unpack_arrays
+
+    rng = np.random.default_rng(0)
+    arrays = {
+        k: (rng.integers(0, 100, size=tuple(shape)) % 2 if dt == "|b1"
+            else rng.integers(0, 100, size=tuple(shape))).astype(dt)
+        for k, (dt, shape) in spec.items()
+    }  # fmt: skip
+    got = unpack_arrays(pack_arrays(arrays))
+    assert list(got) == list(arrays)
+    for k, a in arrays.items():
+        assert got[k].dtype == a.dtype and got[k].shape == a.shape
+        np.testing.assert_array_equal(got[k], a)
+
+
+def test_array_container_rejects_damage():
+    from semloc.database.codec import pack_arrays, unpack_arrays
+
+    blob = pack_arrays({"a": np.arange(10, dtype=np.int64), "b": np.ones(3)})
+    for bad in (b"", b"PK\x03\x04" + blob[4:], blob[:40], blob[:-16]):
+        with pytest.raises(ValueError):
+            unpack_arrays(bad)
+
+
+def test_a_damaged_index_cache_is_rebuilt(tmp_path, caplog):
+    path = tmp_path / "c.db"
+    batch = synthetic_places(12, seed=5)
+    with PlaceDatabase.open(path, create=True) as db:
+        db.add_arrays(batch)
+        built = db.index()
+    with PlaceDatabase.open(path) as db:
+        db.index()  # writes the cache
+    with sqlite3.connect(path) as conn:
+        blob = conn.execute("SELECT blob FROM index_cache").fetchone()[0]
+        conn.execute("UPDATE index_cache SET blob = ?", (blob[: len(blob) // 2],))
+    with caplog.at_level("WARNING"), PlaceDatabase.open(path) as db:
+        again = db.index()
+    assert "index cache unreadable" in caplog.text
+    assert again.scans == built.scans
+    for d in DIMS:
+        assert (again.counts(d) != built.counts(d)).nnz == 0

@@ -315,3 +315,62 @@ def decode_cloud(blob: bytes) -> tuple[np.ndarray, np.ndarray, float]:
     sub = np.frombuffer(parts[1], np.uint8).reshape(3, n).T
     points = (k + np.asarray(origin) + (sub + 0.5) / _SUBCELL) * voxel
     return points, np.frombuffer(parts[2], np.uint8).copy(), float(voxel)
+
+
+# ------------------------------------------------------------------ array containers
+
+_ARRAYS_MAGIC = b"semloc-arrays/1\n"
+
+
+def pack_arrays(arrays: dict[str, np.ndarray]) -> bytes:
+    """Named arrays in one blob: the magic line, a little-endian uint64 header length, a
+    JSON header ``[[name, dtype, shape, offset], ...]``, then each array's bytes (C order,
+    each at an offset that is a multiple of 16). Unlike ``.npz`` (a zip with a CRC per
+    member), :func:`unpack_arrays` reads it without a copy or a checksum pass."""
+    import json
+
+    entries, offset = [], 0
+    arrays = {name: np.asarray(a, order="C") for name, a in arrays.items()}
+    for name, a in arrays.items():
+        entries.append([name, a.dtype.str, list(a.shape), offset])
+        offset += -(-a.nbytes // 16) * 16
+    header = json.dumps(entries).encode("utf-8")
+    start = -(-(len(_ARRAYS_MAGIC) + 8 + len(header)) // 16) * 16
+    out = bytearray(start + offset)
+    out[: len(_ARRAYS_MAGIC)] = _ARRAYS_MAGIC
+    out[len(_ARRAYS_MAGIC) : len(_ARRAYS_MAGIC) + 8] = struct.pack("<Q", len(header))
+    out[len(_ARRAYS_MAGIC) + 8 : len(_ARRAYS_MAGIC) + 8 + len(header)] = header
+    for (_, _, _, off), a in zip(entries, arrays.values()):
+        raw = a.tobytes()
+        out[start + off : start + off + len(raw)] = raw
+    return bytes(out)
+
+
+def unpack_arrays(blob: bytes) -> dict[str, np.ndarray]:
+    """The arrays of :func:`pack_arrays` (read-only views into ``blob``); ValueError when
+    the blob is not such a container or its header does not fit it."""
+    import json
+
+    m = len(_ARRAYS_MAGIC)
+    if len(blob) < m + 8 or blob[:m] != _ARRAYS_MAGIC:
+        raise ValueError("not a semloc array container")
+    (hlen,) = struct.unpack("<Q", blob[m : m + 8])
+    if hlen > len(blob) - m - 8:
+        raise ValueError("array container header runs past its end")
+    entries = json.loads(bytes(blob[m + 8 : m + 8 + hlen]).decode("utf-8"))
+    start = -(-(m + 8 + hlen) // 16) * 16
+    out: dict[str, np.ndarray] = {}
+    if not isinstance(entries, list):
+        raise ValueError("array container header is not a list")
+    for e in entries:
+        if not (isinstance(e, list) and len(e) == 4):
+            raise ValueError("array container entry is not [name, dtype, shape, offset]")
+        name, dtype, shape, off = e
+        dt = np.dtype(dtype)
+        if dt.hasobject or not all(isinstance(s, int) and s >= 0 for s in shape):
+            raise ValueError(f"array {name!r}: bad dtype or shape")
+        count = int(np.prod(shape, dtype=np.int64))
+        if not isinstance(off, int) or off < 0 or start + off + count * dt.itemsize > len(blob):
+            raise ValueError(f"array {name!r} runs past the end of its container")
+        out[str(name)] = np.frombuffer(blob, dt, count, start + off).reshape(tuple(shape))
+    return out

@@ -30,8 +30,9 @@ Layout (stdlib :mod:`sqlite3`, one file, rollback journal):
     from scan.json's ``map_pose`` (``semloc loop --export-submaps`` writes it), so that
     ``semloc relocalise`` answers in the map's frame from the database alone.
 ``index_cache(generation, blob)``
-    The in-memory index's arrays (counts of every descriptor, boswd included) as one
-    ``.npz``, written by the first reader after a change, so that a fresh process opens
+    The in-memory index's arrays (counts of every descriptor, boswd included) in one
+    blob (:func:`semloc.database.codec.pack_arrays`: raw arrays behind a JSON header,
+    read without a copy), written by the first reader after a change, so that a fresh process opens
     a large database without decoding every row (``index_open_s`` in ``semloc bench
     query``). A cache of another generation is ignored.
 
@@ -54,7 +55,6 @@ by another writer").
 
 from __future__ import annotations
 
-import io
 import logging
 import os
 import sqlite3
@@ -88,6 +88,8 @@ from .codec import (
     encode_graph,
     encode_objects,
     encode_sparse,
+    pack_arrays,
+    unpack_arrays,
 )
 
 log = logging.getLogger(__name__)
@@ -604,22 +606,24 @@ class PlaceDatabase:
         if row is None:
             return None
         try:
-            with np.load(io.BytesIO(row[0]), allow_pickle=False) as z:
-                names = bytes(z["names"]).decode("utf-8").split("\0")
-                n = len(names) // 3
-                if len(names) != 3 * n:
-                    raise ValueError("names do not come in threes")
-                scans, places = names[:n], names[n : 2 * n]
-                conditions = [c if c != "\x01" else None for c in names[2 * n :]]
-                counts = {
-                    d: sp.csr_matrix(
-                        (z[f"{d}_data"], z[f"{d}_indices"], z[f"{d}_indptr"]),
-                        shape=(n, DIMS[d]),
-                    )
-                    for d in DIMS
-                }
-                stats = {d: (z[f"{d}_col_total"], z[f"{d}_doc_freq"]) for d in DIMS}
-        except (OSError, ValueError, KeyError, TypeError, UnicodeDecodeError, zlib.error) as exc:
+            if not isinstance(row[0], bytes):
+                raise ValueError("not a blob")
+            z = unpack_arrays(row[0])
+            names = z["names"].tobytes().decode("utf-8").split("\0")
+            n = len(names) // 3
+            if len(names) != 3 * n:
+                raise ValueError("names do not come in threes")
+            scans, places = names[:n], names[n : 2 * n]
+            conditions = [c if c != "\x01" else None for c in names[2 * n :]]
+            counts = {
+                d: sp.csr_matrix(
+                    (z[f"{d}_data"], z[f"{d}_indices"], z[f"{d}_indptr"]),
+                    shape=(n, DIMS[d]),
+                )
+                for d in DIMS
+            }
+            stats = {d: (z[f"{d}_col_total"], z[f"{d}_doc_freq"]) for d in DIMS}
+        except (ValueError, KeyError, TypeError, UnicodeDecodeError) as exc:
             log.warning("%s: index cache unreadable (%s); rebuilding it", self.path, exc)
             return None
         index = PlaceIndex()
@@ -650,17 +654,14 @@ class PlaceDatabase:
             total, df = index.column_stats(d)
             arrays[f"{d}_col_total"] = np.asarray(total, np.float64)
             arrays[f"{d}_doc_freq"] = np.asarray(df, np.int64)
-        buf = io.BytesIO()
-        np.savez(buf, **arrays)
+        blob = pack_arrays(arrays)
         try:
             self._conn.execute(f"PRAGMA busy_timeout = {int(self.timeout * 100)}")
             with self._write():
                 if self._generation() != generation:
                     return
                 self._conn.execute("DELETE FROM index_cache")
-                self._conn.execute(
-                    "INSERT INTO index_cache VALUES (?, ?)", (generation, buf.getvalue())
-                )
+                self._conn.execute("INSERT INTO index_cache VALUES (?, ?)", (generation, blob))
         except DatabaseError as exc:  # a busy or read-only file: the next reader tries
             log.debug("index cache not written: %s", exc)
         except sqlite3.Error as exc:  # pragma: no cover - e.g. a read-only file system

@@ -819,3 +819,26 @@ def test_a_damaged_index_cache_is_rebuilt(tmp_path, caplog):
     assert again.scans == built.scans
     for d in DIMS:
         assert (again.counts(d) != built.counts(d)).nnz == 0
+
+
+def test_a_large_cloud_is_kept_within_the_byte_budget(box_room):
+    from semloc.database.codec import decode_cloud, encode_cloud, encode_cloud_within
+
+    pts, labs = box_room(spacing=0.01)  # a dense 4 x 3 x 2.5 m room
+    at4 = encode_cloud(pts, labs, 0.04)
+    # fits: the same record as encode_cloud
+    assert encode_cloud_within(pts, labs, 0.04, len(at4)) == at4
+    budget = len(at4) // 3
+    small = encode_cloud_within(pts, labs, 0.04, budget)
+    assert len(small) <= budget
+    p, lab, voxel = decode_cloud(small)
+    assert voxel > 0.04 * 1.5  # about sqrt(3) coarser
+    # still the same room: every kept point lies within a voxel of an original point
+    from scipy.spatial import cKDTree
+
+    d, _ = cKDTree(pts).query(p)
+    assert d.max() <= voxel * np.sqrt(3)
+    assert set(np.unique(lab)) <= set(np.unique(labs))
+    # a budget no voxel can meet stops at max_voxel
+    tiny = encode_cloud_within(pts, labs, 0.04, 10, max_voxel=0.2)
+    assert decode_cloud(tiny)[2] == pytest.approx(0.2)

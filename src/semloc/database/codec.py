@@ -289,6 +289,22 @@ def encode_cloud(points: np.ndarray, labels: np.ndarray, voxel: float) -> bytes:
     return head + struct.pack("<3q", *(int(v) for v in span)) + body
 
 
+def encode_cloud_within(
+    points: np.ndarray, labels: np.ndarray, voxel: float, max_bytes: int, max_voxel: float = 0.32
+) -> bytes:
+    """:func:`encode_cloud` at ``voxel``, or at the smallest coarser voxel (up to
+    ``max_voxel``) whose record fits ``max_bytes``: a record's size grows with the
+    number of occupied voxels, about as ``1 / voxel^2`` on surfaces, so each retry scales
+    the voxel by ``1.05 * sqrt(size / max_bytes)`` (at least 1.1x). A cloud that fits at
+    ``voxel`` is encoded exactly as :func:`encode_cloud` does."""
+    v = float(voxel)
+    while True:
+        blob = encode_cloud(points, labels, v)
+        if len(blob) <= max_bytes or v >= max_voxel:
+            return blob
+        v = min(max_voxel, v * max(1.1, 1.05 * float(np.sqrt(len(blob) / max_bytes))))
+
+
 def decode_cloud(blob: bytes) -> tuple[np.ndarray, np.ndarray, float]:
     """Inverse of :func:`encode_cloud`: (points (K, 3) float64 at the centres of their
     eighths, labels (K,) uint8, voxel). Raises ValueError on a damaged record."""

@@ -18,7 +18,8 @@ Layout (stdlib :mod:`sqlite3`, one file, rollback journal):
     derive from the objects (boswd) are not stored but computed at index load.
 ``clouds(scan, cloud)``
     Optional per scan: its labelled cloud reduced to one point per 4 cm voxel
-    (:func:`semloc.database.codec.encode_cloud`, about 20 KB for a rendered room), what
+    (:func:`semloc.database.codec.encode_cloud`, about 20 KB for a rendered room; a room
+    whose record would pass 64 KB is kept at a coarser voxel), what
     the align stage registers and refines; ``semloc db add --no-clouds`` leaves it out.
     A query never reads the scan folders a database was built from.
 ``stats(descriptor, places, col_total, doc_freq)``
@@ -84,7 +85,7 @@ from .codec import (
     decode_graph,
     decode_objects,
     decode_sparse,
-    encode_cloud,
+    encode_cloud_within,
     encode_graph,
     encode_objects,
     encode_sparse,
@@ -101,6 +102,9 @@ APPLICATION_ID = 0x53454D4C  # "SEML" in PRAGMA application_id: `file` can tell 
 VOCABULARY = ",".join(WORDS)
 DEFAULT_TIMEOUT = 5.0  # seconds a writer waits for another writer
 CLOUD_VOXEL = 0.04  # metres: the voxel a stored cloud keeps one point of (the ICP's)
+#: bytes a stored cloud may take: a larger room is kept at a coarser voxel
+#: (:func:`semloc.database.codec.encode_cloud_within`)
+CLOUD_MAX_BYTES = 64 * 1024
 CLOUD_CACHE = 64  # prepared clouds a database keeps in memory (least recently used out)
 _CHUNK = 4096  # rows encoded and inserted per executemany inside the one transaction
 
@@ -806,7 +810,7 @@ class PlaceDatabase:
         if unknown:
             raise DatabaseError(f"a cloud for scan {unknown[0]!r}, which is not added", self.path)
         try:  # encoded before the write lock is taken
-            blobs = [(s, encode_cloud(p, lab, CLOUD_VOXEL)) for s, (p, lab) in clouds.items()]
+            blobs = [(s, _cloud_record(p, lab)) for s, (p, lab) in clouds.items()]
         except ValueError as exc:
             raise DatabaseError(f"cannot store a cloud: {exc}", self.path) from None
         poses = []
@@ -1046,5 +1050,11 @@ def prepared_cloud(points: np.ndarray, labels: np.ndarray) -> LabelledCloud:
     """A labelled cloud as the database stores it (reduced and encoded, then decoded),
     prepared for ICP: a query side compared with stored clouds sees what they see.
     points: (N, 3); labels: (N,) sunrgbd37 ids."""
-    p, lab, voxel = decode_cloud(encode_cloud(points, labels, CLOUD_VOXEL))
+    p, lab, voxel = decode_cloud(_cloud_record(points, labels))
     return LabelledCloud(p, lab, voxel)
+
+
+def _cloud_record(points: np.ndarray, labels: np.ndarray) -> bytes:
+    """The stored record of a labelled cloud: :data:`CLOUD_VOXEL`, coarser for a room
+    whose record would exceed :data:`CLOUD_MAX_BYTES`."""
+    return encode_cloud_within(points, labels, CLOUD_VOXEL, CLOUD_MAX_BYTES)

@@ -40,7 +40,8 @@ class IcpConfig:
     the final overlap is measured on; radii: correspondence radius per
     stage, metres (each stage runs until the update is below ``tol`` or ``iterations``);
     huber: Huber threshold of the point-to-plane residual, metres; inlier_dist: distance
-    that counts a source point as overlapping; dof: 6 (full) or 4 (rotation about
+    that counts a source point as overlapping (scaled up by ``cloud voxel / voxel`` for
+    a cloud kept at a coarser voxel than ``voxel``); dof: 6 (full) or 4 (rotation about
     ``up`` plus translation); min_pairs: fewer correspondences than this stop ICP;
     structure: labels of the room's structure (sunrgbd37 wall, floor, ceiling), left out
     of ``object_overlap``; covisible_dist: a source point with any target point this
@@ -226,7 +227,10 @@ def icp(
         else np.arange(n_src)
     )
     x = transform(T, source.points[check])
-    d, _ = target.nearest(x, source.labels[check], config.inlier_dist)
+    # a cloud stored at a coarser voxel (a large room, docs/formats.md) has sparser
+    # points: the inlier distance grows with it, so the overlap measures the same thing
+    coarse = max(source.voxel, target.voxel) / config.voxel if config.voxel > 0 else 1.0
+    d, _ = target.nearest(x, source.labels[check], config.inlier_dist * max(1.0, coarse))
     ok = np.isfinite(d)
     pairs = int(ok.sum())
     rmse = float(np.sqrt(np.mean(d[ok] ** 2))) if pairs else float("nan")

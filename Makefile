@@ -18,7 +18,7 @@ $(VENV)/.installed: pyproject.toml | $(BIN)/python
 	touch $@
 
 $(VENV)/.installed-dev: pyproject.toml | $(BIN)/python
-	$(BIN)/python -m pip install --quiet -e '.[dev,onnx,tflite,fast,loop,appearance,rosbag]'
+	$(BIN)/python -m pip install --quiet -e '.[dev,onnx,tflite,fast,loop,appearance,rosbag,dask]'
 	touch $@ $(VENV)/.installed
 
 install: $(VENV)/.installed

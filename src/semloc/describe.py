@@ -108,6 +108,53 @@ def labelled_cloud(scan_dir: Path) -> tuple[Path, str]:
     return scan_dir / "cloud.ply", read_scan_info(scan_dir).label_set
 
 
+def describe_labelled(
+    info,
+    points: np.ndarray,
+    labels: np.ndarray,
+    label_set: str,
+    *,
+    colors: np.ndarray | None = None,
+    confidence: np.ndarray | None = None,
+    config: DescribeConfig | None = None,
+    source: Path | None = None,
+) -> Place:
+    """What :func:`describe_scan` makes of a scan's labelled cloud, given as arrays: the
+    :class:`Place` of scan ``info`` (a :class:`semloc.io.scan.ScanInfo`: name, place,
+    condition, up). points: (N, 3); labels: (N,) integer ids in ``label_set``; colors:
+    (N, 3) uint8 or None; confidence: (N,) float (a fused cloud's), points below
+    ``config.min_confidence`` count as unlabelled. source: the file the arrays came from,
+    named by a FormatError."""
+    cfg = config or DescribeConfig()
+    where = source if source is not None else info.path
+    if cfg.min_confidence > 0 and confidence is not None:
+        low = confidence < cfg.min_confidence
+        labels = np.where(low, 0, labels).astype(labels.dtype)
+    if not np.issubdtype(labels.dtype, np.integer):
+        raise FormatError(f"vertex property 'label' must be integer, found {labels.dtype}", where)
+    try:
+        place, _ = describe_cloud(
+            points,
+            labels,
+            label_set,
+            config,
+            scan=info.name,
+            place=info.place,
+            condition=info.condition,
+            colors=colors,
+            up=info.up,
+        )
+    except FormatError:
+        raise
+    except Exception as exc:
+        from .errors import LabelSetError
+
+        if isinstance(exc, LabelSetError):
+            raise FormatError(exc.message, where) from None
+        raise
+    return place
+
+
 def describe_scan(
     scan_dir: str | os.PathLike[str],
     config: DescribeConfig | None = None,
@@ -125,34 +172,16 @@ def describe_scan(
     if not path.exists():
         raise FormatError("missing: describe needs a labelled cloud.ply or fused.ply", path)
     cloud = read_ply(path, require=("label",))
-    labels = cloud.properties["label"]
-    colors = cloud.colors
-    cfg = config or DescribeConfig()
-    if cfg.min_confidence > 0 and "confidence" in cloud.properties:
-        low = cloud.properties["confidence"] < cfg.min_confidence
-        labels = np.where(low, 0, labels).astype(labels.dtype)
-    if not np.issubdtype(labels.dtype, np.integer):
-        raise FormatError(f"vertex property 'label' must be integer, found {labels.dtype}", path)
-    try:
-        place, _ = describe_cloud(
-            cloud.points,
-            labels,
-            label_set,
-            config,
-            scan=info.name,
-            place=info.place,
-            condition=info.condition,
-            colors=colors,
-            up=info.up,
-        )
-    except FormatError:
-        raise
-    except Exception as exc:
-        from .errors import LabelSetError
-
-        if isinstance(exc, LabelSetError):
-            raise FormatError(exc.message, path) from None
-        raise
+    place = describe_labelled(
+        info,
+        cloud.points,
+        cloud.properties["label"],
+        label_set,
+        colors=cloud.colors,
+        confidence=cloud.properties.get("confidence"),
+        config=config,
+        source=path,
+    )
     if write:
         write_place(info.place_path, place)
     return place

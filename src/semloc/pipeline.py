@@ -36,7 +36,6 @@ def scan_cloud(scan_dir: str | os.PathLike[str]) -> tuple[np.ndarray, np.ndarray
     known from place.json alone)."""
     from .describe import labelled_cloud
     from .io.ply import read_ply
-    from .labels import get_label_set
 
     scan_dir = Path(scan_dir)
     if not (scan_dir / "scan.json").exists():
@@ -47,10 +46,16 @@ def scan_cloud(scan_dir: str | os.PathLike[str]) -> tuple[np.ndarray, np.ndarray
     cloud = read_ply(path)
     if "label" not in cloud.properties:
         return None
+    return cloud.points, sunrgbd37_labels(cloud.properties["label"], label_set)
+
+
+def sunrgbd37_labels(raw: np.ndarray, label_set: str) -> np.ndarray:
+    """(N,) label ids of ``label_set`` as sunrgbd37 ids (ids outside the set: 0)."""
+    from .labels import get_label_set
+
     table = get_label_set(label_set).to_sunrgbd37
-    raw = cloud.properties["label"].astype(np.int64)
-    labels = table[np.where((raw >= 0) & (raw < len(table)), raw, 0)]
-    return cloud.points, labels
+    raw = np.asarray(raw).astype(np.int64)
+    return table[np.where((raw >= 0) & (raw < len(table)), raw, 0)]
 
 
 class CloudCache:
@@ -128,9 +133,17 @@ class FusedScan:
 
 
 def fuse_scan_arrays(
-    scan_dir: str | os.PathLike[str], config=None, *, use_depth: bool = True, on_frame=None
+    scan_dir: str | os.PathLike[str],
+    config=None,
+    *,
+    use_depth: bool = True,
+    on_frame=None,
+    frames=None,
 ) -> FusedScan:
-    """The fusion of :func:`fuse_scan` without writing anything."""
+    """The fusion of :func:`fuse_scan` without writing anything. frames: the per-pose
+    (H, W, 37) probabilities in pose order (an iterable, e.g. a segmenter's output as it
+    comes, what ``semloc batch --segment`` fuses without writing semantics/), read from
+    semantics/*.npz when None."""
     from .errors import FormatError, InputError
     from .fusion import Fuser, FusionConfig
     from .io.images import read_depth
@@ -152,11 +165,15 @@ def fuse_scan_arrays(
     cloud = read_ply(scan / "cloud.ply")
     poses = read_tum_poses(scan / "poses.txt")
     sem_dir = scan / "semantics"
-    files = sorted(sem_dir.glob("*.npz")) if sem_dir.is_dir() else []
-    if not files:
-        raise InputError("no .npz files (run `semloc segment` first)", sem_dir)
-    if len(files) != len(poses):
-        raise InputError(f"{len(files)} .npz files for {len(poses)} poses in poses.txt", sem_dir)
+    if frames is None:
+        files = sorted(sem_dir.glob("*.npz")) if sem_dir.is_dir() else []
+        if not files:
+            raise InputError("no .npz files (run `semloc segment` first)", sem_dir)
+        if len(files) != len(poses):
+            raise InputError(
+                f"{len(files)} .npz files for {len(poses)} poses in poses.txt", sem_dir
+            )
+        frames = (read_probs(f) for f in files)
     depth_files: list[Path | None] = [None] * len(poses)
     depth_dir = scan / "depth"
     if use_depth and depth_dir.is_dir():
@@ -168,8 +185,9 @@ def fuse_scan_arrays(
     depth_K = None if dintr is None else (dintr["fx"], dintr["fy"], dintr["cx"], dintr["cy"])
     config = config or FusionConfig()
     fuser = Fuser(cloud.points, K, width, height, N_CLASSES, config, depth_K=depth_K)
-    for T, f, d in zip(poses, files, depth_files, strict=True):
-        probs = read_probs(f)
+    n_frames = 0
+    for T, probs, d in zip(poses, frames, depth_files):
+        n_frames += 1
         depth = None if d is None else read_depth(d, info.depth_scale)
         if depth is not None and dintr is not None:
             size = (int(dintr["width"]), int(dintr["height"]))
@@ -182,6 +200,8 @@ def fuse_scan_arrays(
         fuser.add_frame(T, probs, depth)
         if on_frame is not None:
             on_frame()
+    if n_frames != len(poses):
+        raise InputError(f"{n_frames} segmented frames for {len(poses)} poses in poses.txt", scan)
     probs, counts = fuser.result()
     used_depth = depth_files[0] is not None if depth_files else False
     facts = {

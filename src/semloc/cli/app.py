@@ -23,9 +23,10 @@ app = typer.Typer(
 
 
 def _register() -> None:
-    from . import bench, db, demo, evaluate, fuse, importers, loop, scan, segment, sim
+    from . import batch, bench, db, demo, evaluate, fuse, importers, loop, scan, segment, sim
 
-    for module in (scan, sim, db, evaluate, demo, bench, segment, fuse, importers, loop):
+    modules = (scan, sim, db, batch, evaluate, demo, bench, segment, fuse, importers, loop)
+    for module in modules:
         module.register(app)
 
 

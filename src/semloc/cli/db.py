@@ -63,9 +63,9 @@ def add(
     each scan's labelled cloud reduced to 4 cm voxels (what the dense decision aligns):
     a query never reads the scan folders again."""
     from ..database import PlaceDatabase
+    from ..database.rows import add_rows, scan_row
     from ..errors import DatabaseError, InputError
     from ..io.scan import read_scan_info
-    from ..pipeline import load_or_describe, scan_cloud
 
     # a bad database file fails before any scan is described (an empty file is a new
     # database: what a writer killed while creating one leaves)
@@ -84,46 +84,21 @@ def add(
         if name in seen:
             raise InputError(f"scan name {name!r} also used by {seen[name]}", s)
         seen[name] = s
-    places, clouds, map_poses = [], {}, {}
+    rows = []
     with progress(len(scans), "describe") as (bar, task):
         for s in scans:
-            places.append(load_or_describe(s))
-            cloud = None if no_clouds else scan_cloud(s)
-            if cloud is not None:
-                clouds[places[-1].scan] = cloud
-            pose = read_scan_info(s).extra.get("map_pose")
-            if pose is not None:
-                map_poses[places[-1].scan] = _map_pose(pose, s)
+            rows.append(scan_row(s, clouds=not no_clouds))
             bar.advance(task)
+    n_clouds = sum(r.cloud is not None for r in rows)
     with PlaceDatabase.open(db, create=True) as database:
-        added = database.add(places, replace=replace, clouds=clouds, map_poses=map_poses)
+        added = add_rows(database, rows, replace=replace)
         total = len(database)
-    doc = {"db": str(db), "added": added, "clouds": len(clouds), "scans": total}
+    doc = {"db": str(db), "added": added, "clouds": n_clouds, "scans": total}
     if json_out:
         print_json(doc)
     else:
-        with_clouds = f" ({len(clouds)} with clouds)" if not no_clouds else ""
+        with_clouds = f" ({n_clouds} with clouds)" if not no_clouds else ""
         print(f"{db}: added {added} scan{'s' * (added != 1)}{with_clouds}, {total} in total")
-
-
-def _map_pose(value: Any, scan: Path):
-    """scan.json's ``map_pose`` as a rigid (4, 4) pose, or a one-line error."""
-    import numpy as np
-
-    from ..errors import FormatError
-
-    try:
-        T = np.asarray(value, dtype=np.float64)
-    except (TypeError, ValueError):
-        T = None
-    rigid = (
-        T is not None and T.shape == (4, 4) and bool(np.isfinite(T).all())
-        and np.allclose(T[3], [0, 0, 0, 1]) and np.allclose(T[:3, :3] @ T[:3, :3].T, np.eye(3),
-                                                           atol=1e-6)
-    )  # fmt: skip
-    if not rigid:
-        raise FormatError("map_pose must be a rigid 4x4 pose", Path(scan) / "scan.json")
-    return T
 
 
 @db_app.command("query")

@@ -30,6 +30,11 @@ Layout (stdlib :mod:`sqlite3`, one file, rollback journal):
     Optional per scan: its pose in a map's frame (16 float64, ``p_map = pose @ p_scan``),
     from scan.json's ``map_pose`` (``semloc loop --export-submaps`` writes it), so that
     ``semloc relocalise`` answers in the map's frame from the database alone.
+``hashes(scan, hash)``
+    Optional per scan: the content hash of what its row was built from
+    (:func:`semloc.database.rows.content_hash`: the scan folder's input files and the
+    stages that ran), so that ``semloc batch`` skips a scan already added from the same
+    content and resumes a run that was killed.
 ``index_cache(generation, blob)``
     The in-memory index's arrays (counts of every descriptor, boswd included) in one
     blob (:func:`semloc.database.codec.pack_arrays`: raw arrays behind a JSON header,
@@ -109,6 +114,7 @@ CLOUD_CACHE = 64  # prepared clouds a database keeps in memory (least recently u
 _CHUNK = 4096  # rows encoded and inserted per executemany inside the one transaction
 
 _MAP_POSES = "CREATE TABLE IF NOT EXISTS map_poses (scan TEXT PRIMARY KEY, pose BLOB NOT NULL)"
+_HASHES = "CREATE TABLE IF NOT EXISTS hashes (scan TEXT PRIMARY KEY, hash TEXT NOT NULL)"
 _SCHEMA = (
     "CREATE TABLE meta (key TEXT PRIMARY KEY, value TEXT NOT NULL)",
     """CREATE TABLE places (
@@ -131,6 +137,7 @@ _SCHEMA = (
     "CREATE TABLE clouds (scan TEXT PRIMARY KEY, cloud BLOB NOT NULL)",
     "CREATE TABLE index_cache (generation INTEGER NOT NULL, blob BLOB NOT NULL)",
     _MAP_POSES,
+    _HASHES,
 )
 _TABLES = ("meta", "places", "stats")
 
@@ -763,6 +770,22 @@ class PlaceDatabase:
             return None
         return np.frombuffer(row[0], "<f8").reshape(4, 4).astype(np.float64)
 
+    def content_hashes(self, scans: Sequence[str] | None = None) -> dict[str, str]:
+        """{scan: content hash} of the given scans (all when None) that were added with
+        one (``semloc db add`` and ``semloc batch`` record it; an earlier semloc did not)."""
+        if "hashes" not in self._tables():
+            return {}
+        if scans is None:
+            return dict(self._execute("SELECT scan, hash FROM hashes").fetchall())
+        out: dict[str, str] = {}
+        scans = list(scans)
+        for lo in range(0, len(scans), 500):
+            part = scans[lo : lo + 500]
+            marks = ",".join("?" * len(part))
+            sql = f"SELECT scan, hash FROM hashes WHERE scan IN ({marks})"
+            out.update(self._execute(sql, part).fetchall())
+        return out
+
     def _places_of(self, scans: Sequence[str]) -> list[Place | None]:
         """The stored places of ``scans`` (None where absent), in that order, without
         graph edges (what verification needs), read and decoded together."""
@@ -781,16 +804,22 @@ class PlaceDatabase:
         replace: bool = False,
         clouds: Mapping[str, tuple[np.ndarray, np.ndarray]] | None = None,
         map_poses: Mapping[str, np.ndarray] | None = None,
+        hashes: Mapping[str, str] | None = None,
     ) -> int:
         """Add scans in one transaction; returns how many. A scan already present is an
         error (nothing is added) unless ``replace``, which swaps its row, statistics and
         cloud. clouds: scan name -> (points (N, 3), labels (N,) sunrgbd37 ids), its
         labelled cloud, stored reduced (:func:`semloc.database.codec.encode_cloud`) for
-        the align stage; map_poses: scan name -> (4, 4) its pose in a map's frame."""
+        the align stage; map_poses: scan name -> (4, 4) its pose in a map's frame;
+        hashes: scan name -> the content hash its row was built from."""
         if not places:
             return 0
         return self.add_arrays(
-            PlaceArrays.from_places(places), replace=replace, clouds=clouds, map_poses=map_poses
+            PlaceArrays.from_places(places),
+            replace=replace,
+            clouds=clouds,
+            map_poses=map_poses,
+            hashes=hashes,
         )
 
     def add_arrays(
@@ -799,6 +828,7 @@ class PlaceDatabase:
         replace: bool = False,
         clouds: Mapping[str, tuple[np.ndarray, np.ndarray]] | None = None,
         map_poses: Mapping[str, np.ndarray] | None = None,
+        hashes: Mapping[str, str] | None = None,
     ) -> int:
         """:meth:`add` for a batch given as arrays (the bulk path; same encoding)."""
         batch.validate()
@@ -820,6 +850,12 @@ class PlaceDatabase:
                 raise DatabaseError(f"map pose of {s!r}: not a finite 4x4 of an added scan",
                                     self.path)  # fmt: skip
             poses.append((s, T.astype("<f8").tobytes()))
+        digests = []
+        for s, h in (hashes or {}).items():
+            if s not in set(batch.scans) or not isinstance(h, str) or not h:
+                raise DatabaseError(f"content hash of {s!r}: not a string of an added scan",
+                                    self.path)  # fmt: skip
+            digests.append((s, h))
         now = time.time()
         replaced = 0
         with self._write():
@@ -855,6 +891,9 @@ class PlaceDatabase:
             if poses:
                 self._conn.execute(_MAP_POSES)
                 self._conn.executemany("INSERT INTO map_poses (scan, pose) VALUES (?, ?)", poses)
+            if digests:
+                self._conn.execute(_HASHES)
+                self._conn.executemany("INSERT INTO hashes (scan, hash) VALUES (?, ?)", digests)
             self._bump_generation()
         for s in batch.scans:
             self._clouds.pop(s, None)
@@ -920,7 +959,7 @@ class PlaceDatabase:
                 f"SELECT scan FROM places WHERE id IN ({marks})", part
             )]  # fmt: skip
             self._conn.execute(f"DELETE FROM places WHERE id IN ({marks})", part)
-            for table in ("clouds", "map_poses"):
+            for table in ("clouds", "map_poses", "hashes"):
                 if table in self._tables():
                     self._conn.execute(
                         f"DELETE FROM {table} WHERE scan IN ({','.join('?' * len(scans))})",

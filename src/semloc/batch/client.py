@@ -1,0 +1,234 @@
+"""The client loop of ``semloc batch``: submit every scan to Dask, add each finished one.
+
+The client is the database's only writer: it adds each scan's row in its own transaction
+as the scan's task completes (:func:`semloc.database.rows.add_rows`), so that a client
+killed at any moment leaves every finished scan in the database and none half-added.
+Before submitting, scans already in the database with the same content hash are skipped:
+re-running a killed batch continues where it stopped. A task that raises is reported
+with its one-line error and the others go on; a worker that dies mid-task loses nothing
+(the scheduler reruns the task elsewhere, and ``retries`` resubmits a task that failed).
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from collections.abc import Callable, Sequence
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from ..errors import DependencyError, InputError, SemlocError
+from .core import STAGE_NAMES, BatchConfig, TaskResult, run_scan
+
+DEFAULT_RETRIES = 2  # extra attempts of a task that raised (a flaky file system, a worker)
+
+
+def require_dask():
+    """``distributed`` (imported lazily), or a DependencyError naming the extra."""
+    try:
+        import distributed
+    except ImportError:
+        raise DependencyError(
+            "semloc batch and --scheduler need Dask: pip install 'semloc[dask]'"
+        ) from None
+    return distributed
+
+
+@contextmanager
+def dask_client(scheduler: str = "local", workers: int = 2, *, processes: bool = True):
+    """A ``distributed.Client``: ``local`` starts a LocalCluster of ``workers`` worker
+    processes (one thread each; ``processes=False``: threads of this process), anything
+    else is the address of a running ``dask scheduler`` (``tcp://HOST:8786``)."""
+    distributed = require_dask()
+    if scheduler == "local":
+        if workers < 1:
+            raise InputError(f"--workers must be >= 1, found {workers}")
+        cluster = distributed.LocalCluster(
+            n_workers=workers,
+            threads_per_worker=1,
+            processes=processes,
+            dashboard_address=None,
+            silence_logs=40,  # logging.ERROR: a restarted worker is reported by the summary
+        )
+        try:
+            with distributed.Client(cluster) as client:
+                yield client
+        finally:
+            cluster.close()
+        return
+    try:
+        client = distributed.Client(scheduler, timeout="10s")
+    except (OSError, TimeoutError, ValueError) as exc:
+        raise InputError(f"--scheduler {scheduler}: cannot connect ({one_line(exc)})") from None
+    try:
+        yield client
+    finally:
+        client.close()
+
+
+def one_line(exc: BaseException) -> str:
+    """An error as one line: a SemlocError's own message, else ``Type: first line``."""
+    if isinstance(exc, SemlocError):
+        return str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+    text = str(exc).strip().splitlines()
+    return f"{type(exc).__name__}: {text[0]}" if text else type(exc).__name__
+
+
+@dataclass
+class BatchSummary:
+    """What a batch did: per scan folder one of added / skipped / failed (with its
+    one-line error), the per-stage seconds summed over the added scans, wall time."""
+
+    db: str
+    scans: int = 0
+    added: list[str] = field(default_factory=list)
+    skipped: list[str] = field(default_factory=list)
+    failed: list[dict[str, str]] = field(default_factory=list)
+    stage_seconds: dict[str, float] = field(default_factory=lambda: dict.fromkeys(STAGE_NAMES, 0.0))
+    seconds: float = 0.0
+    workers: int = 0
+    scheduler: str = "local"
+    stages: str = "describe"
+    in_database: int = 0
+
+    def to_json(self) -> dict[str, Any]:
+        """The ``semloc batch --json`` document (keys in docs/batch.md)."""
+        n = len(self.added)
+        return {
+            "db": self.db,
+            "scheduler": self.scheduler,
+            "workers": self.workers,
+            "stages": self.stages,
+            "scans": self.scans,
+            "added": n,
+            "skipped": len(self.skipped),
+            "failed": len(self.failed),
+            "failures": list(self.failed),
+            "added_scans": list(self.added),
+            "skipped_scans": list(self.skipped),
+            "in_database": self.in_database,
+            "seconds": round(self.seconds, 3),
+            "scans_per_minute": round(60 * n / self.seconds, 2) if n and self.seconds else None,
+            "stage_seconds": {k: round(v, 3) for k, v in self.stage_seconds.items()},
+        }
+
+
+def run_batch(
+    scans: Sequence[str | os.PathLike[str]],
+    db: str | os.PathLike[str],
+    config: BatchConfig | None = None,
+    *,
+    client=None,
+    scheduler: str = "local",
+    workers: int = 2,
+    replace: bool = False,
+    retries: int = DEFAULT_RETRIES,
+    on_event: Callable[[str, str], None] | None = None,
+) -> BatchSummary:
+    """Run ``config``'s stages on every scan folder on Dask and add the rows to ``db``.
+
+    client: a ``distributed.Client`` to use (else one from :func:`dask_client` with
+    ``scheduler`` and ``workers``). A scan whose name is already in the database is
+    skipped when its stored content hash equals the folder's now; with another hash (or
+    none stored) it is a failure unless ``replace``, which recomputes and replaces it.
+    on_event(kind, scan): ``"skipped"``, ``"added"`` or ``"failed"`` for each scan
+    folder as it is decided (progress). Raises only for the database itself (a bad
+    file) or the scheduler; every per-scan problem is in the summary's ``failed``.
+    """
+    from ..database import PlaceDatabase
+    from ..database.rows import add_rows, content_hash
+    from ..io.scan import read_scan_info
+
+    config = config or BatchConfig()
+    require_dask()
+    start = time.perf_counter()
+    summary = BatchSummary(db=str(db), scans=len(scans), scheduler=scheduler,
+                           stages=config.stages)  # fmt: skip
+    emit = on_event or (lambda kind, scan: None)
+
+    def fail(scan: Path, error: str) -> None:
+        summary.failed.append({"scan": str(scan), "error": error})
+        emit("failed", str(scan))
+
+    todo: list[tuple[Path, str]] = []
+    seen: dict[str, Path] = {}
+    with PlaceDatabase.open(db, create=True) as database:
+        names = []
+        for s in map(Path, scans):
+            try:
+                name = read_scan_info(s).name
+            except SemlocError as exc:
+                fail(s, one_line(exc))
+                continue
+            if name in seen:
+                fail(s, f"scan name {name!r} also used by {seen[name]}")
+                continue
+            seen[name] = s
+            names.append((s, name))
+        stored = database.content_hashes([n for _, n in names])
+        present = {n for _, n in names if n in database}
+        for s, name in names:
+            if name not in present:
+                todo.append((s, name))
+                continue
+            try:
+                now = content_hash(s, config.stages)
+            except SemlocError as exc:
+                fail(s, one_line(exc))
+                continue
+            if stored.get(name) == now:
+                summary.skipped.append(str(s))
+                emit("skipped", str(s))
+            elif replace:
+                todo.append((s, name))
+            else:
+                why = "with other content" if name in stored else "without a content hash"
+                fail(s, f"scan {name!r} already in the database {why} (use --replace)")
+        if todo:
+            with _client(client, scheduler, workers) as c:
+                summary.workers = len(c.scheduler_info().get("workers", {}))
+                _collect(c, todo, config, database, summary, replace, retries, emit, add_rows)
+        summary.in_database = len(database)
+    summary.seconds = time.perf_counter() - start
+    return summary
+
+
+@contextmanager
+def _client(client, scheduler: str, workers: int):
+    if client is not None:
+        yield client
+        return
+    with dask_client(scheduler, workers) as c:
+        yield c
+
+
+def _collect(client, todo, config, database, summary, replace, retries, emit, add_rows) -> None:
+    """Submit every scan, add each as it completes (one transaction each)."""
+    distributed = require_dask()
+    futures = {}
+    for s, name in todo:
+        f = client.submit(run_scan, str(s), config, retries=retries, pure=False,
+                          key=f"semloc-scan-{name}-{os.urandom(4).hex()}")  # fmt: skip
+        futures[f] = s
+    for f in distributed.as_completed(list(futures)):
+        s = futures.pop(f)
+        try:
+            result: TaskResult = f.result()
+        except Exception as exc:
+            summary.failed.append({"scan": str(s), "error": one_line(exc)})
+            emit("failed", str(s))
+            continue
+        finally:
+            f.release()
+        try:
+            add_rows(database, [result.row], replace=replace)
+        except SemlocError as exc:
+            summary.failed.append({"scan": str(s), "error": one_line(exc)})
+            emit("failed", str(s))
+            continue
+        summary.added.append(str(s))
+        for k, v in result.seconds.items():
+            summary.stage_seconds[k] = summary.stage_seconds.get(k, 0.0) + v
+        emit("added", str(s))

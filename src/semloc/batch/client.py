@@ -23,6 +23,7 @@ from ..errors import DependencyError, InputError, SemlocError
 from .core import STAGE_NAMES, BatchConfig, TaskResult, run_scan
 
 DEFAULT_RETRIES = 2  # extra attempts of a task that raised (a flaky file system, a worker)
+CONNECT_TIMEOUT = 10.0  # seconds to reach a scheduler given by its address
 
 
 def require_dask():
@@ -59,7 +60,7 @@ def dask_client(scheduler: str = "local", workers: int = 2, *, processes: bool =
             cluster.close()
         return
     try:
-        client = distributed.Client(scheduler, timeout="10s")
+        client = distributed.Client(scheduler, timeout=f"{CONNECT_TIMEOUT}s")
     except (OSError, TimeoutError, ValueError) as exc:
         raise InputError(f"--scheduler {scheduler}: cannot connect ({one_line(exc)})") from None
     try:

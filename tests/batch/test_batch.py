@@ -326,3 +326,21 @@ def test_segment_fuse_row_is_what_segment_fuse_db_add_store(tmp_path):
         np.testing.assert_array_equal(x, y)
     # segmenting and fusing by hand wrote outputs, not inputs: the content is the same
     assert content_hash(copy, config.stages) == r.row.content_hash
+
+
+def test_evaluate_on_dask_gives_the_pool_result(tmp_path, cluster, capsys):
+    """`semloc evaluate --scheduler ADDRESS`: the leave-one-out queries as Dask tasks,
+    the same summary as the queries run in this process."""
+    from semloc.bench.synth import synthetic_places
+    from semloc.io.place import write_place
+
+    for place in synthetic_places(10, seed=5):
+        folder = tmp_path / "scans" / place.scan
+        write_scan_info(ScanInfo(path=folder, name=place.scan, place=place.place,
+                                 condition=place.condition))  # fmt: skip
+        write_place(folder / "place.json", place)
+    docs = []
+    for extra in (["--workers", "1"], ["--scheduler", cluster.scheduler_address]):
+        assert main(["evaluate", str(tmp_path / "scans"), "--json", *extra]) == 0
+        docs.append(json.loads(capsys.readouterr().out))
+    assert docs[0]["descriptors"] and docs[0] == docs[1]

@@ -45,11 +45,16 @@ def print_tables(summary: dict[str, Any]) -> None:
 
 
 def leave_one_out(
-    scans: list[Path], config: Path | None = None, workers: int = 1, baselines: str | None = None
+    scans: list[Path],
+    config: Path | None = None,
+    workers: int = 1,
+    baselines: str | None = None,
+    scheduler: str | None = None,
 ) -> tuple[list, Any, dict[str, Any]]:
     """Describe (or read) every scan and run the leave-one-out evaluation, with progress
     bars; ``config`` (a match config JSON) replaces the default decision; the queries
-    run in ``workers`` processes; ``baselines`` (``"appearance,geometry,oracle"``) adds
+    run in ``workers`` processes (on Dask when ``scheduler``: ``local`` or an address);
+    ``baselines`` (``"appearance,geometry,oracle"``) adds
     their rows (:mod:`semloc.baselines`). Returns (places, evaluation, summary)."""
     from ..baselines.evaluate import check_inputs, parse_baselines
 
@@ -73,6 +78,7 @@ def leave_one_out(
             truth_poses=truth_poses(scans),
             facets=scan_facets(scans),
             workers=workers,
+            scheduler=scheduler,
         )
     summary = summarise(ev)
     _add_baselines(summary, ev, names, scans, workers)
@@ -121,6 +127,16 @@ def evaluate(
             "Default: none."
         ),
     ] = "",
+    scheduler: Annotated[
+        str | None,
+        typer.Option(
+            "--scheduler",
+            help="Run the queries as Dask tasks (pip install 'semloc[dask]'): 'local' (a "
+            "LocalCluster of --workers processes) or the address of a running `dask "
+            "scheduler` whose workers see the scan folders at the same paths. Default: "
+            "the queries run in this machine's own process pool (--workers).",
+        ),
+    ] = None,
     json_out: Annotated[bool, typer.Option("--json", help="Print the summary as JSON.")] = False,
 ) -> None:
     """Leave-one-out: every scan is a query against all the others.
@@ -135,8 +151,12 @@ def evaluate(
         from ..matching.config import load_config
 
         load_config(str(config))
+    if scheduler is not None:  # without Dask: one line before any scan is read
+        from ..batch.client import require_dask
+
+        require_dask()
     scans = dataset_scans(dataset)
-    places, ev, summary = leave_one_out(scans, config, workers, baselines)
+    places, ev, summary = leave_one_out(scans, config, workers, baselines, scheduler)
     if "default" in ev.outcomes:  # why each wrong query of the default decision failed
         from ..evaluate.misses import classify_misses, shortlist_of
 

@@ -97,6 +97,8 @@ def evaluate_places(
     truth_poses: Sequence[np.ndarray | None] | None = None,
     facets: Sequence[dict[str, str]] | None = None,
     workers: int = 1,
+    scheduler: str | None = None,
+    client=None,
 ) -> Evaluation:
     """Leave-one-out over ``places`` for each method. ``on_query(i)`` reports progress.
 
@@ -107,12 +109,18 @@ def evaluate_places(
     conditions by facet (``{"lighting": "dim", ...}``), tabulated as ``by_<facet>``.
     workers > 1 runs the queries in that many processes (``clouds`` must then be
     picklable, as :func:`semloc.evaluate.run.cloud_source` is); the result is the same.
+    scheduler: run the queries as Dask tasks instead (``semloc[dask]``): ``"local"`` (a
+    LocalCluster of ``workers`` processes) or a ``dask scheduler``'s address, whose
+    workers must see the scan folders ``clouds`` reads at the same paths; client: a
+    ``distributed.Client`` to use instead. The result is the same.
     """
     methods = dict(methods or METHODS)
     job = _LeaveOneOut(places, methods, clouds, truth_poses, facets)
     result = Evaluation(outcomes={m: [] for m in methods}, configs=methods)
     n = len(places)
-    if workers <= 1 or n < 4:
+    if scheduler is not None or client is not None:
+        per_query = _on_dask(job, n, scheduler or "local", workers, client, on_query)
+    elif workers <= 1 or n < 4:
         per_query = []
         for i in range(n):
             per_query.append(job(i))
@@ -135,6 +143,31 @@ def evaluate_places(
         for name, out in outs.items():
             result.outcomes[name].append(out)
     return result
+
+
+def _on_dask(job, n: int, scheduler: str, workers: int, client, on_query) -> list:
+    """The n queries of ``job`` as Dask tasks (the job sent once to every worker)."""
+    from contextlib import nullcontext
+
+    from ..batch.client import DEFAULT_RETRIES, dask_client, require_dask
+
+    distributed = require_dask()
+    per_query: list = [None] * n
+    with nullcontext(client) if client is not None else dask_client(scheduler, workers) as c:
+        remote = c.scatter(job, broadcast=True, hash=False)
+        futures = {
+            c.submit(_call_job, remote, i, retries=DEFAULT_RETRIES, pure=False): i for i in range(n)
+        }
+        for f in distributed.as_completed(list(futures)):
+            i = futures[f]
+            per_query[i] = f.result()
+            if on_query is not None:
+                on_query(i)
+    return per_query
+
+
+def _call_job(job: _LeaveOneOut, i: int) -> dict[str, QueryOutcome]:
+    return job(i)
 
 
 class _LeaveOneOut:

@@ -473,6 +473,56 @@ def loop(
     _print_doc(doc, json_out)
 
 
+@bench_app.command("batch")
+def batch(
+    scans: Annotated[
+        int, typer.Option("--scans", min=2, help="Point-sampled scans (describe only).")
+    ] = 8,
+    rendered: Annotated[
+        int,
+        typer.Option(
+            "--rendered", min=0, help="Rendered scans (segment + fuse + describe; 0: skip)."
+        ),
+    ] = 4,
+    frames: Annotated[int, typer.Option("--frames", min=1, help="Frames per rendered scan.")] = 6,
+    seed: Annotated[int, typer.Option("--seed", help="Seed of the simulated scans.")] = 0,
+    json_out: JsonDoc = False,
+) -> None:
+    """Scans per minute of `semloc batch` on 1 and 2 local Dask workers, describe only and
+    segment (sim) + fuse + describe, against the same scans run one after the other
+    without Dask; per-stage seconds per scan, and the load average (pip install
+    'semloc[dask]')."""
+    from ..batch.client import require_dask
+    from ..bench.batch import run
+
+    require_dask()
+    doc = run(scans=scans, rendered=rendered, frames=frames, seed=seed)
+    if json_out:
+        print_json(doc)
+        return
+    from rich.console import Console
+    from rich.table import Table
+
+    t = Table(title="semloc batch: scans per minute")
+    for h in ("workload", "serial", "1 worker", "2 workers", "2 vs 1", "bottleneck"):
+        t.add_column(h, justify="left" if h == "workload" else "right")
+    for key in ("describe", "segment_fuse_describe"):
+        if key not in doc:
+            continue
+        w = doc[key]
+        t.add_row(
+            key,
+            f"{w['reference_serial']['scans_per_minute']:.1f}",
+            f"{w['workers']['1']['scans_per_minute']:.1f}",
+            f"{w['workers']['2']['scans_per_minute']:.1f}",
+            f"{w['speedup_2_vs_1']:.2f}x",
+            w["bottleneck_stage"],
+        )
+    Console().print(t)
+    load = ", ".join(f"{x:.2f}" for x in doc["load_average_before"])
+    err_console.print(f"load average before: {load} on {doc['cpu_count']} cores")
+
+
 def _print_doc(doc: dict, json_out: bool) -> None:
     """A benchmark's document: JSON on stdout, or one ``key: value`` line per entry."""
     if json_out:

@@ -1,0 +1,124 @@
+"""``semloc bench batch``: scans per minute of ``semloc batch`` on 1 and 2 local workers.
+
+Two workloads on simulated scans: ``describe`` (point-sampled scans, the row of ``db
+add``) and ``segment_fuse_describe`` (rendered scans, the sim segmenter, fusion in
+memory, describe). Each is timed on a LocalCluster of 1, then 2, worker processes,
+after one untimed scan per worker (imports, compiled kernels), each time into a new
+database, and against the same scans run one after the other in this process without
+Dask (the reference: what Dask adds or saves). The per-stage seconds are the means over
+the scans of the 1-worker run. The machine's load average is recorded with the result:
+on a shared machine the 2-vs-1 ratio says more about the other load than about semloc.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+from ..batch.core import STAGE_NAMES, BatchConfig, run_scan
+
+
+def make_scans(root: Path, n: int, render: bool, frames: int, seed: int = 0) -> list[Path]:
+    """n simulated scan folders (point-sampled, or rendered with ``frames`` frames)."""
+    from ..sim.config import SimConfig
+
+    rooms = max(1, (n + 1) // 2)
+    config = SimConfig(rooms=rooms, scans=2, seed=seed, twins=0.0, once=0.0, frames=frames)
+    if render:
+        from ..sim.rgbd import generate_rgbd_dataset
+
+        written = generate_rgbd_dataset(root, config)
+    else:
+        from ..sim.dataset import generate_dataset
+
+        written = generate_dataset(root, config)
+    return sorted(written)[:n]
+
+
+def _serial(scans: list[Path], config: BatchConfig, db: Path) -> dict[str, Any]:
+    """The reference: every scan's task run here, one after the other, rows added."""
+    from ..database import PlaceDatabase
+    from ..database.rows import add_rows
+
+    run_scan(scans[0], config)  # warm: imports and compiled kernels, as the workers get
+    t = time.perf_counter()
+    with PlaceDatabase.open(db, create=True) as database:
+        for s in scans:
+            add_rows(database, [run_scan(s, config).row])
+    seconds = time.perf_counter() - t
+    return {"seconds": round(seconds, 3), "scans_per_minute": round(60 * len(scans) / seconds, 2)}
+
+
+def _on_cluster(scans: list[Path], config: BatchConfig, db: Path, workers: int):
+    import distributed
+
+    from ..batch.client import run_batch
+
+    with (
+        distributed.LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                                 dashboard_address=None, silence_logs=40) as cluster,
+        distributed.Client(cluster) as client,
+    ):  # fmt: skip
+        addresses = list(client.scheduler_info()["workers"])
+        warm = [client.submit(run_scan, str(scans[0]), config, workers=[a], pure=False)
+                for a in addresses]  # fmt: skip
+        client.gather(warm)
+        summary = run_batch(scans, db, config, client=client)
+    if summary.failed:
+        raise RuntimeError(f"bench scan failed: {summary.failed[0]}")
+    n = len(summary.added)
+    per_stage = {k: round(v / n, 4) for k, v in summary.stage_seconds.items()}
+    return {
+        "workers": workers,
+        "seconds": round(summary.seconds, 3),
+        "scans_per_minute": round(60 * n / summary.seconds, 2),
+        "stage_seconds_per_scan": per_stage,
+    }
+
+
+def run_workload(
+    name: str, scans: list[Path], config: BatchConfig, tmp: Path, workers=(1, 2)
+) -> dict[str, Any]:
+    serial = _serial(scans, config, tmp / f"{name}-serial.db")
+    runs = {str(w): _on_cluster(scans, config, tmp / f"{name}-{w}.db", w) for w in workers}
+    one = runs[str(workers[0])]
+    doc: dict[str, Any] = {
+        "scans": len(scans),
+        "stages": config.stages,
+        "reference_serial": serial,
+        "workers": runs,
+        "stage_seconds_per_scan": one["stage_seconds_per_scan"],
+    }
+    if len(workers) > 1:
+        last = runs[str(workers[-1])]
+        doc[f"speedup_{workers[-1]}_vs_{workers[0]}"] = round(
+            last["scans_per_minute"] / one["scans_per_minute"], 3
+        )
+    doc["speedup_1_worker_vs_serial"] = round(
+        runs[str(workers[0])]["scans_per_minute"] / serial["scans_per_minute"], 3
+    )
+    stages = one["stage_seconds_per_scan"]
+    doc["bottleneck_stage"] = max(STAGE_NAMES, key=lambda k: stages.get(k, 0.0))
+    return doc
+
+
+def run(
+    scans: int = 8, rendered: int = 4, frames: int = 6, seed: int = 0, workers=(1, 2)
+) -> dict[str, Any]:
+    """Both workloads (``rendered = 0``: describe only). Returns the JSON document."""
+    load_before = os.getloadavg()
+    doc: dict[str, Any] = {"cpu_count": os.cpu_count(), "load_average_before": load_before}
+    with tempfile.TemporaryDirectory(prefix="semloc-bench-batch-") as tmp:
+        root = Path(tmp)
+        pts = make_scans(root / "points", scans, render=False, frames=frames, seed=seed)
+        doc["describe"] = run_workload("describe", pts, BatchConfig(), root, workers)
+        if rendered:
+            ren = make_scans(root / "rendered", rendered, render=True, frames=frames, seed=seed)
+            config = BatchConfig(segment="sim", fuse=True, seed=seed)
+            doc["segment_fuse_describe"] = run_workload("sfd", ren, config, root, workers)
+            doc["frames_per_scan"] = frames
+    doc["load_average_after"] = os.getloadavg()
+    return doc

@@ -51,7 +51,7 @@ def dask_client(scheduler: str = "local", workers: int = 2, *, processes: bool =
             threads_per_worker=1,
             processes=processes,
             dashboard_address=None,
-            silence_logs=40,  # logging.ERROR: a restarted worker is reported by the summary
+            silence_logs=50,  # logging.CRITICAL: a restarted worker, a worker closing at the end
         )
         try:
             with distributed.Client(cluster) as client:

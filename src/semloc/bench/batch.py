@@ -59,7 +59,7 @@ def _on_cluster(scans: list[Path], config: BatchConfig, db: Path, workers: int):
 
     with (
         distributed.LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                                 dashboard_address=None, silence_logs=40) as cluster,
+                                 dashboard_address=None, silence_logs=50) as cluster,
         distributed.Client(cluster) as client,
     ):  # fmt: skip
         addresses = list(client.scheduler_info()["workers"])

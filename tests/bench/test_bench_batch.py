@@ -1,0 +1,23 @@
+"""``semloc bench batch``: the document's keys and that every timed run added every scan."""
+
+from __future__ import annotations
+
+import pytest
+
+pytest.importorskip("distributed", reason="needs semloc[dask]")
+
+
+@pytest.mark.slow
+def test_bench_batch_describe_only_document():
+    from semloc.bench.batch import run
+
+    doc = run(scans=2, rendered=0, workers=(1, 2))
+    assert doc["cpu_count"] >= 1 and len(doc["load_average_before"]) == 3
+    w = doc["describe"]
+    assert w["scans"] == 2 and w["stages"] == "describe"
+    assert set(w["workers"]) == {"1", "2"}
+    for run_doc in (w["reference_serial"], *w["workers"].values()):
+        assert run_doc["scans_per_minute"] > 0
+    assert w["stage_seconds_per_scan"]["describe"] > 0
+    assert w["speedup_2_vs_1"] > 0 and w["bottleneck_stage"] == "describe"
+    assert "segment_fuse_describe" not in doc

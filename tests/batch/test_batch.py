@@ -31,7 +31,7 @@ from semloc.io.scan import ScanInfo, write_scan_info  # noqa: E402
 REPO = Path(__file__).resolve().parents[2]
 SUMMARY_KEYS = {
     "db", "scheduler", "workers", "stages", "scans", "added", "skipped", "failed",
-    "failures", "added_scans", "skipped_scans", "in_database", "seconds",
+    "failures", "added_scans", "skipped_scans", "in_database", "seconds", "add_seconds",
     "scans_per_minute", "stage_seconds",
 }  # fmt: skip
 STAGES = {"hash", "segment", "fuse", "describe", "cloud"}

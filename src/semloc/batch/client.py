@@ -80,7 +80,8 @@ def one_line(exc: BaseException) -> str:
 @dataclass
 class BatchSummary:
     """What a batch did: per scan folder one of added / skipped / failed (with its
-    one-line error), the per-stage seconds summed over the added scans, wall time."""
+    one-line error), the per-stage seconds summed over the added scans (on the workers),
+    the client's seconds adding rows (add_seconds: the one writer), wall time."""
 
     db: str
     scans: int = 0
@@ -89,6 +90,7 @@ class BatchSummary:
     failed: list[dict[str, str]] = field(default_factory=list)
     stage_seconds: dict[str, float] = field(default_factory=lambda: dict.fromkeys(STAGE_NAMES, 0.0))
     seconds: float = 0.0
+    add_seconds: float = 0.0
     workers: int = 0
     scheduler: str = "local"
     stages: str = "describe"
@@ -111,6 +113,7 @@ class BatchSummary:
             "skipped_scans": list(self.skipped),
             "in_database": self.in_database,
             "seconds": round(self.seconds, 3),
+            "add_seconds": round(self.add_seconds, 3),
             "scans_per_minute": round(60 * n / self.seconds, 2) if n and self.seconds else None,
             "stage_seconds": {k: round(v, 3) for k, v in self.stage_seconds.items()},
         }
@@ -223,12 +226,15 @@ def _collect(client, todo, config, database, summary, replace, retries, emit, ad
             continue
         finally:
             f.release()
+        t = time.perf_counter()
         try:
             add_rows(database, [result.row], replace=replace)
         except SemlocError as exc:
             summary.failed.append({"scan": str(s), "error": one_line(exc)})
             emit("failed", str(s))
             continue
+        finally:
+            summary.add_seconds += time.perf_counter() - t
         summary.added.append(str(s))
         for k, v in result.seconds.items():
             summary.stage_seconds[k] = summary.stage_seconds.get(k, 0.0) + v

@@ -76,6 +76,7 @@ def _on_cluster(scans: list[Path], config: BatchConfig, db: Path, workers: int):
         "seconds": round(summary.seconds, 3),
         "scans_per_minute": round(60 * n / summary.seconds, 2),
         "stage_seconds_per_scan": per_stage,
+        "client_add_seconds_per_scan": round(summary.add_seconds / n, 4),
     }
 
 
@@ -91,6 +92,7 @@ def run_workload(
         "reference_serial": serial,
         "workers": runs,
         "stage_seconds_per_scan": one["stage_seconds_per_scan"],
+        "client_add_seconds_per_scan": one["client_add_seconds_per_scan"],
     }
     if len(workers) > 1:
         last = runs[str(workers[-1])]

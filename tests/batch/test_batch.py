@@ -262,6 +262,7 @@ def test_task_writes_nothing_and_hash_covers_inputs_only(tmp_path, box_room):
     r = run_scan(scan, BatchConfig())
     assert sorted(p.name for p in scan.iterdir()) == before
     assert r.row.content_hash == content_hash(scan) and r.row.map_pose is not None
+    assert isinstance(r.row.cloud, bytes)  # encoded on the worker: ~20 KB sent back
     assert set(r.seconds) == STAGES and r.seconds["describe"] > 0
     (scan / "place.json").write_text("{}")  # an output next to a cloud is not an input
     assert content_hash(scan) == r.row.content_hash
@@ -322,8 +323,7 @@ def test_segment_fuse_row_is_what_segment_fuse_db_add_store(tmp_path):
     np.testing.assert_array_equal(a.bosw, b.bosw)
     np.testing.assert_array_equal(a.boswp, b.boswp)
     np.testing.assert_array_equal(a.objects.centers, b.objects.centers)
-    for x, y in zip(r.row.cloud, ref.cloud):
-        np.testing.assert_array_equal(x, y)
+    assert isinstance(r.row.cloud, bytes) and r.row.cloud == ref.encoded().cloud
     # segmenting and fusing by hand wrote outputs, not inputs: the content is the same
     assert content_hash(copy, config.stages) == r.row.content_hash
 

@@ -93,7 +93,9 @@ def run_scan(scan_dir: str | os.PathLike[str], config: BatchConfig) -> TaskResul
     is computed in memory as ``semloc fuse`` would write it (float32 points, labels and
     confidences as fused.ply holds them) and described as ``semloc describe`` would
     read it; with ``config.segment`` the frames are segmented as ``semloc segment``
-    would store them (float16) and fused as they come. Raises what the stages raise.
+    would store them (float16) and fused as they come. The cloud comes back encoded
+    as the database stores it (:meth:`semloc.database.rows.ScanRow.encoded`). Raises
+    what the stages raise.
     """
     from ..database.rows import scan_row
 
@@ -106,8 +108,12 @@ def run_scan(scan_dir: str | os.PathLike[str], config: BatchConfig) -> TaskResul
         t = time.perf_counter()
         row = scan_row(scan, clouds=config.clouds, write=False)
         seconds["describe"] = time.perf_counter() - t
-        return TaskResult(_with_hash(row, digest), seconds, os.getpid())
-    row = _fused_row(scan, config, seconds, digest)
+        row = _with_hash(row, digest)
+    else:
+        row = _fused_row(scan, config, seconds, digest)
+    t = time.perf_counter()
+    row = row.encoded()  # here, not by the database's one writer
+    seconds["cloud"] += time.perf_counter() - t
     return TaskResult(row, seconds, os.getpid())
 
 

@@ -28,17 +28,34 @@ _CHUNK = 1 << 20
 @dataclass(frozen=True)
 class ScanRow:
     """One scan's row payload: its :class:`Place` (descriptors, objects), its labelled
-    cloud (points (N, 3), labels (N,) sunrgbd37 ids; None: not stored), its pose in a
-    map's frame ((4, 4) or None) and the content hash it was built from (None: none)."""
+    cloud (points (N, 3), labels (N,) sunrgbd37 ids, or those encoded as the database
+    stores them, see :meth:`encoded`; None: not stored), its pose in a map's frame
+    ((4, 4) or None) and the content hash it was built from (None: none)."""
 
     place: Place
-    cloud: tuple[np.ndarray, np.ndarray] | None = None
+    cloud: tuple[np.ndarray, np.ndarray] | bytes | None = None
     map_pose: np.ndarray | None = None
     content_hash: str | None = None
 
     @property
     def scan(self) -> str:
         return self.place.scan
+
+    def encoded(self) -> ScanRow:
+        """This row with its cloud reduced and encoded as the database stores it
+        (:func:`semloc.database.store.cloud_record`, what the database does with a cloud
+        given as arrays): where the row is built (a worker), not by the database's one
+        writer, and ~20 KB to send instead of the whole cloud."""
+        if self.cloud is None or isinstance(self.cloud, bytes):
+            return self
+        from .store import cloud_record
+
+        points, labels = self.cloud
+        try:
+            blob = cloud_record(points, labels)
+        except ValueError as exc:
+            raise FormatError(f"cannot store its cloud: {exc}", self.scan) from None
+        return ScanRow(self.place, blob, self.map_pose, self.content_hash)
 
 
 def map_pose_of(value: Any, scan: str | os.PathLike[str]) -> np.ndarray:

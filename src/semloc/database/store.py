@@ -802,7 +802,7 @@ class PlaceDatabase:
         self,
         places: Sequence[Place],
         replace: bool = False,
-        clouds: Mapping[str, tuple[np.ndarray, np.ndarray]] | None = None,
+        clouds: Mapping[str, tuple[np.ndarray, np.ndarray] | bytes] | None = None,
         map_poses: Mapping[str, np.ndarray] | None = None,
         hashes: Mapping[str, str] | None = None,
     ) -> int:
@@ -810,8 +810,10 @@ class PlaceDatabase:
         error (nothing is added) unless ``replace``, which swaps its row, statistics and
         cloud. clouds: scan name -> (points (N, 3), labels (N,) sunrgbd37 ids), its
         labelled cloud, stored reduced (:func:`semloc.database.codec.encode_cloud`) for
-        the align stage; map_poses: scan name -> (4, 4) its pose in a map's frame;
-        hashes: scan name -> the content hash its row was built from."""
+        the align stage, or the bytes :func:`cloud_record` made of them
+        returned (encoded where the row was built); map_poses: scan name -> (4, 4) its
+        pose in a map's frame; hashes: scan name -> the content hash its row was built
+        from."""
         if not places:
             return 0
         return self.add_arrays(
@@ -826,7 +828,7 @@ class PlaceDatabase:
         self,
         batch: PlaceArrays,
         replace: bool = False,
-        clouds: Mapping[str, tuple[np.ndarray, np.ndarray]] | None = None,
+        clouds: Mapping[str, tuple[np.ndarray, np.ndarray] | bytes] | None = None,
         map_poses: Mapping[str, np.ndarray] | None = None,
         hashes: Mapping[str, str] | None = None,
     ) -> int:
@@ -839,8 +841,11 @@ class PlaceDatabase:
         unknown = [s for s in clouds if s not in set(batch.scans)]
         if unknown:
             raise DatabaseError(f"a cloud for scan {unknown[0]!r}, which is not added", self.path)
-        try:  # encoded before the write lock is taken
-            blobs = [(s, _cloud_record(p, lab)) for s, (p, lab) in clouds.items()]
+        try:  # encoded before the write lock is taken (bytes: encoded already)
+            blobs = [
+                (s, c if isinstance(c, bytes) else cloud_record(c[0], c[1]))
+                for s, c in clouds.items()
+            ]
         except ValueError as exc:
             raise DatabaseError(f"cannot store a cloud: {exc}", self.path) from None
         poses = []
@@ -1089,11 +1094,11 @@ def prepared_cloud(points: np.ndarray, labels: np.ndarray) -> LabelledCloud:
     """A labelled cloud as the database stores it (reduced and encoded, then decoded),
     prepared for ICP: a query side compared with stored clouds sees what they see.
     points: (N, 3); labels: (N,) sunrgbd37 ids."""
-    p, lab, voxel = decode_cloud(_cloud_record(points, labels))
+    p, lab, voxel = decode_cloud(cloud_record(points, labels))
     return LabelledCloud(p, lab, voxel)
 
 
-def _cloud_record(points: np.ndarray, labels: np.ndarray) -> bytes:
+def cloud_record(points: np.ndarray, labels: np.ndarray) -> bytes:
     """The stored record of a labelled cloud: :data:`CLOUD_VOXEL`, coarser for a room
     whose record would exceed :data:`CLOUD_MAX_BYTES`."""
     return encode_cloud_within(points, labels, CLOUD_VOXEL, CLOUD_MAX_BYTES)

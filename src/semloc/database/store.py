@@ -810,8 +810,8 @@ class PlaceDatabase:
         error (nothing is added) unless ``replace``, which swaps its row, statistics and
         cloud. clouds: scan name -> (points (N, 3), labels (N,) sunrgbd37 ids), its
         labelled cloud, stored reduced (:func:`semloc.database.codec.encode_cloud`) for
-        the align stage, or the bytes :func:`cloud_record` made of them
-        returned (encoded where the row was built); map_poses: scan name -> (4, 4) its
+        the align stage, or the bytes :func:`cloud_record` makes of them (encoded where
+        the row was built); map_poses: scan name -> (4, 4) its
         pose in a map's frame; hashes: scan name -> the content hash its row was built
         from."""
         if not places:

@@ -18,6 +18,8 @@ def test_bench_batch_describe_only_document():
     assert set(w["workers"]) == {"1", "2"}
     for run_doc in (w["reference_serial"], *w["workers"].values()):
         assert run_doc["scans_per_minute"] > 0
-    assert w["stage_seconds_per_scan"]["describe"] > 0
-    assert w["speedup_2_vs_1"] > 0 and w["bottleneck_stage"] == "describe"
+    stages = w["stage_seconds_per_scan"]
+    assert stages["describe"] > 0 and stages["segment"] == stages["fuse"] == 0
+    assert w["bottleneck_stage"] == max(stages, key=stages.get)
+    assert w["speedup_2_vs_1"] > 0 and w["client_add_seconds_per_scan"] > 0
     assert "segment_fuse_describe" not in doc

@@ -295,6 +295,9 @@ def test_without_dask_exit_1_names_the_extra(tmp_path, scans, monkeypatch, capsy
     err = capsys.readouterr().err.strip()
     assert err.count("\n") == 0 and "semloc[dask]" in err
     assert not (tmp_path / "p.db").exists()
+    assert main(["evaluate", str(scans[0].parent), "--scheduler", "local"]) == 1
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and "semloc[dask]" in err
 
 
 @pytest.mark.slow

@@ -107,10 +107,11 @@ def batch(
         print_json(doc)
     else:
         rate = f", {doc['scans_per_minute']} scans/min" if doc["scans_per_minute"] else ""
+        on = f" on {doc['workers']} workers" if doc["workers"] else ""
         print(
             f"{db}: added {doc['added']}, skipped {doc['skipped']} (already there), "
-            f"failed {doc['failed']} of {doc['scans']} scans on {doc['workers']} workers "
-            f"in {doc['seconds']:.1f} s{rate}; {doc['in_database']} in the database"
+            f"failed {doc['failed']} of {doc['scans']} scans{on} in {doc['seconds']:.1f} s"
+            f"{rate}; {doc['in_database']} in the database"
         )
     for f in doc["failures"]:
         err_console.print(f"failed: {f['scan']}: {f['error']}", markup=False, soft_wrap=True)

@@ -8,11 +8,12 @@ runs.
 """
 
 from .client import BatchSummary, dask_client, one_line, require_dask, run_batch
-from .core import BatchConfig, TaskResult, model_digest, run_scan
+from .core import BatchConfig, TaskFailure, TaskResult, model_digest, run_scan, scan_task
 
 __all__ = [
     "BatchConfig",
     "BatchSummary",
+    "TaskFailure",
     "TaskResult",
     "dask_client",
     "model_digest",
@@ -20,4 +21,5 @@ __all__ = [
     "require_dask",
     "run_batch",
     "run_scan",
+    "scan_task",
 ]

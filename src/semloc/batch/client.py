@@ -20,7 +20,7 @@ from pathlib import Path
 from typing import Any
 
 from ..errors import DependencyError, InputError, SemlocError
-from .core import STAGE_NAMES, BatchConfig, TaskResult, run_scan
+from .core import STAGE_NAMES, BatchConfig, TaskFailure, TaskResult, one_line, scan_task
 
 DEFAULT_RETRIES = 2  # extra attempts of a task that raised (a flaky file system, a worker)
 CONNECT_TIMEOUT = 10.0  # seconds to reach a scheduler given by its address
@@ -67,14 +67,6 @@ def dask_client(scheduler: str = "local", workers: int = 2, *, processes: bool =
         yield client
     finally:
         client.close()
-
-
-def one_line(exc: BaseException) -> str:
-    """An error as one line: a SemlocError's own message, else ``Type: first line``."""
-    if isinstance(exc, SemlocError):
-        return str(exc).splitlines()[0] if str(exc) else type(exc).__name__
-    text = str(exc).strip().splitlines()
-    return f"{type(exc).__name__}: {text[0]}" if text else type(exc).__name__
 
 
 @dataclass
@@ -213,19 +205,21 @@ def _collect(client, todo, config, database, summary, replace, retries, emit, ad
     distributed = require_dask()
     futures = {}
     for s, name in todo:
-        f = client.submit(run_scan, str(s), config, retries=retries, pure=False,
+        f = client.submit(scan_task, str(s), config, retries=retries, pure=False,
                           key=f"semloc-scan-{name}-{os.urandom(4).hex()}")  # fmt: skip
         futures[f] = s
     for f in distributed.as_completed(list(futures)):
         s = futures.pop(f)
         try:
-            result: TaskResult = f.result()
-        except Exception as exc:
-            summary.failed.append({"scan": str(s), "error": one_line(exc)})
-            emit("failed", str(s))
-            continue
+            result: TaskResult | TaskFailure = f.result()
+        except Exception as exc:  # raised on every attempt, or the workers kept dying
+            result = TaskFailure(one_line(exc))
         finally:
             f.release()
+        if isinstance(result, TaskFailure):
+            summary.failed.append({"scan": str(s), "error": result.error})
+            emit("failed", str(s))
+            continue
         t = time.perf_counter()
         try:
             add_rows(database, [result.row], replace=replace)

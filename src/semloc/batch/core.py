@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from ..database.rows import ScanRow, content_hash, file_digest, row_of
-from ..errors import InputError
+from ..errors import InputError, SemlocError
 
 STAGE_NAMES = ("hash", "segment", "fuse", "describe", "cloud")
 
@@ -83,6 +83,33 @@ class TaskResult:
     row: ScanRow
     seconds: dict[str, float] = field(default_factory=dict)
     pid: int = 0
+
+
+@dataclass(frozen=True)
+class TaskFailure:
+    """A scan whose input is bad (a :class:`semloc.errors.SemlocError`): returned, not
+    raised, so that the scheduler does not retry what would fail the same way again.
+    error: the one line the CLI prints."""
+
+    error: str
+
+
+def one_line(exc: BaseException) -> str:
+    """An error as one line: a SemlocError's own message, else ``Type: first line``."""
+    if isinstance(exc, SemlocError):
+        return str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+    text = str(exc).strip().splitlines()
+    return f"{type(exc).__name__}: {text[0]}" if text else type(exc).__name__
+
+
+def scan_task(scan_dir: str | os.PathLike[str], config: BatchConfig) -> TaskResult | TaskFailure:
+    """The Dask task: :func:`run_scan`, with a bad input returned as a
+    :class:`TaskFailure`. Anything else raises, and the scheduler retries it (a file
+    system hiccup, a dying worker)."""
+    try:
+        return run_scan(scan_dir, config)
+    except SemlocError as exc:
+        return TaskFailure(one_line(exc))
 
 
 def run_scan(scan_dir: str | os.PathLike[str], config: BatchConfig) -> TaskResult:

@@ -107,7 +107,8 @@ def batch(
         print_json(doc)
     else:
         rate = f", {doc['scans_per_minute']} scans/min" if doc["scans_per_minute"] else ""
-        on = f" on {doc['workers']} workers" if doc["workers"] else ""
+        n = doc["workers"]
+        on = f" on {n} worker{'s' * (n != 1)}" if n else ""
         print(
             f"{db}: added {doc['added']}, skipped {doc['skipped']} (already there), "
             f"failed {doc['failed']} of {doc['scans']} scans{on} in {doc['seconds']:.1f} s"

@@ -30,7 +30,6 @@ reference itself). A rescan listed without a transform (the hidden test split) g
 
 from __future__ import annotations
 
-import json
 import re
 from pathlib import Path
 from typing import Any
@@ -40,11 +39,13 @@ import numpy as np
 from ..errors import FormatError, InputError
 from ..io.ply import read_ply
 from ..io.poses import check_pose, read_matrix_text
+from ..io.text import read_json, read_text
 from ..labels import LABEL_SETS
 from .base import FrameFiles, Importer, ImportSummary, register_importer, write_scan
 
 MESH = "labels.instances.annotated.v2.ply"
 INFO_INT_KEYS = ("m_colorWidth", "m_colorHeight", "m_depthWidth", "m_depthHeight")
+_MAX_COUNT = 1_000_000  # image sides and frame counts: beyond any sensor or sequence
 _FRAME = re.compile(r"^frame-(\d+)\.color\.(jpg|jpeg|png)$", re.I)
 
 
@@ -58,10 +59,7 @@ def read_info(path: Path) -> dict[str, Any]:
     """
     if not path.is_file():
         raise FormatError("file not found (3RScan sequence/_info.txt)", path)
-    try:
-        text = path.read_text()
-    except (OSError, UnicodeDecodeError) as exc:
-        raise FormatError(f"cannot read ({type(exc).__name__})", path) from None
+    text = read_text(path)
     fields: dict[str, tuple[int, str]] = {}
     for lineno, line in enumerate(text.splitlines(), start=1):
         key, sep, value = line.partition("=")
@@ -75,11 +73,19 @@ def read_info(path: Path) -> dict[str, Any]:
             return None
         lineno, value = fields[key]
         try:
-            v = cast(float(value)) if cast is int else float(value)
+            v = float(value)
         except ValueError:
             raise FormatError(f"line {lineno}: {key} is not a number: {value!r}", path) from None
         if not np.isfinite(v) or v <= 0:
             raise FormatError(f"line {lineno}: {key} must be positive, found {value!r}", path)
+        if cast is int:
+            if v > _MAX_COUNT or v != int(v):
+                raise FormatError(
+                    f"line {lineno}: {key} must be a whole number up to {_MAX_COUNT}, "
+                    f"found {value!r}",
+                    path,
+                )
+            return int(v)
         return v
 
     def matrix(key: str) -> np.ndarray:
@@ -127,10 +133,7 @@ def read_meta(path: Path, scan_id: str) -> tuple[str, np.ndarray | None]:
     """
     if not Path(path).is_file():
         raise FormatError("file not found", path)
-    try:
-        doc = json.loads(Path(path).read_text())
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise FormatError(f"not valid JSON ({type(exc).__name__})", path) from None
+    doc = read_json(path)
     if not isinstance(doc, list):
         raise FormatError("expected a JSON list of reference scans", path)
     for k, entry in enumerate(doc):

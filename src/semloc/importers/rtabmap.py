@@ -63,6 +63,7 @@ from ..io.images import image_size
 from ..io.ply import read_ply
 from ..io.poses import check_pose, quat_to_matrix
 from ..io.scan import IMAGE_SUFFIXES
+from ..io.text import read_text
 from .base import FrameFiles, Importer, ImportSummary, register_importer, write_scan
 
 log = logging.getLogger(__name__)
@@ -75,22 +76,6 @@ def read_poses(path: Path) -> tuple[str, np.ndarray, np.ndarray]:
     return fmt, stamps, poses
 
 
-def _read_text(path: Path) -> str:
-    """A text file's contents; FormatError naming the file (and the line) when it is not
-    readable text."""
-    if not path.is_file():
-        raise FormatError("file not found", path)
-    try:
-        data = path.read_bytes()
-    except OSError as exc:
-        raise FormatError(f"cannot read ({exc.strerror})", path) from None
-    try:
-        return data.decode("utf-8")
-    except UnicodeDecodeError as exc:
-        line = data[: exc.start].count(b"\n") + 1
-        raise FormatError(f"line {line}: not UTF-8 text", path) from None
-
-
 def read_pose_file(path: Path) -> tuple[str, np.ndarray, np.ndarray, np.ndarray | None]:
     """(format, stamps (P,), poses (P, 4, 4), node ids (P,) int64 or None).
 
@@ -101,7 +86,7 @@ def read_pose_file(path: Path) -> tuple[str, np.ndarray, np.ndarray, np.ndarray 
     """
     fmt = None
     stamps, poses, ids = [], [], []
-    for lineno, line in enumerate(_read_text(path).splitlines(), start=1):
+    for lineno, line in enumerate(read_text(path).splitlines(), start=1):
         s = line.strip()
         if not s or s.startswith("#"):
             continue
@@ -244,7 +229,7 @@ def read_calibration_file(path: Path) -> tuple[dict[str, float], np.ndarray | No
     A small tolerant text parser (no PyYAML): finds each matrix's ``data: [...]`` (which
     may span lines) and ``image_width`` / ``image_height``.
     """
-    text = _read_text(path)
+    text = read_text(path)
     out: dict[str, float] = {}
     for key, name in (("image_width", "width"), ("image_height", "height")):
         m = re.search(rf"^\s*{key}\s*:\s*([0-9.eE+-]+)", text, re.M)

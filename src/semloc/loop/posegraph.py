@@ -27,6 +27,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import DependencyError, FormatError, InputError, check_shape
+from ..io.text import read_lines
 
 KINDS = ("odometry", "loop")
 KERNELS = ("cauchy", "huber", "none")
@@ -280,7 +281,7 @@ def read_g2o(path: str | os.PathLike[str]) -> PoseGraph:
         return T
 
     p = [3, 4, 5, 0, 1, 2]
-    for lineno, line in enumerate(path.read_text().splitlines(), start=1):
+    for lineno, line in read_lines(path):
         parts = line.split()
         if not parts:
             continue

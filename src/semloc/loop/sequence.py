@@ -9,7 +9,6 @@ frame), optionally ``groundtruth.txt`` (true poses) and, from the simulator,
 
 from __future__ import annotations
 
-import json
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -19,6 +18,7 @@ import numpy as np
 
 from ..errors import FormatError, InputError
 from ..io.scan import IMAGE_SUFFIXES, INTRINSIC_KEYS, ScanInfo, read_scan_info
+from ..io.text import read_json, read_lines
 
 SEQUENCE_FORMAT = "semloc-sequence/1"
 SIM_SEQUENCE_FORMAT = "semloc-sim-sequence/1"
@@ -78,7 +78,7 @@ def read_timestamps(path: Path) -> np.ndarray:
         raise InputError("missing (one time in seconds per frame)", path)
     vals: list[float] = []
     lines: list[int] = []
-    for lineno, line in enumerate(path.read_text().splitlines(), start=1):
+    for lineno, line in read_lines(path):
         s = line.strip()
         if not s or s.startswith("#"):
             continue
@@ -169,10 +169,7 @@ def read_sequence(path: str | os.PathLike[str]) -> Sequence:
     sim = None
     sim_path = path / "sim.json"
     if sim_path.is_file():
-        try:
-            doc = json.loads(sim_path.read_text())
-        except (OSError, json.JSONDecodeError, UnicodeDecodeError) as exc:
-            raise FormatError(f"not valid JSON ({exc})", sim_path) from None
+        doc = read_json(sim_path)
         sim = _check_sim(doc, len(poses), sim_path)
     assert rgb is not None and depth is not None
     return Sequence(path, info, poses, stamps, rgb, depth, labels, truth, sim)

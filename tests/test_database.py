@@ -3,6 +3,7 @@ files that are not (this kind of) database."""
 
 from __future__ import annotations
 
+import logging
 import os
 import signal
 import sqlite3
@@ -724,9 +725,9 @@ def test_check_lists_every_damaged_row(tmp_path):
         conn.execute("UPDATE places SET scan = x'ff00' WHERE id = 6")
     with PlaceDatabase.open(path) as db:
         problems = db.check()
-        assert any(repr(places[1].scan) in p and "bosw is a int" in p for p in problems)
+        assert any(repr(places[1].scan) in p and "bosw is an integer" in p for p in problems)
         assert any(repr(places[3].scan) in p and "undecodable" in p for p in problems)
-        assert any("row id 6: scan name is a bytes" in p for p in problems)
+        assert any("row id 6: scan name is a blob" in p for p in problems)
         with pytest.raises(DatabaseError, match=r"row .*semloc db check"):
             db.query(places[0], DEFAULT)
     with sqlite3.connect(path) as conn:  # statistics of the wrong type
@@ -813,9 +814,12 @@ def test_a_damaged_index_cache_is_rebuilt(tmp_path, caplog):
     with sqlite3.connect(path) as conn:
         blob = conn.execute("SELECT blob FROM index_cache").fetchone()[0]
         conn.execute("UPDATE index_cache SET blob = ?", (blob[: len(blob) // 2],))
-    with caplog.at_level("WARNING"), PlaceDatabase.open(path) as db:
+    with PlaceDatabase.open(path) as db:  # db check lists it; a query rebuilds it quietly
+        assert any("index cache unreadable" in p for p in db.check()), db.check()
+    with caplog.at_level("INFO"), PlaceDatabase.open(path) as db:
         again = db.index()
     assert "index cache unreadable" in caplog.text
+    assert not [r for r in caplog.records if r.levelno >= logging.WARNING]
     assert again.scans == built.scans
     for d in DIMS:
         assert (again.counts(d) != built.counts(d)).nnz == 0

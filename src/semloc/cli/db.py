@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import sys
 from enum import StrEnum
 from pathlib import Path
 from typing import Annotated, Any
@@ -123,7 +124,7 @@ def query(
         typer.Option(
             "--config",
             help="Match config JSON: any part of the config tree (docs/matching.md), over "
-            "--preset's tree (or the one its \"preset\" key names); unknown keys are an "
+            '--preset\'s tree (or the one its "preset" key names); unknown keys are an '
             "error.",
         ),
     ] = None,
@@ -271,6 +272,6 @@ def check(db: DbArg, json_out: JsonOpt = False) -> None:
     elif not problems:
         print(f"{db}: ok ({n} scans)")
     for p in problems if not json_out else ():
-        err_console.print(f"{db}: {p}", markup=False, highlight=False)
+        print(f"{db}: {p}", file=sys.stderr)  # one line each, never wrapped
     if problems:
         raise typer.Exit(1)

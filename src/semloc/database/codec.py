@@ -221,6 +221,8 @@ def decode_graph(
     if len(raw) != 6 + 2 * m:
         raise ValueError(f"graph record of {len(raw)} bytes for {m} objects")
     up = np.frombuffer(raw[:6], "<f2").astype(np.float64)
+    if np.isinf(up).any() or not (np.isnan(up).any() or np.abs(up).max() > 0):
+        raise ValueError("graph record holds an infinite or zero up direction")
     frac = np.frombuffer(raw[6:], np.uint8).reshape(2, m).T / 255.0
     big = 2 * np.asarray(radii, dtype=np.float64)
     ext = np.column_stack([big, big * frac[:, 0], big * frac[:, 1]])
@@ -243,6 +245,8 @@ def decode_objects(blobs: Sequence[bytes]) -> tuple[np.ndarray, list[np.ndarray]
 
 _CLOUD_MAGIC = b"SLC1"
 _CLOUD_HEADER = struct.Struct("<4sdI3q")  # magic, voxel, points, origin voxel (i, j, k)
+_MAX_CLOUD_VOXEL = 10.0  # metres: a stored cloud's voxel is 4 cm; beyond this, damage
+_MAX_CLOUD_COORD = 1e6  # metres from the origin, as the readers of clouds require
 _SUBCELL = 8  # a point's place inside its voxel, per axis, in 1/8 of the voxel
 
 
@@ -323,10 +327,22 @@ def decode_cloud(blob: bytes) -> tuple[np.ndarray, np.ndarray, float]:
         at += 4 + size
     if len(parts[0]) != 8 * n or len(parts[1]) != 3 * n or len(parts[2]) != n:
         raise ValueError("cloud record sizes disagree with its point count")
-    if not (voxel > 0 and np.isfinite(voxel)) or np.any(span < 1):
+    # the header in Python integers (no int64 wrap-around): a voxel of at most 10 m, a
+    # box of voxels inside +-1e6 m, keys that fit an int64
+    extent = [abs(o) + int(c) for o, c in zip(origin, span.tolist())]
+    ok = (
+        0 < voxel <= _MAX_CLOUD_VOXEL and all(int(c) >= 1 for c in span.tolist())
+        and max(extent) * voxel <= 2 * _MAX_CLOUD_COORD
+        and int(span[0]) * int(span[1]) * int(span[2]) < 2**62
+    )  # fmt: skip
+    if not ok:
         raise ValueError("cloud record header out of range")
     gaps = np.frombuffer(parts[0], np.uint8).reshape(8, n).T.copy().view("<u8").ravel()
+    if n and int(gaps.max()) >= 2**62:
+        raise ValueError("cloud record key out of range")
     key = np.cumsum(gaps.astype(np.int64))
+    if n and int(key[-1]) >= int(span[0]) * int(span[1]) * int(span[2]):
+        raise ValueError("cloud record key out of range")
     k = np.column_stack([key // (span[1] * span[2]), (key // span[2]) % span[1], key % span[2]])
     sub = np.frombuffer(parts[1], np.uint8).reshape(3, n).T
     points = (k + np.asarray(origin) + (sub + 0.5) / _SUBCELL) * voxel

@@ -214,6 +214,7 @@ class PlaceDatabase:
             conn = sqlite3.connect(path, timeout=timeout, isolation_level=None)
         except sqlite3.Error as exc:
             raise DatabaseError(f"cannot open ({exc})", path) from None
+        conn.text_factory = _text  # text that is not UTF-8: a damaged value, not an error
         db = cls(conn, path, timeout)
         try:
             db._validate(create=create and (not exists or empty))
@@ -269,6 +270,13 @@ class PlaceDatabase:
         if meta.get("words") != VOCABULARY:
             raise DatabaseError(
                 f"built with another vocabulary than this semloc's {N_WORDS} words", self.path
+            )
+        damaged = [k for k, v in meta.items() if not isinstance(k, str) or not isinstance(v, str)]
+        if damaged:
+            k = damaged[0]
+            raise DatabaseError(
+                f"damaged semloc database (meta {k!r} holds {_kind(meta[k])}, not text)",
+                self.path,
             )
         self.meta = meta
 
@@ -377,7 +385,23 @@ class PlaceDatabase:
 
     def scans(self) -> list[str]:
         """Every scan name, in insertion order."""
-        return [r[0] for r in self._execute("SELECT scan FROM places ORDER BY id")]
+        return [r[1] for r in self._names()]
+
+    def _names(self) -> list[tuple[int, str, str | None, str | None]]:
+        """(id, scan, place, condition) of every row, in insertion order; a name that is
+        not text is a :class:`DatabaseError` naming its row."""
+        rows = self._execute("SELECT id, scan, place, condition FROM places ORDER BY id").fetchall()
+        for row in rows:
+            problem = _names_problem(row[1], row[2], row[3])
+            if problem:
+                raise self._damaged_row(row, problem)
+        return rows
+
+    def _damaged_row(self, row: Sequence[Any], problem: str) -> DatabaseError:
+        return DatabaseError(
+            f"row {_row_name(row)}: {problem} (semloc db check lists every damaged row)",
+            self.path,
+        )
 
     def get(self, scan: str) -> Place:
         """The stored place of ``scan`` (centres and radii at float32 precision; graph
@@ -402,20 +426,32 @@ class PlaceDatabase:
     def _load_arrays(self, where: str = "", args: Sequence[Any] = ()) -> PlaceArrays:
         graph = "graph" if self._has_graph_column() else "NULL"
         sql = (
-            f"SELECT scan, place, condition, bosw, boswp, objects, {graph} FROM places "
+            f"SELECT id, scan, place, condition, bosw, boswp, objects, {graph} FROM places "
             f"{where} ORDER BY id"
         )
-        rows = self._execute(sql, args).fetchall()
-        cols = list(zip(*rows)) if rows else [[] for _ in range(7)]
+        return self._decode_rows(self._execute(sql, args).fetchall())
+
+    def _decode_rows(self, rows: Sequence[Sequence[Any]], graphs: bool = True) -> PlaceArrays:
+        """``places`` rows (id, scan, place, condition, bosw, boswp, objects, graph) as one
+        batch, decoded in bulk. A damaged row (a value of the wrong type, a blob that does
+        not decode, an object out of range) is a :class:`DatabaseError` naming the first
+        one, as :meth:`check` lists them all. graphs: decode the graph column (else the
+        batch has no extents nor ups)."""
+        for row in rows:  # the types first: cheap, and the bulk decoders need them
+            problem = _types_problem(row)
+            if problem:
+                raise self._damaged_row(row, problem)
+        cols = list(zip(*rows)) if rows else [[] for _ in range(8)]
         try:
-            bosw = decode_sparse(cols[3], DIMS["bosw"])
-            boswp = decode_sparse(cols[4], DIMS["boswp"])
-            indptr, (words, centers, radii, points) = decode_objects(cols[5])
+            bosw = decode_sparse(cols[4], DIMS["bosw"])
+            boswp = decode_sparse(cols[5], DIMS["boswp"])
+            indptr, (words, centers, radii, points) = decode_objects(cols[6])
+            bad = _objects_problem(words, centers, radii)
             extents, ups = None, None
-            if any(g is not None for g in cols[6]):
+            if graphs and any(g is not None for g in cols[7]):
                 extents = np.full((len(words), 3), np.nan)
                 ups = np.full((len(rows), 3), np.nan)
-                for i, blob in enumerate(cols[6]):
+                for i, blob in enumerate(cols[7]):
                     a, b = int(indptr[i]), int(indptr[i + 1])
                     ext, up = decode_graph(blob, radii[a:b])
                     if ext is not None:
@@ -423,9 +459,18 @@ class PlaceDatabase:
                     if up is not None:
                         ups[i] = up
         except (zlib.error, ValueError) as exc:
-            raise DatabaseError(f"damaged scan record ({exc})", self.path) from None
+            bad = f"undecodable ({exc})"
+        if bad is not None:
+            for row in rows:  # which row: the first one that fails on its own
+                problem = _row_problem(row if graphs else (*row[:7], None))
+                if problem:
+                    raise self._damaged_row(row, problem)
+            raise DatabaseError(
+                f"damaged scan record ({bad}; semloc db check lists every damaged row)",
+                self.path,
+            )
         return PlaceArrays(
-            list(cols[0]), list(cols[1]), list(cols[2]), bosw, boswp, indptr,
+            list(cols[1]), list(cols[2]), list(cols[3]), bosw, boswp, indptr,
             words.astype(np.int16), centers.astype(np.float64).reshape(-1, 3),
             radii.astype(np.float64), points.astype(np.int64), extents, ups,
         )  # fmt: skip
@@ -454,15 +499,12 @@ class PlaceDatabase:
     def info(self) -> dict[str, Any]:
         """A summary: path, format, created, scans (rows), places (distinct), bytes on
         disk, with and without the stored clouds."""
-        n = len(self)
-        distinct = self._execute(
-            "SELECT COUNT(DISTINCT COALESCE(place, scan)) FROM places"
-        ).fetchone()[0]
-        conditions = dict(
-            self._execute(
-                "SELECT COALESCE(condition, ''), COUNT(*) FROM places GROUP BY 1 ORDER BY 1"
-            ).fetchall()
-        )
+        rows = self._names()
+        n = len(rows)
+        distinct = len({p if p is not None else s for _, s, p, _ in rows})
+        conditions: dict[str, int] = {}
+        for c in sorted(r[3] or "" for r in rows):
+            conditions[c] = conditions.get(c, 0) + 1
         size = self.path.stat().st_size
         clouds, cloud_bytes = 0, 0
         if "clouds" in self._tables():
@@ -486,7 +528,7 @@ class PlaceDatabase:
             "descriptor_bytes_per_scan": round(descriptor_bytes / n, 1) if n else None,
             "clouds": int(clouds),
             "cloud_bytes_per_scan": round(cloud_bytes / clouds, 1) if clouds else None,
-            "names": self.scans(),
+            "names": [r[1] for r in rows],
         }
 
     def check(self) -> list[str]:
@@ -522,11 +564,18 @@ class PlaceDatabase:
             for d in DESCRIPTORS:
                 counts = decode_sparse(good[d], DIMS[d])
                 problems += _stats_problems(d, stored.get(d), counts)
+        if not problems:  # rows and statistics sound: the cache must be their index
+            try:
+                problem = self._cache_problem(self._build_index())
+            except DatabaseError as exc:
+                problem = exc.message
+            if problem:
+                problems.append(problem)
         names = {r[1] for r in rows}
         for scan, blob in clouds:
             try:
                 if not isinstance(blob, bytes):
-                    raise ValueError(f"a {type(blob).__name__} where a blob belongs")
+                    raise ValueError(f"{_kind(blob)} where a blob belongs")
                 decode_cloud(blob)
             except (ValueError, zlib.error) as exc:
                 problems.append(f"cloud of {scan!r}: damaged ({exc})")
@@ -571,54 +620,41 @@ class PlaceDatabase:
 
     def _build_index(self) -> PlaceIndex:
         rows = self._execute(
-            "SELECT id, scan, place, condition, bosw, boswp, objects FROM places ORDER BY id"
+            "SELECT id, scan, place, condition, bosw, boswp, objects, NULL FROM places ORDER BY id"
         ).fetchall()
         stored = self.stats()
-        for row in rows:  # a damaged row: one line naming it
-            if not (isinstance(row[1], str) and all(isinstance(b, bytes) for b in row[4:7])):
-                raise DatabaseError(
-                    f"row {_row_name(row)}: {_row_problem((*row, None))} "
-                    "(semloc db check lists every damaged row)",
-                    self.path,
-                )
-        cols = list(zip(*rows)) if rows else [[] for _ in range(7)]
-        try:
-            counts = {
-                "bosw": decode_sparse(cols[4], DIMS["bosw"]),
-                "boswp": decode_sparse(cols[5], DIMS["boswp"]),
-            }
-            indptr, (words, centers, _, _) = decode_objects(cols[6])
-            counts.update(derived_counts(indptr, words, centers.reshape(-1, 3)))
-        except (zlib.error, ValueError, TypeError) as exc:
-            bad = next(
-                (f"row {_row_name(r)}: {p}" for r in rows if (p := _row_problem((*r, None)))),
-                f"damaged scan record ({exc})",
-            )
-            raise DatabaseError(
-                f"{bad} (semloc db check lists every damaged row)", self.path
-            ) from None
+        batch = self._decode_rows(rows, graphs=False)
+        counts = {"bosw": batch.bosw, "boswp": batch.boswp}
+        counts.update(derived_counts(batch.obj_indptr, batch.obj_words, batch.obj_centers))
         for d in DESCRIPTORS:
             problems = _stats_problems(d, stored.get(d), counts[d])
             if problems:
                 raise DatabaseError(problems[0] + " (modified outside semloc?)", self.path)
         index = PlaceIndex()
-        scans = list(cols[1])
-        place_ids = [p if p else s for s, p in zip(scans, cols[2])]
-        index.add_matrices(scans, place_ids, list(cols[3]), counts)
+        place_ids = [p if p else s for s, p in zip(batch.scans, batch.places)]
+        index.add_matrices(batch.scans, place_ids, batch.conditions, counts)
         return index
 
     def _cached_index(self, generation: int | None) -> PlaceIndex | None:
-        """The index from the cache table when it is of ``generation``, else None."""
+        """The index from the cache table when it is of ``generation`` and readable, else
+        None (a damaged cache is rebuilt from the rows, see :meth:`_cache_problem`)."""
+        index, problem = self._read_cache(generation)
+        if problem:
+            log.info("%s: %s; rebuilding it", self.path, problem)
+        return index
+
+    def _read_cache(self, generation: int | None) -> tuple[PlaceIndex | None, str | None]:
+        """(index from the cache of ``generation`` or None, what is wrong with it or None)."""
         if generation is None or "index_cache" not in self._tables():
-            return None
+            return None, None
         row = self._execute(
             "SELECT blob FROM index_cache WHERE generation = ?", (generation,)
         ).fetchone()
         if row is None:
-            return None
+            return None, None
         try:
             if not isinstance(row[0], bytes):
-                raise ValueError("not a blob")
+                raise ValueError(f"{_kind(row[0])} where a blob belongs")
             z = unpack_arrays(row[0])
             names = z["names"].tobytes().decode("utf-8").split("\0")
             n = len(names) // 3
@@ -634,12 +670,28 @@ class PlaceDatabase:
                 for d in DIMS
             }
             stats = {d: (z[f"{d}_col_total"], z[f"{d}_doc_freq"]) for d in DIMS}
-        except (ValueError, KeyError, TypeError, UnicodeDecodeError) as exc:
-            log.warning("%s: index cache unreadable (%s); rebuilding it", self.path, exc)
-            return None
-        index = PlaceIndex()
-        index.add_matrices(scans, places, conditions, counts, canonical=True, stats=stats)
-        return index
+            index = PlaceIndex()
+            index.add_matrices(scans, places, conditions, counts, canonical=True, stats=stats)
+        except Exception as exc:
+            msg = str(exc).splitlines()[0][:100] if str(exc) else type(exc).__name__
+            return None, f"index cache unreadable ({msg})"
+        return index, None
+
+    def _cache_problem(self, rows_index: PlaceIndex) -> str | None:
+        """What is wrong with the index cache of the current generation (unreadable, or
+        not the index ``rows_index`` built from the rows), or None."""
+        cached, problem = self._read_cache(self._generation())
+        if problem or cached is None:
+            return problem
+        same = (
+            cached.scans == rows_index.scans
+            and cached.places == rows_index.places
+            and cached.conditions == rows_index.conditions
+            and all((cached.counts(d) != rows_index.counts(d)).nnz == 0 for d in DIMS)
+        )
+        return (
+            None if same else "index cache disagrees with the place rows (modified outside semloc?)"
+        )
 
     def _write_cache(self, index: PlaceIndex, generation: int | None) -> None:
         """Store ``index`` as the cache of ``generation`` (skipped when another writer
@@ -747,7 +799,7 @@ class PlaceDatabase:
         if blob is not None:
             try:
                 if not isinstance(blob, bytes):
-                    raise ValueError(f"a {type(blob).__name__} where a blob belongs")
+                    raise ValueError(f"{_kind(blob)} where a blob belongs")
                 points, labels, voxel = decode_cloud(blob)
             except (ValueError, zlib.error) as exc:
                 raise DatabaseError(
@@ -1029,34 +1081,102 @@ def _stats_problems(d: str, stored: DescriptorStats | None, counts: sp.csr_matri
     return out
 
 
+class NotText:
+    """A TEXT value that is not UTF-8, as read from a damaged row (the connection's
+    ``text_factory``): reading it is not an error, using it as a name is."""
+
+    __slots__ = ("raw",)
+
+    def __init__(self, raw: bytes) -> None:
+        self.raw = bytes(raw)
+
+    def __repr__(self) -> str:
+        return f"<text that is not UTF-8: {self.raw[:32]!r}>"
+
+
+def _text(raw: bytes) -> str | NotText:
+    try:
+        return raw.decode("utf-8")
+    except UnicodeDecodeError:
+        return NotText(raw)
+
+
+def _kind(v: Any) -> str:
+    """What a stored value is, in SQLite's words."""
+    if v is None:
+        return "NULL"
+    if isinstance(v, NotText):
+        return "text that is not UTF-8"
+    return {bool: "an integer", int: "an integer", float: "a real", str: "text",
+            bytes: "a blob"}.get(type(v), f"a {type(v).__name__}")  # fmt: skip
+
+
+#: objects of a stored place lie within this many metres of its origin (as the readers
+#: of clouds and place.json require)
+_MAX_COORD = 1e6
+
+
 def _row_name(row: Sequence[Any]) -> str:
     """A row named by its scan (or its id when the scan name is damaged)."""
     scan = row[1]
     return repr(scan) if isinstance(scan, str) else f"id {row[0]}"
 
 
-def _row_problem(row: Sequence[Any]) -> str | None:
-    """What is wrong with one ``places`` row (id, scan, place, condition, bosw, boswp,
-    objects, graph), or None: every column of its type, every blob decodable."""
-    _, scan, place, condition, sw, swp, obj, graph = row
+def _names_problem(scan: Any, place: Any, condition: Any) -> str | None:
     if not isinstance(scan, str):
-        return f"scan name is a {type(scan).__name__}, not text"
+        return f"scan name is {_kind(scan)}, not text"
     for name, v in (("place", place), ("condition", condition)):
         if v is not None and not isinstance(v, str):
-            return f"{name} is a {type(v).__name__}, not text"
+            return f"{name} is {_kind(v)}, not text"
+    return None
+
+
+def _types_problem(row: Sequence[Any]) -> str | None:
+    """A ``places`` row's value of the wrong type (row as in :func:`_row_problem`)."""
+    _, scan, place, condition, sw, swp, obj, graph = row
+    problem = _names_problem(scan, place, condition)
+    if problem:
+        return problem
     for name, v in (("bosw", sw), ("boswp", swp), ("objects", obj)):
         if not isinstance(v, bytes):
-            return f"{name} is a {type(v).__name__}, not a blob"
+            return f"{name} is {_kind(v)}, not a blob"
     if graph is not None and not isinstance(graph, bytes):
-        return f"graph is a {type(graph).__name__}, not a blob"
+        return f"graph is {_kind(graph)}, not a blob"
+    return None
+
+
+def _objects_problem(words: np.ndarray, centers: np.ndarray, radii: np.ndarray) -> str | None:
+    """Decoded objects out of range: a word beyond the vocabulary, a centre or radius
+    that is not finite or lies beyond 1e6 m."""
+    if words.size and int(words.max()) >= N_WORDS:
+        return f"an object's word {int(words.max())} is beyond the {N_WORDS} words"
+    with np.errstate(invalid="ignore"):
+        if not (np.isfinite(centers).all() and np.isfinite(radii).all()):
+            return "objects hold non-finite centres or radii"
+        if centers.size and np.abs(centers).max() > _MAX_COORD:
+            return f"an object's centre lies beyond {_MAX_COORD:g} m"
+        if radii.size and (radii.min() < 0 or radii.max() > _MAX_COORD):
+            return f"an object's radius lies outside 0..{_MAX_COORD:g} m"
+    return None
+
+
+def _row_problem(row: Sequence[Any]) -> str | None:
+    """What is wrong with one ``places`` row (id, scan, place, condition, bosw, boswp,
+    objects, graph), or None: every column of its type, every blob decodable, every
+    object in range."""
+    problem = _types_problem(row)
+    if problem:
+        return problem
+    _, _, _, _, sw, swp, obj, graph = row
     try:
         decode_sparse([sw], DIMS["bosw"])
         decode_sparse([swp], DIMS["boswp"])
-        _, (_, centers, radii, _) = decode_objects([obj])
-        if not (np.all(np.isfinite(centers)) and np.all(np.isfinite(radii))):
-            return "objects hold non-finite centres or radii"
+        _, (words, centers, radii, _) = decode_objects([obj])
+        problem = _objects_problem(words, centers, radii)
+        if problem:
+            return problem
         decode_graph(graph, radii)
-    except (ValueError, zlib.error, TypeError) as exc:
+    except (ValueError, zlib.error) as exc:
         return f"undecodable ({exc})"
     return None
 
@@ -1083,7 +1203,15 @@ class DatabaseStore:
         if i not in self._places:
             self.prefetch([i])
         if i not in self._places:
-            raise DatabaseError("a candidate scan vanished from the database", self.db.path)
+            # the index (from its cache) names a scan the rows do not hold: the rows were
+            # changed outside semloc; a damaged row is named by building from the rows
+            with self.db._read():
+                self.db._build_index()
+            raise DatabaseError(
+                f"scan {self.index.scans[i]!r} of the index is not in the places table "
+                "(modified outside semloc? semloc db check lists every damaged row)",
+                self.db.path,
+            )
         return self._places[i]
 
     def cloud(self, i: int) -> LabelledCloud | None:

@@ -341,3 +341,100 @@ def test_tum_list_with_a_name_too_long_for_the_system(seeds):
     (src / "rgb.txt").write_text("\n".join(lines) + "\n")
     rc, _, err = run_cli("import", "tum", src, seeds.work / "out-long")
     one_error(rc, err, "image listed in rgb.txt not found")
+
+
+def test_rtabmap_poses_not_utf8(tmp_path):
+    """The sixth text reader of the probe: RTAB-Map's poses.txt."""
+    src = tmp_path / "export"
+    for d in ("rgb", "depth", "calib"):
+        (src / d).mkdir(parents=True)
+    calib = (
+        "%YAML:1.0\n---\nimage_width: 8\nimage_height: 6\ncamera_matrix:\n   rows: 3\n"
+        "   cols: 3\n   data: [ 5., 0., 3.5, 0., 5., 2.5, 0., 0., 1. ]\n"
+    )
+    for n in (17, 154):
+        Image.fromarray(np.full((6, 8, 3), n, np.uint8)).save(src / "rgb" / f"{n}.png")
+        Image.fromarray(np.full((6, 8), 1000 + n, np.uint16)).save(src / "depth" / f"{n}.png")
+        (src / "calib" / f"{n}.yaml").write_text(calib)
+    line = "1.0 0.0 0.0 0.5 0.0 1.0 0.0 0.0 0.0 0.0 1.0 0.0"
+    (src / "poses.txt").write_bytes(f"{line}\n{line} \xff\n".encode("latin-1"))
+    rc, _, err = run_cli("import", "rtabmap", src, tmp_path / "out")
+    one_error(rc, err, str(src / "poses.txt"), "line 2", "not UTF-8", "0xff")
+    assert not (tmp_path / "out").exists()
+
+
+# ------------------------------------------------------------- database rows
+
+#: the damaged rows of the probe: (what, table, SQL value, the problem db check names)
+DB_DAMAGE = {
+    "blob where an integer belongs": ("stats", "places", "x'01'", "statistics row 'bosw'"),
+    "real where a blob belongs": ("places", "bosw", "2.5", "bosw is a real, not a blob"),
+    "text in a descriptor column": ("places", "boswp", "'abc'", "boswp is text, not a blob"),
+    "text in an objects column": ("places", "objects", "'abc'", "objects is text"),
+    "text in a cloud column": ("clouds", "cloud", "'abc'", "text where a blob belongs"),
+    "scan name not UTF-8": ("places", "scan", "CAST(x'41ff' AS TEXT)", "text that is not UTF-8"),
+    "scan name a blob": ("places", "scan", "x'41ff'", "scan name is a blob"),
+}
+
+
+@pytest.fixture(scope="module")
+def small_db(tmp_path_factory) -> tuple[Path, Path]:
+    """(a database of 3 scans with clouds, the folder of its second scan)."""
+    from fuzz_support import make_labelled_scan
+
+    root = tmp_path_factory.mktemp("repro-db")
+    scans = [make_labelled_scan(root / f"r{k}", place=True) for k in range(3)]
+    db = root / "places.db"
+    rc, _, err = run_cli("db", "add", db, *scans)
+    assert rc == 0, err
+    return db, scans[1]
+
+
+@pytest.mark.parametrize("what", list(DB_DAMAGE))
+def test_damaged_database_row(small_db, tmp_path, what):
+    """db query: one line naming the database (and the row); db info: clean (exit 0 or
+    one line); db check: exit 1 listing the damaged row."""
+    import shutil
+    import sqlite3
+
+    seed, query_scan = small_db
+    table, column, value, problem = DB_DAMAGE[what]
+    db = tmp_path / "places.db"
+    shutil.copyfile(seed, db)
+    with sqlite3.connect(db) as con:
+        where = " WHERE descriptor = 'bosw'" if table == "stats" else " WHERE rowid = 1"
+        con.execute(f"UPDATE {table} SET {column} = {value}{where}")
+        con.execute("DELETE FROM index_cache")
+    rc, _, err = run_cli("db", "query", db, query_scan, "--json")
+    line = one_error(rc, err, str(db), "semloc db check")
+    if table == "places":
+        assert "row 'r0'" in line or "row id 1" in line, line
+    rc, out, err = run_cli("db", "info", db, "--json")
+    assert "Traceback" not in err
+    if rc == 0:
+        assert not err and json.loads(out)["scans"] == 3
+    else:
+        one_error(rc, err, str(db))
+    rc, out, err = run_cli("db", "check", db)
+    assert rc == 1 and "Traceback" not in err, err
+    listed = err.strip().splitlines()
+    assert all(s.startswith(f"{db}: ") for s in listed), listed
+    assert any(problem in s for s in listed), (problem, listed)
+
+
+def test_duplicate_scan_message_names_the_option(small_db, tmp_path):
+    """'(use --replace)' from the command and from the library alike."""
+    import shutil
+
+    from semloc.database import PlaceDatabase
+    from semloc.errors import DatabaseError
+    from semloc.pipeline import load_or_describe
+
+    seed, scan = small_db
+    db = tmp_path / "places.db"
+    shutil.copyfile(seed, db)
+    rc, _, err = run_cli("db", "add", db, scan)
+    one_error(rc, err, str(db), "already in the database (use --replace)")
+    with PlaceDatabase.open(db) as database:
+        with pytest.raises(DatabaseError, match=r"already in the database \(use --replace\)"):
+            database.add([load_or_describe(scan)])

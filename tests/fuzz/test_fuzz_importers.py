@@ -305,3 +305,52 @@ def test_fuzz_model_metadata_readers(model_files, tmp_path_factory, kind, edits,
     else:
         assert isinstance(meta, dict)
     shutil.rmtree(p.parent, ignore_errors=True)
+
+
+# ------------------------------------------------------------------------------- 3RScan
+
+
+@pytest.fixture(scope="module")
+def rscan_scan(tmp_path_factory) -> tuple[Path, bytes]:
+    """(a 3RScan scan folder of 3 frames, the 3RScan.json that lists it as a rescan)."""
+    import json
+
+    from test_import_3rscan import REF, SCAN, make_scan
+
+    src, _ = make_scan(tmp_path_factory.mktemp("rscan"))
+    T = np.eye(4)
+    T[:3, 3] = [1.0, 2.0, 0.0]
+    meta = [{"reference": REF, "scans": [{"reference": SCAN, "transform": T.ravel("F").tolist()}]}]
+    return src, json.dumps(meta).encode()
+
+
+@CASES
+@given(
+    target=st.sampled_from(["_info.txt", "frame-000001.pose.txt", "3RScan.json"]),
+    data=st.data(),
+)
+def test_fuzz_import_3rscan(rscan_scan, tmp_path_factory, target, data):
+    """The 3RScan readers: sequence/_info.txt, a frame's pose file, the 3RScan.json index."""
+    import json
+
+    from fuzz_mutations import mutate_bytes, mutate_json
+
+    seed, meta = rscan_scan
+    work = case_dir(tmp_path_factory, "rscan")
+    src = work / seed.name
+    shutil.copytree(seed, src)
+    (work / "3RScan.json").write_bytes(meta)
+    if target == "3RScan.json":
+        (work / target).write_bytes(data.draw(mutate_json(json.loads(meta))))
+    else:
+        path = src / "sequence" / target
+        path.write_bytes(data.draw(mutate_bytes(path.read_bytes())))
+    out = work / "out"
+    rc, err = run_cli(["import", "3rscan", str(src), str(out), "--meta", str(work / "3RScan.json")])
+    check(rc, err, out)
+    if rc == 0:
+        from fuzz_support import assert_finite_file
+
+        for name in ("scan.json", "poses.txt", "cloud.ply"):
+            assert_finite_file(out / name)
+    shutil.rmtree(work, ignore_errors=True)

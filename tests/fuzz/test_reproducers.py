@@ -372,7 +372,7 @@ DB_DAMAGE = {
     "text in a descriptor column": ("places", "boswp", "'abc'", "boswp is text, not a blob"),
     "text in an objects column": ("places", "objects", "'abc'", "objects is text"),
     "text in a cloud column": ("clouds", "cloud", "'abc'", "text where a blob belongs"),
-    "scan name not UTF-8": ("places", "scan", "CAST(x'41ff' AS TEXT)", "text that is not UTF-8"),
+    "scan name not UTF-8": ("places", "scan", "CAST(x'41ff' AS TEXT)", "scan name is not UTF-8"),
     "scan name a blob": ("places", "scan", "x'41ff'", "scan name is a blob"),
 }
 
@@ -438,3 +438,31 @@ def test_duplicate_scan_message_names_the_option(small_db, tmp_path):
     with PlaceDatabase.open(db) as database:
         with pytest.raises(DatabaseError, match=r"already in the database \(use --replace\)"):
             database.add([load_or_describe(scan)])
+
+
+@pytest.mark.parametrize(
+    "props, needle",
+    [
+        ({"semloc": "[" * 5000 + "]" * 5000}, "nested more than 64 levels"),
+        ({"semloc": '{"mean": ' + "9" * 6000 + "}"}, "not valid JSON"),
+        ({"labels": "[" * 5000 + "]" * 5000}, "nested too deeply"),
+    ],
+)
+def test_model_metadata_deeply_nested_or_huge(tmp_path, props, needle):
+    """Found with the readers routed through semloc.io.text: JSON inside a model's
+    metadata raised RecursionError (deep nesting) instead of one line."""
+    pytest.importorskip("onnx", reason="building the test model needs onnx (dev extra)")
+    import sys
+
+    here = Path(__file__).resolve().parent.parent
+    sys.path.insert(0, str(here))
+    sys.path.insert(0, str(here / "segment"))
+    from test_model_metadata import onnx_model
+
+    from semloc.errors import FormatError
+    from semloc.segment.metadata import read_onnx_metadata
+
+    path = onnx_model(tmp_path / "m.onnx", props)
+    with pytest.raises(FormatError, match=needle) as err:
+        read_onnx_metadata(path)
+    assert str(path) in str(err.value) and "\n" not in str(err.value)

@@ -1123,11 +1123,12 @@ def _row_name(row: Sequence[Any]) -> str:
 
 
 def _names_problem(scan: Any, place: Any, condition: Any) -> str | None:
-    if not isinstance(scan, str):
-        return f"scan name is {_kind(scan)}, not text"
-    for name, v in (("place", place), ("condition", condition)):
-        if v is not None and not isinstance(v, str):
-            return f"{name} is {_kind(v)}, not text"
+    for name, v in (("scan name", scan), ("place", place), ("condition", condition)):
+        if isinstance(v, str) or (v is None and name != "scan name"):
+            continue
+        if isinstance(v, NotText):
+            return f"{name} is not UTF-8 text"
+        return f"{name} is {_kind(v)}, not text"
     return None
 
 

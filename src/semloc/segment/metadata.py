@@ -29,12 +29,14 @@ from __future__ import annotations
 
 import ast
 import json
+import math
 import struct
 import zipfile
 from pathlib import Path
 from typing import Any
 
 from ..errors import FormatError
+from ..io.text import json_depth_problem, parse_json
 
 # --------------------------------------------------------------------------- FlatBuffers
 
@@ -348,9 +350,9 @@ def read_onnx_metadata(path: Path) -> dict[str, Any]:
     out: dict[str, Any] = {}
     if "semloc" in props:
         try:
-            doc = json.loads(props["semloc"])
-        except json.JSONDecodeError as exc:
-            raise FormatError(f"metadata 'semloc' is not JSON ({exc})", path) from None
+            doc = parse_json(props["semloc"])  # nesting limit, huge integers: one line
+        except FormatError as exc:
+            raise FormatError(f"metadata 'semloc': {exc.message}", path) from None
         if not isinstance(doc, dict):
             raise FormatError("metadata 'semloc' must hold a JSON object", path)
         out.update({k: v for k, v in doc.items() if k in _SIDECAR_KEYS})
@@ -366,21 +368,23 @@ def read_onnx_metadata(path: Path) -> dict[str, Any]:
 def _value(text: str) -> Any:
     s = text.strip()
     try:
-        return json.loads(s)
-    except json.JSONDecodeError:
+        return parse_json(s)
+    except FormatError:
         pass
     parts = [p for p in s.replace(";", ",").replace("x", ",").split(",") if p.strip()]
     try:
         nums = [float(p) for p in parts]
     except ValueError:
         return s
-    if all(n == int(n) for n in nums) and "." not in s:
+    if all(math.isfinite(n) and n == int(n) for n in nums) and "." not in s:
         return [int(n) for n in nums] if len(nums) > 1 else int(nums[0])
     return nums if len(nums) > 1 else nums[0]
 
 
 def _names(text: str, path: Path) -> list[str]:
     s = text.strip()
+    if json_depth_problem(s):  # neither parser may recurse into a deep nesting
+        raise FormatError("metadata labels: nested too deeply", path)
     for parse in (json.loads, ast.literal_eval):
         try:
             v = parse(s)

@@ -738,12 +738,13 @@ def _check_out(out: Path) -> None:
     if out.exists() and not out.is_dir():
         raise InputError("exists and is not a folder", out)
     if out.is_dir() and any(out.iterdir()):
-        import json
+        from ..errors import FormatError
+        from ..io.text import read_json
 
         try:
-            doc = json.loads((out / "sim.json").read_text())
-            ours = doc.get("format") == SIM_SEQUENCE_FORMAT
-        except (OSError, ValueError, AttributeError):
+            doc = read_json(out / "sim.json")
+            ours = isinstance(doc, dict) and doc.get("format") == SIM_SEQUENCE_FORMAT
+        except FormatError:
             ours = False
         if not ours:
             raise InputError(

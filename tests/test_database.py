@@ -846,3 +846,24 @@ def test_a_large_cloud_is_kept_within_the_byte_budget(box_room):
     # a budget no voxel can meet stops at max_voxel
     tiny = encode_cloud_within(pts, labs, 0.04, 10, max_voxel=0.2)
     assert decode_cloud(tiny)[2] == pytest.approx(0.2)
+
+
+def test_replacing_or_removing_a_damaged_row_names_it(tmp_path):
+    """The write path reads old rows through the same decoder as queries: a damaged row
+    to replace or remove is one error naming it, and nothing changes."""
+    path = tmp_path / "r.db"
+    places = list(synthetic_places(4, seed=3))
+    with PlaceDatabase.open(path, create=True) as db:
+        db.add(places)
+    with sqlite3.connect(path) as conn:
+        conn.execute("UPDATE places SET boswp = 2.5 WHERE scan = ?", (places[2].scan,))
+    name = repr(places[2].scan)
+    with PlaceDatabase.open(path) as db:
+        with pytest.raises(DatabaseError, match=rf"row {name}: boswp is a real, not a blob"):
+            db.add([places[2]], replace=True)
+        with pytest.raises(DatabaseError, match=rf"row {name}: boswp is a real"):
+            db.remove([places[2].scan])
+        assert len(db) == 4
+        db.remove([places[0].scan])  # a sound row still goes
+        assert len(db) == 3
+        assert [p for p in db.check() if name in p]

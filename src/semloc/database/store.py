@@ -1002,19 +1002,22 @@ class PlaceDatabase:
         return out
 
     def _delete(self, ids: Sequence[int]) -> dict[str, sp.csr_matrix]:
-        """Delete rows by id; returns their counts per descriptor (to take off the stats)."""
-        blobs: dict[str, list[bytes]] = {d: [] for d in DESCRIPTORS}
+        """Delete rows by id; returns their counts per descriptor (to take off the stats).
+        A damaged row is a :class:`DatabaseError` naming it (inside the caller's write:
+        nothing is deleted)."""
+        parts: dict[str, list[sp.csr_matrix]] = {d: [] for d in DESCRIPTORS}
         for lo in range(0, len(ids), 500):
             part = list(ids[lo : lo + 500])
             marks = ",".join("?" * len(part))
-            for sw, swp in self._conn.execute(
-                f"SELECT bosw, boswp FROM places WHERE id IN ({marks})", part
-            ):
-                blobs["bosw"].append(sw)
-                blobs["boswp"].append(swp)
-            scans = [r[0] for r in self._conn.execute(
-                f"SELECT scan FROM places WHERE id IN ({marks})", part
-            )]  # fmt: skip
+            rows = self._conn.execute(
+                "SELECT id, scan, place, condition, bosw, boswp, objects, NULL FROM places "
+                f"WHERE id IN ({marks}) ORDER BY id",
+                part,
+            ).fetchall()
+            batch = self._decode_rows(rows, graphs=False)  # the one row decoder
+            parts["bosw"].append(batch.bosw)
+            parts["boswp"].append(batch.boswp)
+            scans = batch.scans
             self._conn.execute(f"DELETE FROM places WHERE id IN ({marks})", part)
             for table in ("clouds", "map_poses", "hashes"):
                 if table in self._tables():
@@ -1022,7 +1025,10 @@ class PlaceDatabase:
                         f"DELETE FROM {table} WHERE scan IN ({','.join('?' * len(scans))})",
                         scans,
                     )
-        return {d: decode_sparse(blobs[d], DIMS[d]) for d in DESCRIPTORS}
+        return {
+            d: sp.vstack(parts[d], format="csr") if parts[d] else decode_sparse([], DIMS[d])
+            for d in DESCRIPTORS
+        }
 
     def _bump_generation(self) -> None:
         """Raise the generation (inside the write): the index cache is then stale."""

@@ -466,3 +466,26 @@ def test_model_metadata_deeply_nested_or_huge(tmp_path, props, needle):
     with pytest.raises(FormatError, match=needle) as err:
         read_onnx_metadata(path)
     assert str(path) in str(err.value) and "\n" not in str(err.value)
+
+
+@pytest.mark.parametrize(
+    "entry, needle",
+    [
+        ({"reference": "ref", "scans": True}, "'scans' must be a list"),
+        (
+            {"reference": "ref", "scans": [{"reference": "s", "transform": [10**400] * 16}]},
+            "'transform' must hold 16 numbers",
+        ),
+    ],
+)
+def test_3rscan_index_of_wrong_types(tmp_path, entry, needle):
+    """Found by the fuzz suite: 3RScan.json's 'scans' as a boolean (TypeError) and a
+    transform of huge integers (OverflowError)."""
+    from semloc.errors import FormatError
+    from semloc.importers.rscan import read_meta
+
+    path = tmp_path / "3RScan.json"
+    path.write_text(json.dumps([entry]))
+    with pytest.raises(FormatError, match=needle) as err:
+        read_meta(path, "s")
+    assert str(path) in str(err.value)

@@ -142,7 +142,10 @@ def read_meta(path: Path, scan_id: str) -> tuple[str, np.ndarray | None]:
         ref = entry["reference"]
         if ref == scan_id:
             return ref, np.eye(4)
-        for j, rescan in enumerate(entry.get("scans") or []):
+        rescans = entry.get("scans")
+        if rescans is not None and not isinstance(rescans, list):
+            raise FormatError(f"entry {k} ({ref}): 'scans' must be a list", path)
+        for j, rescan in enumerate(rescans or []):
             if not isinstance(rescan, dict) or rescan.get("reference") != scan_id:
                 continue
             vals = rescan.get("transform")
@@ -151,7 +154,7 @@ def read_meta(path: Path, scan_id: str) -> tuple[str, np.ndarray | None]:
             where = f"entry {k} ({ref}), scan {j}"
             try:
                 arr = np.asarray(vals, dtype=np.float64)
-            except (TypeError, ValueError):
+            except (TypeError, ValueError, OverflowError):
                 raise FormatError(f"{where}: 'transform' must hold 16 numbers", path) from None
             if arr.shape != (16,):
                 raise FormatError(

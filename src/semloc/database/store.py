@@ -481,7 +481,7 @@ class PlaceDatabase:
         out = {}
         for d, m, tot, df in rows:
             ok = (
-                isinstance(m, int) and m >= 0 and isinstance(tot, bytes)
+                isinstance(d, str) and isinstance(m, int) and m >= 0 and isinstance(tot, bytes)
                 and isinstance(df, bytes) and len(tot) % 8 == 0 and len(df) % 8 == 0
             )  # fmt: skip
             if not ok:
@@ -564,6 +564,8 @@ class PlaceDatabase:
             for d in DESCRIPTORS:
                 counts = decode_sparse(good[d], DIMS[d])
                 problems += _stats_problems(d, stored.get(d), counts)
+        elif stored:  # damaged rows: the statistics can only be missing
+            problems += [f"statistics of {d} missing" for d in DESCRIPTORS if d not in stored]
         if not problems:  # rows and statistics sound: the cache must be their index
             try:
                 problem = self._cache_problem(self._build_index())

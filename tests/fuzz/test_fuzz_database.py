@@ -43,7 +43,6 @@ COLUMNS = {
     "index_cache": ("generation", "blob"),
 }
 TABLES = tuple(COLUMNS)
-OUTCOMES: list[tuple[int, int]] = []  # (db query, db check) exit codes, for a look
 
 #: values of every storage class, and the absurd ones
 VALUES = st.one_of(
@@ -205,7 +204,6 @@ def test_damaged_rows(place_db, tmp_path_factory, changes):
             assert any(named.group(0) in p for p in problems), (query_error, problems, note)
         elif all(_ROW.match(p) for p in problems):  # only damaged rows: it names one
             raise AssertionError(f"{query_error} names no row of {problems} [{note}]")
-    OUTCOMES.append((rc_q, rc))
 
     rc, _, err = run_cli("db", "check", db)  # the listing for people: one line a problem
     assert rc in (0, 1) and "Traceback" not in err, err

@@ -10,7 +10,7 @@ import pytest
 from hypothesis import settings
 
 from semloc.labels import N_WORDS
-from semloc.types import Objects, Place
+from semloc.types import Objects, ScanDescription
 
 # CI runs on a shared 2-core machine: a property test may not fail for being slow, and
 # every run draws the same examples (derandomize) so a result can be reproduced.
@@ -71,12 +71,13 @@ def box_room():
 def _make_place(bosw=None, boswp=None, *, scan="s", place=None, condition=None, objects=None):
     b = np.zeros(N_WORDS, np.int64) if bosw is None else np.asarray(bosw, np.int64)
     p = np.zeros((N_WORDS, N_WORDS), np.int64) if boswp is None else np.asarray(boswp, np.int64)
-    return Place(scan, place, b, p, objects or Objects.empty(), condition=condition)
+    return ScanDescription(scan, place, b, p, objects or Objects.empty(), condition=condition)
 
 
 @pytest.fixture(scope="session")
 def make_place():
-    """``make_place(bosw, boswp, scan=, place=, condition=, objects=)``: a :class:`Place`."""
+    """``make_place(bosw, boswp, scan=, place=, condition=, objects=)``: a
+    :class:`ScanDescription`."""
     return _make_place
 
 

@@ -14,7 +14,7 @@ from semloc.errors import FormatError
 from semloc.io.place import place_from_json, place_to_json
 from semloc.labels import N_WORDS, WORDS
 from semloc.labels.vocab import N_PAIRS, pair_index
-from semloc.types import Objects, Place
+from semloc.types import Objects, ScanDescription
 
 W = {w: k for k, w in enumerate(WORDS)}
 
@@ -142,9 +142,9 @@ def test_invariant_under_rigid_motion_and_object_order(objs, seed):
     assert v.sum() == int((d < MAX_DISTANCE).sum())
 
 
-def _place(objs: Objects, boswd_counts=None) -> Place:
+def _place(objs: Objects, boswd_counts=None) -> ScanDescription:
     bosw = np.bincount(objs.words, minlength=N_WORDS) * 100
-    return Place(
+    return ScanDescription(
         "s1", "p1", bosw, np.zeros((N_WORDS, N_WORDS)), objs, condition="full",
         boswd=boswd_counts,
     )  # fmt: skip

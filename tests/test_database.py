@@ -37,7 +37,7 @@ from semloc.labels import N_WORDS
 from semloc.matching.config import DEFAULT, PAPER, MatchConfig, RankConfig
 from semloc.matching.index import DIMS, PlaceIndex
 from semloc.matching.matcher import ListStore, Matcher
-from semloc.types import Objects, Place
+from semloc.types import Objects, ScanDescription
 
 BASE_KEYS = {"query", "match", "accepted", "ratio", "candidates", "pose"}
 CANDIDATE_KEYS = {"scan", "place", "z_sw", "z_swp", "L_sw", "L_swp", "L", "score"}
@@ -50,7 +50,7 @@ def _place(scan, bosw=None, pairs=(), objects=None, place=None, condition=None):
     p = np.zeros((N_WORDS, N_WORDS), np.int64)
     for i, j, c in pairs:
         p[i, j] = c
-    return Place(scan, place, b, p, objects or Objects.empty(), condition=condition)
+    return ScanDescription(scan, place, b, p, objects or Objects.empty(), condition=condition)
 
 
 def _objects(rng, m):
@@ -743,15 +743,15 @@ def test_check_lists_every_damaged_row(tmp_path):
 def test_graph_sizes_and_up_round_trip(tmp_path):
     """Sizes along the principal axes (to 1/255 of the largest) and up survive storage;
     a database from before the graph column gains it on the next add."""
-    from semloc.types import Objects, Place
+    from semloc.types import Objects, ScanDescription
 
     rng = np.random.default_rng(0)
     ext = np.sort(rng.uniform(0.1, 2.0, (5, 3)), axis=1)[:, ::-1]
     objs = Objects(np.arange(5, dtype=np.int16), rng.normal(size=(5, 3)), ext[:, 0] / 2,
                    np.full(5, 10), extents=ext)  # fmt: skip
-    place = Place("g1", "p", np.ones(N_WORDS), np.zeros((N_WORDS, N_WORDS)), objs,
+    place = ScanDescription("g1", "p", np.ones(N_WORDS), np.zeros((N_WORDS, N_WORDS)), objs,
                   up=[0.1, 0.0, 1.0])  # fmt: skip
-    bare = Place("g0", "p", np.ones(N_WORDS), np.zeros((N_WORDS, N_WORDS)),
+    bare = ScanDescription("g0", "p", np.ones(N_WORDS), np.zeros((N_WORDS, N_WORDS)),
                  Objects(objs.words, objs.centers, objs.radii, objs.counts))  # fmt: skip
     path = tmp_path / "g.db"
     with PlaceDatabase.open(path, create=True) as db:

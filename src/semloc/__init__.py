@@ -10,7 +10,7 @@ The stable Python API (the README's "Python API" section runs it):
 ...     match.place, match.pose
 
 - :func:`describe_cloud` / :func:`describe_scan`: a labelled cloud (or a scan folder)
-  as a :class:`Place` (objects, BoSW, BoSWP, object graph).
+  as a :class:`ScanDescription` (objects, BoSW, BoSWP, object graph).
 - :class:`PlaceDatabase`: open or create a database, ``add`` scans (with their
   labelled clouds), ``match`` a place -> :class:`Match` (``query`` gives its JSON).
 - :class:`Matcher` with its :class:`MatchConfig` tree and :data:`PRESETS`
@@ -33,6 +33,7 @@ _EXPORTS = {
     "describe_cloud": "semloc.describe",
     "describe_scan": "semloc.describe",
     "DescribeConfig": "semloc.describe",
+    "ScanDescription": "semloc.types",
     "Place": "semloc.types",
     "Objects": "semloc.types",
     "PlaceDatabase": "semloc.database",

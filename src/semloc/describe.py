@@ -1,4 +1,5 @@
-"""describe: labelled cloud -> objects -> BoSW, BoSWP and object graph (a :class:`Place`)."""
+"""describe: labelled cloud -> objects -> BoSW, BoSWP and object graph (a scan's
+:class:`ScanDescription`)."""
 
 from __future__ import annotations
 
@@ -16,7 +17,7 @@ from .descriptors.graph import estimate_up
 from .errors import FormatError, check_shape
 from .labels import SUNRGBD37, get_label_set, labels_to_words
 from .objects import ObjectConfig, cluster_objects, resolve_params
-from .types import Place
+from .types import ScanDescription
 
 log = logging.getLogger(__name__)
 FLOOR_ID = SUNRGBD37.index("floor") + 1
@@ -46,14 +47,14 @@ def describe_cloud(
     condition: str | None = None,
     colors: np.ndarray | None = None,
     up: np.ndarray | None = None,
-) -> tuple[Place, np.ndarray]:
+) -> tuple[ScanDescription, np.ndarray]:
     """Describe one labelled cloud.
 
     points: (N, 3) float; labels: (N,) integer ids in ``label_set``; colors: (N, 3)
     uint8 RGB, optional (objects then get their mean Lab colour and hue histogram); up:
     (3,) direction opposite to gravity when known, else estimated from the floor
     (:func:`semloc.descriptors.graph.estimate_up`; None when the cloud has no floor).
-    Returns the :class:`Place` and (N,) int64 object id per point (-1: none).
+    Returns the :class:`ScanDescription` and (N,) int64 object id per point (-1: none).
     """
     config = config or DescribeConfig()
     check_shape("points", points, (None, 3))
@@ -83,7 +84,7 @@ def describe_cloud(
         "label_set": label_set,
         "points": len(points),
     }
-    result = Place(
+    result = ScanDescription(
         scan=scan,
         place=place,
         condition=condition,
@@ -118,9 +119,9 @@ def describe_labelled(
     confidence: np.ndarray | None = None,
     config: DescribeConfig | None = None,
     source: Path | None = None,
-) -> Place:
+) -> ScanDescription:
     """What :func:`describe_scan` makes of a scan's labelled cloud, given as arrays: the
-    :class:`Place` of scan ``info`` (a :class:`semloc.io.scan.ScanInfo`: name, place,
+    :class:`ScanDescription` of scan ``info`` (a :class:`semloc.io.scan.ScanInfo`: name, place,
     condition, up). points: (N, 3); labels: (N,) integer ids in ``label_set``; colors:
     (N, 3) uint8 or None; confidence: (N,) float (a fused cloud's), points below
     ``config.min_confidence`` count as unlabelled. source: the file the arrays came from,
@@ -160,7 +161,7 @@ def describe_scan(
     config: DescribeConfig | None = None,
     *,
     write: bool = True,
-) -> Place:
+) -> ScanDescription:
     """Read a scan folder's labelled cloud, describe it, write place.json (atomically)."""
     from .io.place import write_place
     from .io.ply import read_ply

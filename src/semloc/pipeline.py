@@ -9,10 +9,10 @@ import numpy as np
 
 from .io.place import read_place
 from .io.scan import read_scan_info
-from .types import Place
+from .types import ScanDescription
 
 
-def load_or_describe(scan_dir: str | os.PathLike[str], *, write: bool = True) -> Place:
+def load_or_describe(scan_dir: str | os.PathLike[str], *, write: bool = True) -> ScanDescription:
     """The place of a scan folder: its place.json when newer than its inputs, else
     ``describe`` runs on the labelled cloud (and writes place.json when ``write``)."""
     scan_dir = Path(scan_dir)

@@ -89,7 +89,7 @@ class Objects:
 
 
 @dataclass
-class Place:
+class ScanDescription:
     """The description of one scan: what `describe` writes to place.json.
 
     bosw: (34,) int64 point counts per word; boswp: (34, 34) int64 directed pair counts
@@ -132,3 +132,8 @@ class Place:
     def place_id(self) -> str:
         """The place this scan belongs to (its own name when ``place`` is unset)."""
         return self.place if self.place else self.scan
+
+
+#: the former name of :class:`ScanDescription` (a scan's description was called a place
+#: before a place came to mean the group of scans of one room); kept for older code
+Place = ScanDescription

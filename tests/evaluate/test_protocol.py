@@ -30,7 +30,7 @@ from semloc.matching.config import (
 from semloc.matching.index import PlaceIndex
 from semloc.matching.matcher import ListStore, Matcher
 from semloc.sim.dataset import SimConfig, simulate
-from semloc.types import Objects, Place
+from semloc.types import Objects, ScanDescription
 
 W = {w: k for k, w in enumerate(WORDS)}
 
@@ -60,7 +60,7 @@ def _motion(yaw, t):
     return m
 
 
-def _place(spec, scan, place, condition, motion=None) -> Place:
+def _place(spec, scan, place, condition, motion=None) -> ScanDescription:
     centers = np.array([c for _, c, _ in spec], float)
     if motion is not None:
         centers = centers @ motion[:3, :3].T + motion[:3, 3]
@@ -71,10 +71,12 @@ def _place(spec, scan, place, condition, motion=None) -> Place:
         np.array([int(1000 * r) for *_, r in spec], np.int64),
     )
     bosw = np.bincount(objs.words, weights=objs.counts, minlength=N_WORDS)
-    return Place(scan, place, bosw, boswp(objs), objs, pair_edges(objs), condition=condition)
+    return ScanDescription(
+        scan, place, bosw, boswp(objs), objs, pair_edges(objs), condition=condition
+    )
 
 
-def _hand_places() -> list[Place]:
+def _hand_places() -> list[ScanDescription]:
     """A scanned twice (a2 = a1 moved), B twice (b2 = b1 moved), C once (a new place)."""
     m1, m2 = _motion(2.1, [3.0, -2.0, 0.1]), _motion(-0.6, [-1.0, 4.0, 0.0])
     return [

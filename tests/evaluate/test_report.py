@@ -21,7 +21,7 @@ from semloc.evaluate.report import (
 )
 from semloc.labels import N_WORDS, WORDS
 from semloc.matching.config import ALL_DESCRIPTORS, DEFAULT, AcceptConfig, MatchConfig, RankConfig
-from semloc.types import Objects, Place
+from semloc.types import Objects, ScanDescription
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 W = {w: k for k, w in enumerate(WORDS)}
@@ -39,10 +39,12 @@ def _objects(seed: int, n: int = 6) -> Objects:
     return Objects(words, rng.uniform(0, 5, (n, 3)), rng.uniform(0.2, 0.8, n), np.full(n, 50))
 
 
-def _place(objs: Objects, scan: str, place: str, condition: str | None, shift=0.0) -> Place:
+def _place(
+    objs: Objects, scan: str, place: str, condition: str | None, shift=0.0
+) -> ScanDescription:
     moved = Objects(objs.words, objs.centers + shift, objs.radii, objs.counts)
     bosw = np.bincount(objs.words, weights=objs.counts, minlength=N_WORDS)
-    return Place(
+    return ScanDescription(
         scan, place, bosw, np.zeros((N_WORDS, N_WORDS)), moved, pair_edges(moved),
         condition=condition,
     )  # fmt: skip

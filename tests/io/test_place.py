@@ -13,7 +13,7 @@ from hypothesis.extra import numpy as hnp
 from semloc.errors import FormatError
 from semloc.io.place import PLACE_FORMAT, place_from_json, place_to_json, read_place, write_place
 from semloc.labels import N_WORDS, WORDS
-from semloc.types import Objects, Place
+from semloc.types import Objects, ScanDescription
 
 
 def _objects(words, centers, radii, counts) -> Objects:
@@ -25,7 +25,7 @@ def _objects(words, centers, radii, counts) -> Objects:
     )
 
 
-def _assert_same_place(a: Place, b: Place) -> None:
+def _assert_same_place(a: ScanDescription, b: ScanDescription) -> None:
     assert (a.scan, a.place, a.condition) == (b.scan, b.place, b.condition)
     np.testing.assert_array_equal(a.bosw, b.bosw)
     np.testing.assert_array_equal(a.boswp, b.boswp)
@@ -37,7 +37,7 @@ def _assert_same_place(a: Place, b: Place) -> None:
     assert a.params == b.params
 
 
-def _example() -> Place:
+def _example() -> ScanDescription:
     bosw = np.zeros(N_WORDS, np.int64)
     bosw[[2, 4]] = [500, 120]
     boswp = np.zeros((N_WORDS, N_WORDS), np.int64)
@@ -46,7 +46,7 @@ def _example() -> Place:
     objs = _objects(
         [2, 4, 4], [[0, 0, 0], [0.5, 0, 0], [3, 1, 0.25]], [1.0, 0.3, 0.3], [500, 60, 60]
     )
-    return Place(
+    return ScanDescription(
         "office-2-dim",
         "office-2",
         bosw,
@@ -85,7 +85,7 @@ def test_file_round_trip(tmp_path):
 
 
 def test_empty_place_round_trip():
-    p = Place("e", None, np.zeros(N_WORDS), np.zeros((N_WORDS, N_WORDS)), Objects.empty())
+    p = ScanDescription("e", None, np.zeros(N_WORDS), np.zeros((N_WORDS, N_WORDS)), Objects.empty())
     back = place_from_json(json.loads(json.dumps(place_to_json(p))))
     _assert_same_place(back, p)
     assert back.place_id == "e"
@@ -120,7 +120,7 @@ def places(draw):
         ]
     )
     name = st.text(min_size=1, max_size=12)
-    return Place(
+    return ScanDescription(
         draw(name),
         draw(st.none() | name),
         bosw,
@@ -189,7 +189,7 @@ def test_read_place_errors_name_the_file(tmp_path):
     assert str(path) in str(err.value)
 
 
-def _graph_place() -> Place:
+def _graph_place() -> ScanDescription:
     objs = Objects(
         np.array([0, 3], np.int16),
         np.array([[0.0, 0.0, 0.5], [1.0, 0.0, 1.5]]),
@@ -199,7 +199,9 @@ def _graph_place() -> Place:
         colors=np.array([[50.0, 10.0, -5.0], [70.0, 0.0, 0.0]]),
         hists=np.array([[1.0, 0, 0, 0, 0, 0, 0, 0], [0.125] * 8]),
     )
-    return Place("g", None, np.zeros(N_WORDS), np.zeros((N_WORDS, N_WORDS)), objs, up=[0, 0, 2.0])
+    return ScanDescription(
+        "g", None, np.zeros(N_WORDS), np.zeros((N_WORDS, N_WORDS)), objs, up=[0, 0, 2.0]
+    )
 
 
 def test_graph_nodes_links_and_up_round_trip():

@@ -23,7 +23,7 @@ from semloc.matching.calibrate import (
     training_pairs,
 )
 from semloc.matching.config import DEFAULT, MatchConfig, RankConfig
-from semloc.types import Objects, Place
+from semloc.types import Objects, ScanDescription
 
 
 def test_sigmoid_hand_values():
@@ -226,7 +226,7 @@ def _places():
         centers = rng.uniform(0, 5, (n, 3)) + np.array([shift, -shift, 0.0])
         objs = Objects(words, centers, rng.uniform(0.2, 0.8, n), np.full(n, 60, np.int64))
         bosw = np.bincount(words, weights=objs.counts, minlength=N_WORDS)
-        out.append(Place(scan, place, bosw, boswp(objs), objs, pair_edges(objs)))
+        out.append(ScanDescription(scan, place, bosw, boswp(objs), objs, pair_edges(objs)))
     return out
 
 

@@ -22,7 +22,7 @@ from semloc.matching.config import (
 from semloc.matching.index import PlaceIndex, Scores, decide, fused_score, place_vectors
 from semloc.matching.likelihood import likelihood
 from semloc.matching.tfidf import cosine, idf_weights, tfidf
-from semloc.types import Objects, Place
+from semloc.types import Objects, ScanDescription
 
 CONFIGS = [
     MatchConfig(rank=RankConfig(weighting=w, tf=t))
@@ -32,7 +32,7 @@ CONFIGS = [
 
 
 def _place(bosw, boswp, scan, place=None):
-    return Place(scan, place, bosw, boswp, Objects.empty())
+    return ScanDescription(scan, place, bosw, boswp, Objects.empty())
 
 
 @st.composite
@@ -52,7 +52,9 @@ def place_sets(draw, min_size=1, max_size=7):
     return out
 
 
-def _dense_z(db: list[Place], query: Place, cfg: MatchConfig) -> dict[str, np.ndarray]:
+def _dense_z(
+    db: list[ScanDescription], query: ScanDescription, cfg: MatchConfig
+) -> dict[str, np.ndarray]:
     """tf-idf + cosine from tfidf.py on dense matrices: the reference."""
     out = {}
     for d in ("bosw", "boswp"):
@@ -154,7 +156,7 @@ def test_groups_and_metadata():
     index.add_many([])
     assert len(index) == 0
     index.add_many([_place(z, zp, "a1", "A"), _place(z, zp, "b1", "B"), _place(z, zp, "a2", "A")])
-    index.add(Place("c", None, z, zp, Objects.empty(), condition="dim"))
+    index.add(ScanDescription("c", None, z, zp, Objects.empty(), condition="dim"))
     assert len(index) == 4
     np.testing.assert_array_equal(index.groups, [0, 1, 0, 2])
     assert index.places == ["A", "B", "A", "c"]  # a scan without place is its own place

@@ -33,7 +33,7 @@ from ..matching.config import DEFAULT, GRAPH, PAPER, MatchConfig
 from ..matching.index import DIMS, Scores, place_vectors
 from ..matching.likelihood import joint_likelihood, likelihood, zscore
 from ..matching.tfidf import cosine, idf_weights, term_frequency
-from ..types import Objects, Place
+from ..types import Objects, ScanDescription
 from .synth import synthetic_places
 
 log = logging.getLogger(__name__)
@@ -65,7 +65,7 @@ def _derived_row(d: str, objects: tuple, i: int) -> np.ndarray:
     return boswd(Objects(words[a:b], centers[a:b], radii[a:b], points[a:b])).astype(np.float64)
 
 
-def reference_scores(db_path: str | os.PathLike[str], query: Place, config: MatchConfig):
+def reference_scores(db_path: str | os.PathLike[str], query: ScanDescription, config: MatchConfig):
     """The straightforward query: loop over the SQLite rows, dense vectors, per-row tf-idf.
 
     The stored descriptors take their statistics from the stats table; a descriptor the
@@ -116,7 +116,7 @@ def reference_scores(db_path: str | os.PathLike[str], query: Place, config: Matc
     return scores, groups, scans
 
 
-def _reference(db: PlaceDatabase, path: Path, queries: Sequence[Place]) -> dict[str, Any]:
+def _reference(db: PlaceDatabase, path: Path, queries: Sequence[ScanDescription]) -> dict[str, Any]:
     """Time the reference on ``queries`` (default preset, geometric verification on top
     as :meth:`PlaceDatabase.query` does) and compare it with the database's answers."""
     from ..matching.matcher import Matcher
@@ -153,7 +153,7 @@ class _ByName:
     def row(self, i: int) -> tuple[str, str, str | None]:
         return self.scans[i], self.scans[i], None
 
-    def place(self, i: int) -> Place:
+    def place(self, i: int) -> ScanDescription:
         return self.db.get(self.scans[i])
 
     def cloud(self, i: int) -> None:

@@ -14,7 +14,7 @@ from ..descriptors.pairs import boswd_many
 from ..errors import DatabaseError, InputError
 from ..labels import N_WORDS
 from ..matching.index import DIMS
-from ..types import Objects, Place
+from ..types import Objects, ScanDescription
 
 DESCRIPTORS = ("bosw", "boswp")  # stored; the others (boswd) derive from the objects
 _MAX_COUNT = 2**32 - 1
@@ -50,7 +50,7 @@ class PlaceArrays:
         return len(self.scans)
 
     @classmethod
-    def from_places(cls, places: Sequence[Place]) -> PlaceArrays:
+    def from_places(cls, places: Sequence[ScanDescription]) -> PlaceArrays:
         objs = [p.objects for p in places]
         sizes = np.array([len(o) for o in objs], dtype=np.int64)
         indptr = np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
@@ -113,11 +113,11 @@ class PlaceArrays:
             return None
         return self.ups[i].astype(np.float64)
 
-    def place(self, i: int, edges: bool = True) -> Place:
-        """Row i as a :class:`Place` (edges recomputed from the objects unless not
+    def place(self, i: int, edges: bool = True) -> ScanDescription:
+        """Row i as a :class:`ScanDescription` (edges recomputed from the objects unless not
         ``edges``)."""
         objects = self.objects(i)
-        return Place(
+        return ScanDescription(
             scan=self.scans[i],
             place=self.places[i],
             condition=self.conditions[i],
@@ -128,7 +128,7 @@ class PlaceArrays:
             up=self.up(i),
         )
 
-    def __iter__(self) -> Iterator[Place]:
+    def __iter__(self) -> Iterator[ScanDescription]:
         return (self.place(i) for i in range(len(self)))
 
     def validate(self) -> None:
@@ -199,7 +199,7 @@ def _extents_of(objs: Sequence[Objects], total: int) -> np.ndarray | None:
     return out
 
 
-def _ups_of(places: Sequence[Place]) -> np.ndarray | None:
+def _ups_of(places: Sequence[ScanDescription]) -> np.ndarray | None:
     if not any(p.up is not None for p in places):
         return None
     return np.array([p.up if p.up is not None else [np.nan] * 3 for p in places], np.float64)

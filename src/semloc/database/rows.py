@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import FormatError
-from ..types import Place
+from ..types import ScanDescription
 
 HASH_FORMAT = "semloc-content/1"
 STAGES = ("describe", "fuse", "segment")
@@ -27,12 +27,12 @@ _CHUNK = 1 << 20
 
 @dataclass(frozen=True)
 class ScanRow:
-    """One scan's row payload: its :class:`Place` (descriptors, objects), its labelled
+    """One scan's row payload: its :class:`ScanDescription` (descriptors, objects), its labelled
     cloud (points (N, 3), labels (N,) sunrgbd37 ids, or those encoded as the database
     stores them, see :meth:`encoded`; None: not stored), its pose in a map's frame
     ((4, 4) or None) and the content hash it was built from (None: none)."""
 
-    place: Place
+    place: ScanDescription
     cloud: tuple[np.ndarray, np.ndarray] | bytes | None = None
     map_pose: np.ndarray | None = None
     content_hash: str | None = None
@@ -141,7 +141,7 @@ def file_digest(path: str | os.PathLike[str]) -> str:
 
 def row_of(
     scan_dir: str | os.PathLike[str],
-    place: Place,
+    place: ScanDescription,
     cloud: tuple[np.ndarray, np.ndarray] | None,
     content: str | None,
 ) -> ScanRow:

@@ -83,7 +83,7 @@ from ..matching.config import DEFAULT, MatchConfig
 from ..matching.icp import LabelledCloud
 from ..matching.index import DIMS, PlaceIndex
 from ..matching.matcher import Match, Matcher
-from ..types import Place
+from ..types import ScanDescription
 from .arrays import DESCRIPTORS, PlaceArrays, _column_stats, derived_counts
 from .codec import (
     decode_cloud,
@@ -403,7 +403,7 @@ class PlaceDatabase:
             self.path,
         )
 
-    def get(self, scan: str) -> Place:
+    def get(self, scan: str) -> ScanDescription:
         """The stored place of ``scan`` (centres and radii at float32 precision; graph
         edges recomputed from the objects; describe's params are not stored)."""
         batch = self._load_arrays("WHERE scan = ?", (scan,))
@@ -411,7 +411,7 @@ class PlaceDatabase:
             raise DatabaseError(f"no scan {scan!r} in the database", self.path)
         return batch.place(0)
 
-    def places(self) -> Iterator[Place]:
+    def places(self) -> Iterator[ScanDescription]:
         """Every stored place, in insertion order."""
         return iter(self._load_arrays())
 
@@ -743,7 +743,7 @@ class PlaceDatabase:
 
     def match(
         self,
-        place: Place,
+        place: ScanDescription,
         config: MatchConfig | Matcher = DEFAULT,
         top_k: int = 5,
         *,
@@ -769,7 +769,7 @@ class PlaceDatabase:
 
     def query(
         self,
-        place: Place,
+        place: ScanDescription,
         config: MatchConfig | Matcher = DEFAULT,
         top_k: int = 5,
         *,
@@ -840,7 +840,7 @@ class PlaceDatabase:
             out.update(self._execute(sql, part).fetchall())
         return out
 
-    def _places_of(self, scans: Sequence[str]) -> list[Place | None]:
+    def _places_of(self, scans: Sequence[str]) -> list[ScanDescription | None]:
         """The stored places of ``scans`` (None where absent), in that order, without
         graph edges (what verification needs), read and decoded together."""
         if not scans:
@@ -854,7 +854,7 @@ class PlaceDatabase:
 
     def add(
         self,
-        places: Sequence[Place],
+        places: Sequence[ScanDescription],
         replace: bool = False,
         clouds: Mapping[str, tuple[np.ndarray, np.ndarray] | bytes] | None = None,
         map_poses: Mapping[str, np.ndarray] | None = None,
@@ -1198,7 +1198,7 @@ class DatabaseStore:
     def __init__(self, db: PlaceDatabase, index: PlaceIndex) -> None:
         self.db = db
         self.index = index
-        self._places: dict[int, Place] = {}
+        self._places: dict[int, ScanDescription] = {}
 
     def row(self, i: int) -> tuple[str, str, str | None]:
         return self.index.scans[i], self.index.places[i], self.index.conditions[i]
@@ -1208,7 +1208,7 @@ class DatabaseStore:
         found = self.db._places_of([self.index.scans[i] for i in want])
         self._places.update({i: p for i, p in zip(want, found) if p is not None})
 
-    def place(self, i: int) -> Place:
+    def place(self, i: int) -> ScanDescription:
         if i not in self._places:
             self.prefetch([i])
         if i not in self._places:

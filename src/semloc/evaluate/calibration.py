@@ -20,7 +20,7 @@ from ..matching.calibrate import (
 from ..matching.config import ALL_DESCRIPTORS, DEFAULT, MatchConfig
 from ..matching.index import PlaceIndex, decide
 from ..matching.matcher import ListStore, Matcher
-from ..types import Place
+from ..types import ScanDescription
 
 FRACTION_GRID = np.round(np.arange(0.1, 0.801, 0.025), 3)
 INLIER_GRID = np.arange(2, 9)
@@ -31,7 +31,7 @@ PROB_GRID = np.array([0.0])
 
 
 def calibrate_places(
-    places: Sequence[Place],
+    places: Sequence[ScanDescription],
     base: MatchConfig = DEFAULT,
     *,
     l2: float = 1e-2,

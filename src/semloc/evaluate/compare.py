@@ -18,7 +18,7 @@ import numpy as np
 from ..matching.calibrate import MARGIN_GRID
 from ..matching.config import AcceptConfig, MatchConfig, RankConfig
 from ..matching.index import PlaceIndex, decide
-from ..types import Place
+from ..types import ScanDescription
 
 RATIO_GRID = np.round(np.arange(0.30, 1.001, 0.05), 3)
 SCORE_GRID = np.round(np.arange(0.0, 10.01, 0.5), 2)
@@ -35,7 +35,7 @@ class Sweepable:
     margin: np.ndarray  # (Q,) best - runner-up
 
 
-def collect(places: Sequence[Place], config: MatchConfig) -> Sweepable:
+def collect(places: Sequence[ScanDescription], config: MatchConfig) -> Sweepable:
     """Leave-one-out statistics of ``config``'s scoring (thresholds ignored)."""
     index = PlaceIndex.from_places(places)
     ids = [p.place_id for p in places]
@@ -102,7 +102,9 @@ def variants() -> dict[str, MatchConfig]:
     return out
 
 
-def compare(places: Sequence[Place], configs: dict[str, MatchConfig] | None = None) -> list[dict]:
+def compare(
+    places: Sequence[ScanDescription], configs: dict[str, MatchConfig] | None = None
+) -> list[dict]:
     """For each variant: retrieval recall@1, accuracy at its thresholds, best thresholds;
     last, the paper's rule and the default decision as `evaluate` runs them."""
     from .protocol import METHODS, evaluate_places, summarise

@@ -21,7 +21,7 @@ from ..matching.config import DEFAULT, GRAPH, PAPER, MatchConfig
 from ..matching.icp import LabelledCloud
 from ..matching.index import Decision, PlaceIndex, Scores
 from ..matching.matcher import ListStore, Matcher
-from ..types import Place
+from ..types import ScanDescription
 
 # The methods of Table I: each descriptor alone and jointly under the paper's rule, and
 # the default decision of `db query`.
@@ -89,7 +89,7 @@ def _place_rank(score: np.ndarray, places: Sequence[str], true_place: str) -> in
 
 
 def evaluate_places(
-    places: Sequence[Place],
+    places: Sequence[ScanDescription],
     methods: dict[str, MatchConfig] | None = None,
     *,
     on_query: Callable[[int], None] | None = None,
@@ -233,7 +233,7 @@ def _run_job(i: int) -> dict[str, QueryOutcome]:
 
 
 def _outcome(
-    q: Place,
+    q: ScanDescription,
     case: str,
     scores: Scores,
     d: Decision,

@@ -14,13 +14,13 @@ from ..io.atomic import atomic_open, write_json
 from ..io.scan import find_scans
 from ..matching.config import MatchConfig
 from ..pipeline import load_or_describe
-from ..types import Place
+from ..types import ScanDescription
 from .protocol import METHODS, Evaluation, evaluate_places, summarise
 
 
 def load_places(
     scan_dirs: Sequence[Path], on_scan: Callable[[int], None] | None = None
-) -> list[Place]:
+) -> list[ScanDescription]:
     """The place of every scan folder (place.json, or described now)."""
     places = []
     for i, s in enumerate(scan_dirs):
@@ -112,7 +112,7 @@ def write_outputs(
     ev: Evaluation,
     summary: dict[str, Any],
     out_dir: Path,
-    places: Sequence[Place],
+    places: Sequence[ScanDescription],
     scan_dirs: Sequence[Path],
     *,
     html_title: str = "semloc evaluation",
@@ -144,7 +144,9 @@ def write_outputs(
     return files
 
 
-def _topdown_of(places: Sequence[Place], scan_dirs: Sequence[Path]) -> tuple[str, bytes] | None:
+def _topdown_of(
+    places: Sequence[ScanDescription], scan_dirs: Sequence[Path]
+) -> tuple[str, bytes] | None:
     """Top-down plot of the scan with the most word pairs (None when its labelled cloud
     is not there: places can be evaluated from place.json alone)."""
     from ..describe import labelled_cloud
@@ -171,7 +173,7 @@ def evaluate_dataset(
     on_scan: Callable[[int], None] | None = None,
     on_query: Callable[[int], None] | None = None,
     baselines: Sequence[str] = (),
-) -> tuple[Evaluation, dict[str, Any], list[Place], list[Path]]:
+) -> tuple[Evaluation, dict[str, Any], list[ScanDescription], list[Path]]:
     """Leave-one-out over a dataset folder; ``baselines`` (:data:`semloc.baselines.
     BASELINES`) add their entries to the summary's ``descriptors``."""
     scans = dataset_scans(dataset)

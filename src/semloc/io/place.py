@@ -11,7 +11,7 @@ import numpy as np
 from ..color import N_HIST
 from ..errors import FormatError
 from ..labels import N_WORDS, WORDS
-from ..types import Objects, Place
+from ..types import Objects, ScanDescription
 from . import schema
 from .atomic import write_json
 from .text import read_json
@@ -68,7 +68,7 @@ PLACE_SCHEMA = schema.Obj(
 )
 
 
-def place_to_json(place: Place) -> dict[str, Any]:
+def place_to_json(place: ScanDescription) -> dict[str, Any]:
     """The JSON document for ``place`` (the place file, docs/formats.md)."""
     i, j = np.nonzero(place.boswp)
     obj = place.objects
@@ -104,7 +104,7 @@ def _object_doc(obj: Objects, k: int) -> dict[str, Any]:
     return doc
 
 
-def _graph_doc(place: Place) -> dict[str, Any]:
+def _graph_doc(place: ScanDescription) -> dict[str, Any]:
     """The pair edges, plus the object graph's links and the up direction."""
     from ..descriptors.graph import object_graph
 
@@ -143,7 +143,7 @@ def _boswd_from_rows(rows: Any) -> np.ndarray:
     return out
 
 
-def place_from_json(doc: Any, source: str | os.PathLike[str] | None = None) -> Place:
+def place_from_json(doc: Any, source: str | os.PathLike[str] | None = None) -> ScanDescription:
     """Parse a place document; :class:`FormatError` naming ``source`` if malformed."""
 
     def bad(msg: str) -> FormatError:
@@ -202,7 +202,7 @@ def place_from_json(doc: Any, source: str | os.PathLike[str] | None = None) -> P
         raise
     except (KeyError, TypeError, ValueError, IndexError) as exc:
         raise bad(f"malformed place data ({type(exc).__name__}: {exc})") from None
-    return Place(
+    return ScanDescription(
         scan=str(doc["scan"]),
         place=doc.get("place"),
         condition=doc.get("condition"),
@@ -241,11 +241,11 @@ def _counts(values: Any, what: str, bad) -> np.ndarray:
     return a.astype(np.int64)
 
 
-def write_place(path: str | os.PathLike[str], place: Place) -> None:
+def write_place(path: str | os.PathLike[str], place: ScanDescription) -> None:
     write_json(path, place_to_json(place))
 
 
-def read_place(path: str | os.PathLike[str]) -> Place:
+def read_place(path: str | os.PathLike[str]) -> ScanDescription:
     """Read and validate a place file; :class:`FormatError` naming it and the first
     problem (strict UTF-8, nesting, types, ranges: :data:`PLACE_SCHEMA`)."""
     path = Path(path)

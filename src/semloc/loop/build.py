@@ -20,7 +20,7 @@ import numpy as np
 from ..describe import DescribeConfig, describe_cloud
 from ..errors import InputError, check_shape
 from ..fusion import FusionConfig
-from ..types import Frame, Place
+from ..types import Frame, ScanDescription
 
 
 @dataclass(frozen=True)
@@ -55,7 +55,7 @@ class BuiltSubmap:
     colors: np.ndarray
     labels: np.ndarray
     confidence: np.ndarray
-    place: Place
+    place: ScanDescription
     anchor_pose: np.ndarray
     stamps: tuple[float, float]
     seconds: float = 0.0

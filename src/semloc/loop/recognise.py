@@ -27,7 +27,7 @@ import numpy as np
 
 from ..matching.config import DEFAULT, MatchConfig
 from ..matching.icp import IcpConfig, IcpResult, LabelledCloud
-from ..types import Place
+from ..types import ScanDescription
 
 #: the default decision with 2 candidate places aligned per query, one submap each (the
 #: default aligns 4 places x 2 scans: a loop closer queries every few seconds, and two
@@ -81,7 +81,7 @@ class SubmapStore:
         self.index = PlaceIndex()
         self.voxel = IcpConfig().voxel if voxel is None else voxel
         self.names: list[str] = []
-        self.places: list[Place] = []
+        self.places: list[ScanDescription] = []
         self.clouds: list[LabelledCloud] = []
         self.anchors: list[np.ndarray] = []
         self._row: dict[str, int] = {}
@@ -95,7 +95,7 @@ class SubmapStore:
     def add(
         self,
         name: str,
-        place: Place,
+        place: ScanDescription,
         cloud: LabelledCloud,
         anchor: np.ndarray | None = None,
         group: str | None = None,
@@ -128,7 +128,7 @@ class SubmapStore:
     def row(self, i: int) -> tuple[str, str, str | None]:
         return self.names[i], self.index.places[i], None
 
-    def place(self, i: int) -> Place:
+    def place(self, i: int) -> ScanDescription:
         return self.places[i]
 
     def cloud(self, i: int) -> LabelledCloud:
@@ -150,7 +150,7 @@ def _same_place(Ta: np.ndarray, Tb: np.ndarray, metres: float, degrees: float) -
 
 
 def recognise(
-    query: Place,
+    query: ScanDescription,
     query_cloud: LabelledCloud,
     store: SubmapStore,
     config: RecogniseConfig | None = None,

@@ -18,7 +18,7 @@ import scipy.sparse as sp
 
 from ..labels import N_WORDS
 from ..labels.vocab import BOSWD_DIM
-from ..types import Place
+from ..types import ScanDescription
 from .calibrate import logit_of, sigmoid
 from .config import ALL_DESCRIPTORS, MatchConfig, RankConfig
 from .likelihood import best_two_by_group, joint_likelihood, likelihood, ratio_test, zscore
@@ -31,7 +31,7 @@ DENSE_MAX_DIM = 64
 
 
 def place_vectors(
-    place: Place, descriptors: Sequence[str] = ALL_DESCRIPTORS
+    place: ScanDescription, descriptors: Sequence[str] = ALL_DESCRIPTORS
 ) -> dict[str, np.ndarray]:
     """The count vectors of a place per descriptor: bosw (34,), boswp (1156,) row-major,
     boswd (3570,)."""
@@ -219,12 +219,12 @@ class PlaceIndex:
         return len(self.scans)
 
     @classmethod
-    def from_places(cls, places: Iterable[Place]) -> PlaceIndex:
+    def from_places(cls, places: Iterable[ScanDescription]) -> PlaceIndex:
         index = cls()
         index.add_many(list(places))
         return index
 
-    def add_many(self, places: Sequence[Place]) -> None:
+    def add_many(self, places: Sequence[ScanDescription]) -> None:
         if not places:
             return
         vecs = [place_vectors(p) for p in places]
@@ -234,7 +234,7 @@ class PlaceIndex:
             [p.condition for p in places], mats,
         )  # fmt: skip
 
-    def add(self, place: Place) -> None:
+    def add(self, place: ScanDescription) -> None:
         self.add_many([place])
 
     def add_matrices(
@@ -277,7 +277,7 @@ class PlaceIndex:
 
     def scores(
         self,
-        query: Place | dict[str, np.ndarray],
+        query: ScanDescription | dict[str, np.ndarray],
         config: RankConfig | MatchConfig,
         exclude: int | None = None,
     ) -> Scores:
@@ -289,7 +289,7 @@ class PlaceIndex:
         """
         if isinstance(config, MatchConfig):
             config = config.rank
-        vecs = place_vectors(query, config.needed) if isinstance(query, Place) else query
+        vecs = place_vectors(query, config.needed) if isinstance(query, ScanDescription) else query
         m = len(self)
         rows = np.arange(m) if exclude is None else np.delete(np.arange(m), exclude)
         z, L, zs = {}, {}, {}
@@ -312,7 +312,11 @@ class PlaceIndex:
         return decide(scores, groups, config, top_k)
 
     def query(
-        self, query: Place, config: MatchConfig, exclude: int | None = None, top_k: int = 5
+        self,
+        query: ScanDescription,
+        config: MatchConfig,
+        exclude: int | None = None,
+        top_k: int = 5,
     ) -> tuple[Scores, Decision]:
         s = self.scores(query, config, exclude)
         return s, self.decide(s, config, top_k)

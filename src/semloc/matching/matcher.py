@@ -28,7 +28,7 @@ from typing import Any, Protocol, runtime_checkable
 import numpy as np
 
 from ..geometry import rigid, rotation_between
-from ..types import Place
+from ..types import ScanDescription
 from .calibrate import sigmoid
 from .config import DEFAULT, MatchConfig, get_preset
 from .graph import match_graphs
@@ -47,7 +47,7 @@ _PARTIAL_SORT_FACTOR, _PARTIAL_SORT_SLACK = 4, 8
 class CandidateStore(Protocol):
     """What the matcher reads of the stored scans, by row (the index's rows).
 
-    row(i): (scan, place, condition) names; place(i): the stored :class:`Place`
+    row(i): (scan, place, condition) names; place(i): the stored :class:`ScanDescription`
     (objects, up; graph edges need not be set); cloud(i): its labelled cloud prepared
     for ICP, or None when the store holds none; prefetch(rows): a hint that these rows
     are about to be read (a store may read them in one go; may do nothing).
@@ -55,7 +55,7 @@ class CandidateStore(Protocol):
 
     def row(self, i: int) -> tuple[str, str, str | None]: ...
 
-    def place(self, i: int) -> Place: ...
+    def place(self, i: int) -> ScanDescription: ...
 
     def cloud(self, i: int) -> LabelledCloud | None: ...
 
@@ -68,7 +68,7 @@ class ListStore:
 
     def __init__(
         self,
-        places: Sequence[Place],
+        places: Sequence[ScanDescription],
         clouds: Callable[[int], LabelledCloud | None] | None = None,
     ) -> None:
         self.places = places
@@ -78,7 +78,7 @@ class ListStore:
         p = self.places[i]
         return p.scan, p.place_id, p.condition
 
-    def place(self, i: int) -> Place:
+    def place(self, i: int) -> ScanDescription:
         return self.places[i]
 
     def cloud(self, i: int) -> LabelledCloud | None:
@@ -140,7 +140,7 @@ class Matcher:
 
     def match(
         self,
-        query: Place,
+        query: ScanDescription,
         index: PlaceIndex,
         store: CandidateStore,
         *,
@@ -161,7 +161,7 @@ class Matcher:
 
     def decide(
         self,
-        query: Place,
+        query: ScanDescription,
         scores: Scores,
         groups: np.ndarray,
         store: CandidateStore,
@@ -183,13 +183,13 @@ class Matcher:
 
     # -- the stages
 
-    def rank(self, query: Place, index: PlaceIndex, exclude: int | None = None) -> Scores:
+    def rank(self, query: ScanDescription, index: PlaceIndex, exclude: int | None = None) -> Scores:
         """Stage 1: similarities and likelihoods of ``query`` against every row."""
         return index.scores(query, self.config.rank, exclude)
 
     def shortlist(
         self,
-        query: Place,
+        query: ScanDescription,
         scores: Scores,
         groups: np.ndarray,
         cands: _Candidates,
@@ -230,7 +230,7 @@ class Matcher:
 
     def verify(
         self,
-        query: Place,
+        query: ScanDescription,
         scores: Scores,
         groups: np.ndarray,
         cands: _Candidates,
@@ -277,7 +277,7 @@ class Matcher:
 
     def align(
         self,
-        query: Place,
+        query: ScanDescription,
         scores: Scores,
         groups: np.ndarray,
         cands: _Candidates,
@@ -477,12 +477,12 @@ class _Candidates:
     def __init__(self, store: CandidateStore, rows: np.ndarray) -> None:
         self.store = store
         self.rows = rows
-        self._places: dict[int, Place] = {}
+        self._places: dict[int, ScanDescription] = {}
 
     def prefetch(self, positions: Sequence[int]) -> None:
         self.store.prefetch([int(self.rows[i]) for i in positions])
 
-    def place(self, i: int) -> Place:
+    def place(self, i: int) -> ScanDescription:
         if i not in self._places:
             self._places[i] = self.store.place(int(self.rows[i]))
         return self._places[i]

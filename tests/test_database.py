@@ -3,6 +3,7 @@ files that are not (this kind of) database."""
 
 from __future__ import annotations
 
+import logging
 import os
 import signal
 import sqlite3
@@ -36,7 +37,7 @@ from semloc.labels import N_WORDS
 from semloc.matching.config import DEFAULT, PAPER, MatchConfig, RankConfig
 from semloc.matching.index import DIMS, PlaceIndex
 from semloc.matching.matcher import ListStore, Matcher
-from semloc.types import Objects, Place
+from semloc.types import Objects, ScanDescription
 
 BASE_KEYS = {"query", "match", "accepted", "ratio", "candidates", "pose"}
 CANDIDATE_KEYS = {"scan", "place", "z_sw", "z_swp", "L_sw", "L_swp", "L", "score"}
@@ -49,7 +50,7 @@ def _place(scan, bosw=None, pairs=(), objects=None, place=None, condition=None):
     p = np.zeros((N_WORDS, N_WORDS), np.int64)
     for i, j, c in pairs:
         p[i, j] = c
-    return Place(scan, place, b, p, objects or Objects.empty(), condition=condition)
+    return ScanDescription(scan, place, b, p, objects or Objects.empty(), condition=condition)
 
 
 def _objects(rng, m):
@@ -724,9 +725,9 @@ def test_check_lists_every_damaged_row(tmp_path):
         conn.execute("UPDATE places SET scan = x'ff00' WHERE id = 6")
     with PlaceDatabase.open(path) as db:
         problems = db.check()
-        assert any(repr(places[1].scan) in p and "bosw is a int" in p for p in problems)
+        assert any(repr(places[1].scan) in p and "bosw is an integer" in p for p in problems)
         assert any(repr(places[3].scan) in p and "undecodable" in p for p in problems)
-        assert any("row id 6: scan name is a bytes" in p for p in problems)
+        assert any("row id 6: scan name is a blob" in p for p in problems)
         with pytest.raises(DatabaseError, match=r"row .*semloc db check"):
             db.query(places[0], DEFAULT)
     with sqlite3.connect(path) as conn:  # statistics of the wrong type
@@ -742,15 +743,15 @@ def test_check_lists_every_damaged_row(tmp_path):
 def test_graph_sizes_and_up_round_trip(tmp_path):
     """Sizes along the principal axes (to 1/255 of the largest) and up survive storage;
     a database from before the graph column gains it on the next add."""
-    from semloc.types import Objects, Place
+    from semloc.types import Objects, ScanDescription
 
     rng = np.random.default_rng(0)
     ext = np.sort(rng.uniform(0.1, 2.0, (5, 3)), axis=1)[:, ::-1]
     objs = Objects(np.arange(5, dtype=np.int16), rng.normal(size=(5, 3)), ext[:, 0] / 2,
                    np.full(5, 10), extents=ext)  # fmt: skip
-    place = Place("g1", "p", np.ones(N_WORDS), np.zeros((N_WORDS, N_WORDS)), objs,
+    place = ScanDescription("g1", "p", np.ones(N_WORDS), np.zeros((N_WORDS, N_WORDS)), objs,
                   up=[0.1, 0.0, 1.0])  # fmt: skip
-    bare = Place("g0", "p", np.ones(N_WORDS), np.zeros((N_WORDS, N_WORDS)),
+    bare = ScanDescription("g0", "p", np.ones(N_WORDS), np.zeros((N_WORDS, N_WORDS)),
                  Objects(objs.words, objs.centers, objs.radii, objs.counts))  # fmt: skip
     path = tmp_path / "g.db"
     with PlaceDatabase.open(path, create=True) as db:
@@ -764,3 +765,105 @@ def test_graph_sizes_and_up_round_trip(tmp_path):
         assert db.get("g0").objects.extents is None and db.get("g0").up is None
     assert np.all(np.abs(back.objects.extents - ext) <= ext[:, :1] / 255 + 1e-6)
     np.testing.assert_allclose(back.up, place.up, atol=1e-3)
+
+
+@settings(max_examples=40)
+@given(
+    st.dictionaries(
+        st.text("abcdefgh_", min_size=1, max_size=8),
+        st.tuples(
+            st.sampled_from(["<u1", "<u2", "<i4", "<i8", "<f8", "|b1"]),
+            st.lists(st.integers(0, 5), min_size=0, max_size=3),
+        ),
+        max_size=5,
+    )
+)
+def test_array_container_round_trip(spec):
+    from semloc.database.codec import pack_arrays, unpack_arrays
+
+    rng = np.random.default_rng(0)
+    arrays = {
+        k: (rng.integers(0, 100, size=tuple(shape)) % 2 if dt == "|b1"
+            else rng.integers(0, 100, size=tuple(shape))).astype(dt)
+        for k, (dt, shape) in spec.items()
+    }  # fmt: skip
+    got = unpack_arrays(pack_arrays(arrays))
+    assert list(got) == list(arrays)
+    for k, a in arrays.items():
+        assert got[k].dtype == a.dtype and got[k].shape == a.shape
+        np.testing.assert_array_equal(got[k], a)
+
+
+def test_array_container_rejects_damage():
+    from semloc.database.codec import pack_arrays, unpack_arrays
+
+    blob = pack_arrays({"a": np.arange(10, dtype=np.int64), "b": np.ones(3)})
+    for bad in (b"", b"PK\x03\x04" + blob[4:], blob[:40], blob[:-16]):
+        with pytest.raises(ValueError):
+            unpack_arrays(bad)
+
+
+def test_a_damaged_index_cache_is_rebuilt(tmp_path, caplog):
+    path = tmp_path / "c.db"
+    batch = synthetic_places(12, seed=5)
+    with PlaceDatabase.open(path, create=True) as db:
+        db.add_arrays(batch)
+        built = db.index()
+    with PlaceDatabase.open(path) as db:
+        db.index()  # writes the cache
+    with sqlite3.connect(path) as conn:
+        blob = conn.execute("SELECT blob FROM index_cache").fetchone()[0]
+        conn.execute("UPDATE index_cache SET blob = ?", (blob[: len(blob) // 2],))
+    with PlaceDatabase.open(path) as db:  # db check lists it; a query rebuilds it quietly
+        assert any("index cache unreadable" in p for p in db.check()), db.check()
+    with caplog.at_level("INFO"), PlaceDatabase.open(path) as db:
+        again = db.index()
+    assert "index cache unreadable" in caplog.text
+    assert not [r for r in caplog.records if r.levelno >= logging.WARNING]
+    assert again.scans == built.scans
+    for d in DIMS:
+        assert (again.counts(d) != built.counts(d)).nnz == 0
+
+
+def test_a_large_cloud_is_kept_within_the_byte_budget(box_room):
+    from semloc.database.codec import decode_cloud, encode_cloud, encode_cloud_within
+
+    pts, labs = box_room(spacing=0.01)  # a dense 4 x 3 x 2.5 m room
+    at4 = encode_cloud(pts, labs, 0.04)
+    # fits: the same record as encode_cloud
+    assert encode_cloud_within(pts, labs, 0.04, len(at4)) == at4
+    budget = len(at4) // 3
+    small = encode_cloud_within(pts, labs, 0.04, budget)
+    assert len(small) <= budget
+    p, lab, voxel = decode_cloud(small)
+    assert voxel > 0.04 * 1.5  # about sqrt(3) coarser
+    # still the same room: every kept point lies within a voxel of an original point
+    from scipy.spatial import cKDTree
+
+    d, _ = cKDTree(pts).query(p)
+    assert d.max() <= voxel * np.sqrt(3)
+    assert set(np.unique(lab)) <= set(np.unique(labs))
+    # a budget no voxel can meet stops at max_voxel
+    tiny = encode_cloud_within(pts, labs, 0.04, 10, max_voxel=0.2)
+    assert decode_cloud(tiny)[2] == pytest.approx(0.2)
+
+
+def test_replacing_or_removing_a_damaged_row_names_it(tmp_path):
+    """The write path reads old rows through the same decoder as queries: a damaged row
+    to replace or remove is one error naming it, and nothing changes."""
+    path = tmp_path / "r.db"
+    places = list(synthetic_places(4, seed=3))
+    with PlaceDatabase.open(path, create=True) as db:
+        db.add(places)
+    with sqlite3.connect(path) as conn:
+        conn.execute("UPDATE places SET boswp = 2.5 WHERE scan = ?", (places[2].scan,))
+    name = repr(places[2].scan)
+    with PlaceDatabase.open(path) as db:
+        with pytest.raises(DatabaseError, match=rf"row {name}: boswp is a real, not a blob"):
+            db.add([places[2]], replace=True)
+        with pytest.raises(DatabaseError, match=rf"row {name}: boswp is a real"):
+            db.remove([places[2].scan])
+        assert len(db) == 4
+        db.remove([places[0].scan])  # a sound row still goes
+        assert len(db) == 3
+        assert [p for p in db.check() if name in p]

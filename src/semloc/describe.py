@@ -1,4 +1,5 @@
-"""describe: labelled cloud -> objects -> BoSW, BoSWP and object graph (a :class:`Place`)."""
+"""describe: labelled cloud -> objects -> BoSW, BoSWP and object graph (a scan's
+:class:`ScanDescription`)."""
 
 from __future__ import annotations
 
@@ -16,7 +17,7 @@ from .descriptors.graph import estimate_up
 from .errors import FormatError, check_shape
 from .labels import SUNRGBD37, get_label_set, labels_to_words
 from .objects import ObjectConfig, cluster_objects, resolve_params
-from .types import Place
+from .types import ScanDescription
 
 log = logging.getLogger(__name__)
 FLOOR_ID = SUNRGBD37.index("floor") + 1
@@ -46,14 +47,14 @@ def describe_cloud(
     condition: str | None = None,
     colors: np.ndarray | None = None,
     up: np.ndarray | None = None,
-) -> tuple[Place, np.ndarray]:
+) -> tuple[ScanDescription, np.ndarray]:
     """Describe one labelled cloud.
 
     points: (N, 3) float; labels: (N,) integer ids in ``label_set``; colors: (N, 3)
     uint8 RGB, optional (objects then get their mean Lab colour and hue histogram); up:
     (3,) direction opposite to gravity when known, else estimated from the floor
     (:func:`semloc.descriptors.graph.estimate_up`; None when the cloud has no floor).
-    Returns the :class:`Place` and (N,) int64 object id per point (-1: none).
+    Returns the :class:`ScanDescription` and (N,) int64 object id per point (-1: none).
     """
     config = config or DescribeConfig()
     check_shape("points", points, (None, 3))
@@ -83,7 +84,7 @@ def describe_cloud(
         "label_set": label_set,
         "points": len(points),
     }
-    result = Place(
+    result = ScanDescription(
         scan=scan,
         place=place,
         condition=condition,
@@ -108,34 +109,33 @@ def labelled_cloud(scan_dir: Path) -> tuple[Path, str]:
     return scan_dir / "cloud.ply", read_scan_info(scan_dir).label_set
 
 
-def describe_scan(
-    scan_dir: str | os.PathLike[str],
-    config: DescribeConfig | None = None,
+def describe_labelled(
+    info,
+    points: np.ndarray,
+    labels: np.ndarray,
+    label_set: str,
     *,
-    write: bool = True,
-) -> Place:
-    """Read a scan folder's labelled cloud, describe it, write place.json (atomically)."""
-    from .io.place import write_place
-    from .io.ply import read_ply
-    from .io.scan import read_scan_info
-
-    scan_dir = Path(scan_dir)
-    info = read_scan_info(scan_dir)
-    path, label_set = labelled_cloud(scan_dir)
-    if not path.exists():
-        raise FormatError("missing: describe needs a labelled cloud.ply or fused.ply", path)
-    cloud = read_ply(path, require=("label",))
-    labels = cloud.properties["label"]
-    colors = cloud.colors
+    colors: np.ndarray | None = None,
+    confidence: np.ndarray | None = None,
+    config: DescribeConfig | None = None,
+    source: Path | None = None,
+) -> ScanDescription:
+    """What :func:`describe_scan` makes of a scan's labelled cloud, given as arrays: the
+    :class:`ScanDescription` of scan ``info`` (a :class:`semloc.io.scan.ScanInfo`: name, place,
+    condition, up). points: (N, 3); labels: (N,) integer ids in ``label_set``; colors:
+    (N, 3) uint8 or None; confidence: (N,) float (a fused cloud's), points below
+    ``config.min_confidence`` count as unlabelled. source: the file the arrays came from,
+    named by a FormatError."""
     cfg = config or DescribeConfig()
-    if cfg.min_confidence > 0 and "confidence" in cloud.properties:
-        low = cloud.properties["confidence"] < cfg.min_confidence
+    where = source if source is not None else info.path
+    if cfg.min_confidence > 0 and confidence is not None:
+        low = confidence < cfg.min_confidence
         labels = np.where(low, 0, labels).astype(labels.dtype)
     if not np.issubdtype(labels.dtype, np.integer):
-        raise FormatError(f"vertex property 'label' must be integer, found {labels.dtype}", path)
+        raise FormatError(f"vertex property 'label' must be integer, found {labels.dtype}", where)
     try:
         place, _ = describe_cloud(
-            cloud.points,
+            points,
             labels,
             label_set,
             config,
@@ -151,8 +151,38 @@ def describe_scan(
         from .errors import LabelSetError
 
         if isinstance(exc, LabelSetError):
-            raise FormatError(exc.message, path) from None
+            raise FormatError(exc.message, where) from None
         raise
+    return place
+
+
+def describe_scan(
+    scan_dir: str | os.PathLike[str],
+    config: DescribeConfig | None = None,
+    *,
+    write: bool = True,
+) -> ScanDescription:
+    """Read a scan folder's labelled cloud, describe it, write place.json (atomically)."""
+    from .io.place import write_place
+    from .io.ply import read_ply
+    from .io.scan import read_scan_info
+
+    scan_dir = Path(scan_dir)
+    info = read_scan_info(scan_dir)
+    path, label_set = labelled_cloud(scan_dir)
+    if not path.exists():
+        raise FormatError("missing: describe needs a labelled cloud.ply or fused.ply", path)
+    cloud = read_ply(path, require=("label",))
+    place = describe_labelled(
+        info,
+        cloud.points,
+        cloud.properties["label"],
+        label_set,
+        colors=cloud.colors,
+        confidence=cloud.properties.get("confidence"),
+        config=config,
+        source=path,
+    )
     if write:
         write_place(info.place_path, place)
     return place

@@ -19,15 +19,13 @@ import numpy as np
 import pytest
 from PIL import Image
 
+from data_paths import RTAB, TUM
 from semloc.cli.app import main
 from semloc.io.ply import read_ply
 from semloc.io.poses import quat_to_matrix, read_tum
 from semloc.io.scan import check_scan, read_scan_info
 
 REPO = Path(__file__).resolve().parents[2]
-REAL = REPO.parent / "shared" / "realdata"
-TUM = REAL / "tum-fr1-rpy"
-RTAB = REAL / "rtabmap-rgbd"
 
 needs_tum = pytest.mark.skipif(not TUM.is_dir(), reason=f"real TUM sample not found at {TUM}")
 needs_rtab = pytest.mark.skipif(
@@ -237,7 +235,7 @@ def test_rtabmap_ids_pair_and_warn_when_not_one_to_one(tmp_path, capsys, caplog)
     for d in ("rgb", "depth", "calib"):
         (src / d).symlink_to(RTAB / d)
     raw = np.loadtxt(RTAB / "poses.txt").reshape(-1, 3, 4)
-    from semloc.importers import matrix_to_quat
+    from semloc.geometry import matrix_to_quat
 
     lines = ["#timestamp x y z qx qy qz qw id"]
     for node, k in ((154, 1), (99, 0), (17, 0)):

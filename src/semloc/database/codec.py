@@ -221,6 +221,8 @@ def decode_graph(
     if len(raw) != 6 + 2 * m:
         raise ValueError(f"graph record of {len(raw)} bytes for {m} objects")
     up = np.frombuffer(raw[:6], "<f2").astype(np.float64)
+    if np.isinf(up).any() or not (np.isnan(up).any() or np.abs(up).max() > 0):
+        raise ValueError("graph record holds an infinite or zero up direction")
     frac = np.frombuffer(raw[6:], np.uint8).reshape(2, m).T / 255.0
     big = 2 * np.asarray(radii, dtype=np.float64)
     ext = np.column_stack([big, big * frac[:, 0], big * frac[:, 1]])
@@ -243,6 +245,8 @@ def decode_objects(blobs: Sequence[bytes]) -> tuple[np.ndarray, list[np.ndarray]
 
 _CLOUD_MAGIC = b"SLC1"
 _CLOUD_HEADER = struct.Struct("<4sdI3q")  # magic, voxel, points, origin voxel (i, j, k)
+_MAX_CLOUD_VOXEL = 10.0  # metres: a stored cloud's voxel is 4 cm; beyond this, damage
+_MAX_CLOUD_COORD = 1e6  # metres from the origin, as the readers of clouds require
 _SUBCELL = 8  # a point's place inside its voxel, per axis, in 1/8 of the voxel
 
 
@@ -289,6 +293,22 @@ def encode_cloud(points: np.ndarray, labels: np.ndarray, voxel: float) -> bytes:
     return head + struct.pack("<3q", *(int(v) for v in span)) + body
 
 
+def encode_cloud_within(
+    points: np.ndarray, labels: np.ndarray, voxel: float, max_bytes: int, max_voxel: float = 0.32
+) -> bytes:
+    """:func:`encode_cloud` at ``voxel``, or at the smallest coarser voxel (up to
+    ``max_voxel``) whose record fits ``max_bytes``: a record's size grows with the
+    number of occupied voxels, about as ``1 / voxel^2`` on surfaces, so each retry scales
+    the voxel by ``1.05 * sqrt(size / max_bytes)`` (at least 1.1x). A cloud that fits at
+    ``voxel`` is encoded exactly as :func:`encode_cloud` does."""
+    v = float(voxel)
+    while True:
+        blob = encode_cloud(points, labels, v)
+        if len(blob) <= max_bytes or v >= max_voxel:
+            return blob
+        v = min(max_voxel, v * max(1.1, 1.05 * float(np.sqrt(len(blob) / max_bytes))))
+
+
 def decode_cloud(blob: bytes) -> tuple[np.ndarray, np.ndarray, float]:
     """Inverse of :func:`encode_cloud`: (points (K, 3) float64 at the centres of their
     eighths, labels (K,) uint8, voxel). Raises ValueError on a damaged record."""
@@ -307,11 +327,82 @@ def decode_cloud(blob: bytes) -> tuple[np.ndarray, np.ndarray, float]:
         at += 4 + size
     if len(parts[0]) != 8 * n or len(parts[1]) != 3 * n or len(parts[2]) != n:
         raise ValueError("cloud record sizes disagree with its point count")
-    if not (voxel > 0 and np.isfinite(voxel)) or np.any(span < 1):
+    # the header in Python integers (no int64 wrap-around): a voxel of at most 10 m, a
+    # box of voxels inside +-1e6 m, keys that fit an int64
+    extent = [abs(o) + int(c) for o, c in zip(origin, span.tolist())]
+    ok = (
+        0 < voxel <= _MAX_CLOUD_VOXEL and all(int(c) >= 1 for c in span.tolist())
+        and max(extent) * voxel <= 2 * _MAX_CLOUD_COORD
+        and int(span[0]) * int(span[1]) * int(span[2]) < 2**62
+    )  # fmt: skip
+    if not ok:
         raise ValueError("cloud record header out of range")
     gaps = np.frombuffer(parts[0], np.uint8).reshape(8, n).T.copy().view("<u8").ravel()
+    if n and int(gaps.max()) >= 2**62:
+        raise ValueError("cloud record key out of range")
     key = np.cumsum(gaps.astype(np.int64))
+    if n and int(key[-1]) >= int(span[0]) * int(span[1]) * int(span[2]):
+        raise ValueError("cloud record key out of range")
     k = np.column_stack([key // (span[1] * span[2]), (key // span[2]) % span[1], key % span[2]])
     sub = np.frombuffer(parts[1], np.uint8).reshape(3, n).T
     points = (k + np.asarray(origin) + (sub + 0.5) / _SUBCELL) * voxel
     return points, np.frombuffer(parts[2], np.uint8).copy(), float(voxel)
+
+
+# ------------------------------------------------------------------ array containers
+
+_ARRAYS_MAGIC = b"semloc-arrays/1\n"
+
+
+def pack_arrays(arrays: dict[str, np.ndarray]) -> bytes:
+    """Named arrays in one blob: the magic line, a little-endian uint64 header length, a
+    JSON header ``[[name, dtype, shape, offset], ...]``, then each array's bytes (C order,
+    each at an offset that is a multiple of 16). Unlike ``.npz`` (a zip with a CRC per
+    member), :func:`unpack_arrays` reads it without a copy or a checksum pass."""
+    import json
+
+    entries, offset = [], 0
+    arrays = {name: np.asarray(a, order="C") for name, a in arrays.items()}
+    for name, a in arrays.items():
+        entries.append([name, a.dtype.str, list(a.shape), offset])
+        offset += -(-a.nbytes // 16) * 16
+    header = json.dumps(entries).encode("utf-8")
+    start = -(-(len(_ARRAYS_MAGIC) + 8 + len(header)) // 16) * 16
+    out = bytearray(start + offset)
+    out[: len(_ARRAYS_MAGIC)] = _ARRAYS_MAGIC
+    out[len(_ARRAYS_MAGIC) : len(_ARRAYS_MAGIC) + 8] = struct.pack("<Q", len(header))
+    out[len(_ARRAYS_MAGIC) + 8 : len(_ARRAYS_MAGIC) + 8 + len(header)] = header
+    for (_, _, _, off), a in zip(entries, arrays.values()):
+        raw = a.tobytes()
+        out[start + off : start + off + len(raw)] = raw
+    return bytes(out)
+
+
+def unpack_arrays(blob: bytes) -> dict[str, np.ndarray]:
+    """The arrays of :func:`pack_arrays` (read-only views into ``blob``); ValueError when
+    the blob is not such a container or its header does not fit it."""
+    import json
+
+    m = len(_ARRAYS_MAGIC)
+    if len(blob) < m + 8 or blob[:m] != _ARRAYS_MAGIC:
+        raise ValueError("not a semloc array container")
+    (hlen,) = struct.unpack("<Q", blob[m : m + 8])
+    if hlen > len(blob) - m - 8:
+        raise ValueError("array container header runs past its end")
+    entries = json.loads(bytes(blob[m + 8 : m + 8 + hlen]).decode("utf-8"))
+    start = -(-(m + 8 + hlen) // 16) * 16
+    out: dict[str, np.ndarray] = {}
+    if not isinstance(entries, list):
+        raise ValueError("array container header is not a list")
+    for e in entries:
+        if not (isinstance(e, list) and len(e) == 4):
+            raise ValueError("array container entry is not [name, dtype, shape, offset]")
+        name, dtype, shape, off = e
+        dt = np.dtype(dtype)
+        if dt.hasobject or not all(isinstance(s, int) and s >= 0 for s in shape):
+            raise ValueError(f"array {name!r}: bad dtype or shape")
+        count = int(np.prod(shape, dtype=np.int64))
+        if not isinstance(off, int) or off < 0 or start + off + count * dt.itemsize > len(blob):
+            raise ValueError(f"array {name!r} runs past the end of its container")
+        out[str(name)] = np.frombuffer(blob, dt, count, start + off).reshape(tuple(shape))
+    return out

@@ -18,7 +18,8 @@ Layout (stdlib :mod:`sqlite3`, one file, rollback journal):
     derive from the objects (boswd) are not stored but computed at index load.
 ``clouds(scan, cloud)``
     Optional per scan: its labelled cloud reduced to one point per 4 cm voxel
-    (:func:`semloc.database.codec.encode_cloud`, about 20 KB for a rendered room), what
+    (:func:`semloc.database.codec.encode_cloud`, about 20 KB for a rendered room; a room
+    whose record would pass 64 KB is kept at a coarser voxel), what
     the align stage registers and refines; ``semloc db add --no-clouds`` leaves it out.
     A query never reads the scan folders a database was built from.
 ``stats(descriptor, places, col_total, doc_freq)``
@@ -29,9 +30,15 @@ Layout (stdlib :mod:`sqlite3`, one file, rollback journal):
     Optional per scan: its pose in a map's frame (16 float64, ``p_map = pose @ p_scan``),
     from scan.json's ``map_pose`` (``semloc loop --export-submaps`` writes it), so that
     ``semloc relocalise`` answers in the map's frame from the database alone.
+``hashes(scan, hash)``
+    Optional per scan: the content hash of what its row was built from
+    (:func:`semloc.database.rows.content_hash`: the scan folder's input files and the
+    stages that ran), so that ``semloc batch`` skips a scan already added from the same
+    content and resumes a run that was killed.
 ``index_cache(generation, blob)``
-    The in-memory index's arrays (counts of every descriptor, boswd included) as one
-    ``.npz``, written by the first reader after a change, so that a fresh process opens
+    The in-memory index's arrays (counts of every descriptor, boswd included) in one
+    blob (:func:`semloc.database.codec.pack_arrays`: raw arrays behind a JSON header,
+    read without a copy), written by the first reader after a change, so that a fresh process opens
     a large database without decoding every row (``index_open_s`` in ``semloc bench
     query``). A cache of another generation is ignored.
 
@@ -54,7 +61,6 @@ by another writer").
 
 from __future__ import annotations
 
-import io
 import logging
 import os
 import sqlite3
@@ -77,17 +83,19 @@ from ..matching.config import DEFAULT, MatchConfig
 from ..matching.icp import LabelledCloud
 from ..matching.index import DIMS, PlaceIndex
 from ..matching.matcher import Match, Matcher
-from ..types import Place
+from ..types import ScanDescription
 from .arrays import DESCRIPTORS, PlaceArrays, _column_stats, derived_counts
 from .codec import (
     decode_cloud,
     decode_graph,
     decode_objects,
     decode_sparse,
-    encode_cloud,
+    encode_cloud_within,
     encode_graph,
     encode_objects,
     encode_sparse,
+    pack_arrays,
+    unpack_arrays,
 )
 
 log = logging.getLogger(__name__)
@@ -99,10 +107,14 @@ APPLICATION_ID = 0x53454D4C  # "SEML" in PRAGMA application_id: `file` can tell 
 VOCABULARY = ",".join(WORDS)
 DEFAULT_TIMEOUT = 5.0  # seconds a writer waits for another writer
 CLOUD_VOXEL = 0.04  # metres: the voxel a stored cloud keeps one point of (the ICP's)
+#: bytes a stored cloud may take: a larger room is kept at a coarser voxel
+#: (:func:`semloc.database.codec.encode_cloud_within`)
+CLOUD_MAX_BYTES = 64 * 1024
 CLOUD_CACHE = 64  # prepared clouds a database keeps in memory (least recently used out)
 _CHUNK = 4096  # rows encoded and inserted per executemany inside the one transaction
 
 _MAP_POSES = "CREATE TABLE IF NOT EXISTS map_poses (scan TEXT PRIMARY KEY, pose BLOB NOT NULL)"
+_HASHES = "CREATE TABLE IF NOT EXISTS hashes (scan TEXT PRIMARY KEY, hash TEXT NOT NULL)"
 _SCHEMA = (
     "CREATE TABLE meta (key TEXT PRIMARY KEY, value TEXT NOT NULL)",
     """CREATE TABLE places (
@@ -125,6 +137,7 @@ _SCHEMA = (
     "CREATE TABLE clouds (scan TEXT PRIMARY KEY, cloud BLOB NOT NULL)",
     "CREATE TABLE index_cache (generation INTEGER NOT NULL, blob BLOB NOT NULL)",
     _MAP_POSES,
+    _HASHES,
 )
 _TABLES = ("meta", "places", "stats")
 
@@ -201,6 +214,7 @@ class PlaceDatabase:
             conn = sqlite3.connect(path, timeout=timeout, isolation_level=None)
         except sqlite3.Error as exc:
             raise DatabaseError(f"cannot open ({exc})", path) from None
+        conn.text_factory = _text  # text that is not UTF-8: a damaged value, not an error
         db = cls(conn, path, timeout)
         try:
             db._validate(create=create and (not exists or empty))
@@ -256,6 +270,13 @@ class PlaceDatabase:
         if meta.get("words") != VOCABULARY:
             raise DatabaseError(
                 f"built with another vocabulary than this semloc's {N_WORDS} words", self.path
+            )
+        damaged = [k for k, v in meta.items() if not isinstance(k, str) or not isinstance(v, str)]
+        if damaged:
+            k = damaged[0]
+            raise DatabaseError(
+                f"damaged semloc database (meta {k!r} holds {_kind(meta[k])}, not text)",
+                self.path,
             )
         self.meta = meta
 
@@ -364,9 +385,25 @@ class PlaceDatabase:
 
     def scans(self) -> list[str]:
         """Every scan name, in insertion order."""
-        return [r[0] for r in self._execute("SELECT scan FROM places ORDER BY id")]
+        return [r[1] for r in self._names()]
 
-    def get(self, scan: str) -> Place:
+    def _names(self) -> list[tuple[int, str, str | None, str | None]]:
+        """(id, scan, place, condition) of every row, in insertion order; a name that is
+        not text is a :class:`DatabaseError` naming its row."""
+        rows = self._execute("SELECT id, scan, place, condition FROM places ORDER BY id").fetchall()
+        for row in rows:
+            problem = _names_problem(row[1], row[2], row[3])
+            if problem:
+                raise self._damaged_row(row, problem)
+        return rows
+
+    def _damaged_row(self, row: Sequence[Any], problem: str) -> DatabaseError:
+        return DatabaseError(
+            f"row {_row_name(row)}: {problem} (semloc db check lists every damaged row)",
+            self.path,
+        )
+
+    def get(self, scan: str) -> ScanDescription:
         """The stored place of ``scan`` (centres and radii at float32 precision; graph
         edges recomputed from the objects; describe's params are not stored)."""
         batch = self._load_arrays("WHERE scan = ?", (scan,))
@@ -374,7 +411,7 @@ class PlaceDatabase:
             raise DatabaseError(f"no scan {scan!r} in the database", self.path)
         return batch.place(0)
 
-    def places(self) -> Iterator[Place]:
+    def places(self) -> Iterator[ScanDescription]:
         """Every stored place, in insertion order."""
         return iter(self._load_arrays())
 
@@ -389,20 +426,32 @@ class PlaceDatabase:
     def _load_arrays(self, where: str = "", args: Sequence[Any] = ()) -> PlaceArrays:
         graph = "graph" if self._has_graph_column() else "NULL"
         sql = (
-            f"SELECT scan, place, condition, bosw, boswp, objects, {graph} FROM places "
+            f"SELECT id, scan, place, condition, bosw, boswp, objects, {graph} FROM places "
             f"{where} ORDER BY id"
         )
-        rows = self._execute(sql, args).fetchall()
-        cols = list(zip(*rows)) if rows else [[] for _ in range(7)]
+        return self._decode_rows(self._execute(sql, args).fetchall())
+
+    def _decode_rows(self, rows: Sequence[Sequence[Any]], graphs: bool = True) -> PlaceArrays:
+        """``places`` rows (id, scan, place, condition, bosw, boswp, objects, graph) as one
+        batch, decoded in bulk. A damaged row (a value of the wrong type, a blob that does
+        not decode, an object out of range) is a :class:`DatabaseError` naming the first
+        one, as :meth:`check` lists them all. graphs: decode the graph column (else the
+        batch has no extents nor ups)."""
+        for row in rows:  # the types first: cheap, and the bulk decoders need them
+            problem = _types_problem(row)
+            if problem:
+                raise self._damaged_row(row, problem)
+        cols = list(zip(*rows)) if rows else [[] for _ in range(8)]
         try:
-            bosw = decode_sparse(cols[3], DIMS["bosw"])
-            boswp = decode_sparse(cols[4], DIMS["boswp"])
-            indptr, (words, centers, radii, points) = decode_objects(cols[5])
+            bosw = decode_sparse(cols[4], DIMS["bosw"])
+            boswp = decode_sparse(cols[5], DIMS["boswp"])
+            indptr, (words, centers, radii, points) = decode_objects(cols[6])
+            bad = _objects_problem(words, centers, radii)
             extents, ups = None, None
-            if any(g is not None for g in cols[6]):
+            if graphs and any(g is not None for g in cols[7]):
                 extents = np.full((len(words), 3), np.nan)
                 ups = np.full((len(rows), 3), np.nan)
-                for i, blob in enumerate(cols[6]):
+                for i, blob in enumerate(cols[7]):
                     a, b = int(indptr[i]), int(indptr[i + 1])
                     ext, up = decode_graph(blob, radii[a:b])
                     if ext is not None:
@@ -410,9 +459,18 @@ class PlaceDatabase:
                     if up is not None:
                         ups[i] = up
         except (zlib.error, ValueError) as exc:
-            raise DatabaseError(f"damaged scan record ({exc})", self.path) from None
+            bad = f"undecodable ({exc})"
+        if bad is not None:
+            for row in rows:  # which row: the first one that fails on its own
+                problem = _row_problem(row if graphs else (*row[:7], None))
+                if problem:
+                    raise self._damaged_row(row, problem)
+            raise DatabaseError(
+                f"damaged scan record ({bad}; semloc db check lists every damaged row)",
+                self.path,
+            )
         return PlaceArrays(
-            list(cols[0]), list(cols[1]), list(cols[2]), bosw, boswp, indptr,
+            list(cols[1]), list(cols[2]), list(cols[3]), bosw, boswp, indptr,
             words.astype(np.int16), centers.astype(np.float64).reshape(-1, 3),
             radii.astype(np.float64), points.astype(np.int64), extents, ups,
         )  # fmt: skip
@@ -423,7 +481,7 @@ class PlaceDatabase:
         out = {}
         for d, m, tot, df in rows:
             ok = (
-                isinstance(m, int) and m >= 0 and isinstance(tot, bytes)
+                isinstance(d, str) and isinstance(m, int) and m >= 0 and isinstance(tot, bytes)
                 and isinstance(df, bytes) and len(tot) % 8 == 0 and len(df) % 8 == 0
             )  # fmt: skip
             if not ok:
@@ -441,15 +499,12 @@ class PlaceDatabase:
     def info(self) -> dict[str, Any]:
         """A summary: path, format, created, scans (rows), places (distinct), bytes on
         disk, with and without the stored clouds."""
-        n = len(self)
-        distinct = self._execute(
-            "SELECT COUNT(DISTINCT COALESCE(place, scan)) FROM places"
-        ).fetchone()[0]
-        conditions = dict(
-            self._execute(
-                "SELECT COALESCE(condition, ''), COUNT(*) FROM places GROUP BY 1 ORDER BY 1"
-            ).fetchall()
-        )
+        rows = self._names()
+        n = len(rows)
+        distinct = len({p if p is not None else s for _, s, p, _ in rows})
+        conditions: dict[str, int] = {}
+        for c in sorted(r[3] or "" for r in rows):
+            conditions[c] = conditions.get(c, 0) + 1
         size = self.path.stat().st_size
         clouds, cloud_bytes = 0, 0
         if "clouds" in self._tables():
@@ -473,7 +528,7 @@ class PlaceDatabase:
             "descriptor_bytes_per_scan": round(descriptor_bytes / n, 1) if n else None,
             "clouds": int(clouds),
             "cloud_bytes_per_scan": round(cloud_bytes / clouds, 1) if clouds else None,
-            "names": self.scans(),
+            "names": [r[1] for r in rows],
         }
 
     def check(self) -> list[str]:
@@ -509,11 +564,20 @@ class PlaceDatabase:
             for d in DESCRIPTORS:
                 counts = decode_sparse(good[d], DIMS[d])
                 problems += _stats_problems(d, stored.get(d), counts)
+        elif stored:  # damaged rows: the statistics can only be missing
+            problems += [f"statistics of {d} missing" for d in DESCRIPTORS if d not in stored]
+        if not problems:  # rows and statistics sound: the cache must be their index
+            try:
+                problem = self._cache_problem(self._build_index())
+            except DatabaseError as exc:
+                problem = exc.message
+            if problem:
+                problems.append(problem)
         names = {r[1] for r in rows}
         for scan, blob in clouds:
             try:
                 if not isinstance(blob, bytes):
-                    raise ValueError(f"a {type(blob).__name__} where a blob belongs")
+                    raise ValueError(f"{_kind(blob)} where a blob belongs")
                 decode_cloud(blob)
             except (ValueError, zlib.error) as exc:
                 problems.append(f"cloud of {scan!r}: damaged ({exc})")
@@ -558,73 +622,78 @@ class PlaceDatabase:
 
     def _build_index(self) -> PlaceIndex:
         rows = self._execute(
-            "SELECT id, scan, place, condition, bosw, boswp, objects FROM places ORDER BY id"
+            "SELECT id, scan, place, condition, bosw, boswp, objects, NULL FROM places ORDER BY id"
         ).fetchall()
         stored = self.stats()
-        for row in rows:  # a damaged row: one line naming it
-            if not (isinstance(row[1], str) and all(isinstance(b, bytes) for b in row[4:7])):
-                raise DatabaseError(
-                    f"row {_row_name(row)}: {_row_problem((*row, None))} "
-                    "(semloc db check lists every damaged row)",
-                    self.path,
-                )
-        cols = list(zip(*rows)) if rows else [[] for _ in range(7)]
-        try:
-            counts = {
-                "bosw": decode_sparse(cols[4], DIMS["bosw"]),
-                "boswp": decode_sparse(cols[5], DIMS["boswp"]),
-            }
-            indptr, (words, centers, _, _) = decode_objects(cols[6])
-            counts.update(derived_counts(indptr, words, centers.reshape(-1, 3)))
-        except (zlib.error, ValueError, TypeError) as exc:
-            bad = next(
-                (f"row {_row_name(r)}: {p}" for r in rows if (p := _row_problem((*r, None)))),
-                f"damaged scan record ({exc})",
-            )
-            raise DatabaseError(
-                f"{bad} (semloc db check lists every damaged row)", self.path
-            ) from None
+        batch = self._decode_rows(rows, graphs=False)
+        counts = {"bosw": batch.bosw, "boswp": batch.boswp}
+        counts.update(derived_counts(batch.obj_indptr, batch.obj_words, batch.obj_centers))
         for d in DESCRIPTORS:
             problems = _stats_problems(d, stored.get(d), counts[d])
             if problems:
                 raise DatabaseError(problems[0] + " (modified outside semloc?)", self.path)
         index = PlaceIndex()
-        scans = list(cols[1])
-        place_ids = [p if p else s for s, p in zip(scans, cols[2])]
-        index.add_matrices(scans, place_ids, list(cols[3]), counts)
+        place_ids = [p if p else s for s, p in zip(batch.scans, batch.places)]
+        index.add_matrices(batch.scans, place_ids, batch.conditions, counts)
         return index
 
     def _cached_index(self, generation: int | None) -> PlaceIndex | None:
-        """The index from the cache table when it is of ``generation``, else None."""
+        """The index from the cache table when it is of ``generation`` and readable, else
+        None (a damaged cache is rebuilt from the rows, see :meth:`_cache_problem`)."""
+        index, problem = self._read_cache(generation)
+        if problem:
+            log.info("%s: %s; rebuilding it", self.path, problem)
+        return index
+
+    def _read_cache(self, generation: int | None) -> tuple[PlaceIndex | None, str | None]:
+        """(index from the cache of ``generation`` or None, what is wrong with it or None)."""
         if generation is None or "index_cache" not in self._tables():
-            return None
+            return None, None
         row = self._execute(
             "SELECT blob FROM index_cache WHERE generation = ?", (generation,)
         ).fetchone()
         if row is None:
-            return None
+            return None, None
         try:
-            with np.load(io.BytesIO(row[0]), allow_pickle=False) as z:
-                names = bytes(z["names"]).decode("utf-8").split("\0")
-                n = len(names) // 3
-                if len(names) != 3 * n:
-                    raise ValueError("names do not come in threes")
-                scans, places = names[:n], names[n : 2 * n]
-                conditions = [c if c != "\x01" else None for c in names[2 * n :]]
-                counts = {
-                    d: sp.csr_matrix(
-                        (z[f"{d}_data"], z[f"{d}_indices"], z[f"{d}_indptr"]),
-                        shape=(n, DIMS[d]),
-                    )
-                    for d in DIMS
-                }
-                stats = {d: (z[f"{d}_col_total"], z[f"{d}_doc_freq"]) for d in DIMS}
-        except (OSError, ValueError, KeyError, TypeError, UnicodeDecodeError, zlib.error) as exc:
-            log.warning("%s: index cache unreadable (%s); rebuilding it", self.path, exc)
-            return None
-        index = PlaceIndex()
-        index.add_matrices(scans, places, conditions, counts, canonical=True, stats=stats)
-        return index
+            if not isinstance(row[0], bytes):
+                raise ValueError(f"{_kind(row[0])} where a blob belongs")
+            z = unpack_arrays(row[0])
+            names = z["names"].tobytes().decode("utf-8").split("\0")
+            n = len(names) // 3
+            if len(names) != 3 * n:
+                raise ValueError("names do not come in threes")
+            scans, places = names[:n], names[n : 2 * n]
+            conditions = [c if c != "\x01" else None for c in names[2 * n :]]
+            counts = {
+                d: sp.csr_matrix(
+                    (z[f"{d}_data"], z[f"{d}_indices"], z[f"{d}_indptr"]),
+                    shape=(n, DIMS[d]),
+                )
+                for d in DIMS
+            }
+            stats = {d: (z[f"{d}_col_total"], z[f"{d}_doc_freq"]) for d in DIMS}
+            index = PlaceIndex()
+            index.add_matrices(scans, places, conditions, counts, canonical=True, stats=stats)
+        except Exception as exc:
+            msg = str(exc).splitlines()[0][:100] if str(exc) else type(exc).__name__
+            return None, f"index cache unreadable ({msg})"
+        return index, None
+
+    def _cache_problem(self, rows_index: PlaceIndex) -> str | None:
+        """What is wrong with the index cache of the current generation (unreadable, or
+        not the index ``rows_index`` built from the rows), or None."""
+        cached, problem = self._read_cache(self._generation())
+        if problem or cached is None:
+            return problem
+        same = (
+            cached.scans == rows_index.scans
+            and cached.places == rows_index.places
+            and cached.conditions == rows_index.conditions
+            and all((cached.counts(d) != rows_index.counts(d)).nnz == 0 for d in DIMS)
+        )
+        return (
+            None if same else "index cache disagrees with the place rows (modified outside semloc?)"
+        )
 
     def _write_cache(self, index: PlaceIndex, generation: int | None) -> None:
         """Store ``index`` as the cache of ``generation`` (skipped when another writer
@@ -650,17 +719,14 @@ class PlaceDatabase:
             total, df = index.column_stats(d)
             arrays[f"{d}_col_total"] = np.asarray(total, np.float64)
             arrays[f"{d}_doc_freq"] = np.asarray(df, np.int64)
-        buf = io.BytesIO()
-        np.savez(buf, **arrays)
+        blob = pack_arrays(arrays)
         try:
             self._conn.execute(f"PRAGMA busy_timeout = {int(self.timeout * 100)}")
             with self._write():
                 if self._generation() != generation:
                     return
                 self._conn.execute("DELETE FROM index_cache")
-                self._conn.execute(
-                    "INSERT INTO index_cache VALUES (?, ?)", (generation, buf.getvalue())
-                )
+                self._conn.execute("INSERT INTO index_cache VALUES (?, ?)", (generation, blob))
         except DatabaseError as exc:  # a busy or read-only file: the next reader tries
             log.debug("index cache not written: %s", exc)
         except sqlite3.Error as exc:  # pragma: no cover - e.g. a read-only file system
@@ -677,7 +743,7 @@ class PlaceDatabase:
 
     def match(
         self,
-        place: Place,
+        place: ScanDescription,
         config: MatchConfig | Matcher = DEFAULT,
         top_k: int = 5,
         *,
@@ -703,7 +769,7 @@ class PlaceDatabase:
 
     def query(
         self,
-        place: Place,
+        place: ScanDescription,
         config: MatchConfig | Matcher = DEFAULT,
         top_k: int = 5,
         *,
@@ -735,7 +801,7 @@ class PlaceDatabase:
         if blob is not None:
             try:
                 if not isinstance(blob, bytes):
-                    raise ValueError(f"a {type(blob).__name__} where a blob belongs")
+                    raise ValueError(f"{_kind(blob)} where a blob belongs")
                 points, labels, voxel = decode_cloud(blob)
             except (ValueError, zlib.error) as exc:
                 raise DatabaseError(
@@ -758,7 +824,23 @@ class PlaceDatabase:
             return None
         return np.frombuffer(row[0], "<f8").reshape(4, 4).astype(np.float64)
 
-    def _places_of(self, scans: Sequence[str]) -> list[Place | None]:
+    def content_hashes(self, scans: Sequence[str] | None = None) -> dict[str, str]:
+        """{scan: content hash} of the given scans (all when None) that were added with
+        one (``semloc db add`` and ``semloc batch`` record it; an earlier semloc did not)."""
+        if "hashes" not in self._tables():
+            return {}
+        if scans is None:
+            return dict(self._execute("SELECT scan, hash FROM hashes").fetchall())
+        out: dict[str, str] = {}
+        scans = list(scans)
+        for lo in range(0, len(scans), 500):
+            part = scans[lo : lo + 500]
+            marks = ",".join("?" * len(part))
+            sql = f"SELECT scan, hash FROM hashes WHERE scan IN ({marks})"
+            out.update(self._execute(sql, part).fetchall())
+        return out
+
+    def _places_of(self, scans: Sequence[str]) -> list[ScanDescription | None]:
         """The stored places of ``scans`` (None where absent), in that order, without
         graph edges (what verification needs), read and decoded together."""
         if not scans:
@@ -772,28 +854,37 @@ class PlaceDatabase:
 
     def add(
         self,
-        places: Sequence[Place],
+        places: Sequence[ScanDescription],
         replace: bool = False,
-        clouds: Mapping[str, tuple[np.ndarray, np.ndarray]] | None = None,
+        clouds: Mapping[str, tuple[np.ndarray, np.ndarray] | bytes] | None = None,
         map_poses: Mapping[str, np.ndarray] | None = None,
+        hashes: Mapping[str, str] | None = None,
     ) -> int:
         """Add scans in one transaction; returns how many. A scan already present is an
         error (nothing is added) unless ``replace``, which swaps its row, statistics and
         cloud. clouds: scan name -> (points (N, 3), labels (N,) sunrgbd37 ids), its
         labelled cloud, stored reduced (:func:`semloc.database.codec.encode_cloud`) for
-        the align stage; map_poses: scan name -> (4, 4) its pose in a map's frame."""
+        the align stage, or the bytes :func:`cloud_record` makes of them (encoded where
+        the row was built); map_poses: scan name -> (4, 4) its
+        pose in a map's frame; hashes: scan name -> the content hash its row was built
+        from."""
         if not places:
             return 0
         return self.add_arrays(
-            PlaceArrays.from_places(places), replace=replace, clouds=clouds, map_poses=map_poses
+            PlaceArrays.from_places(places),
+            replace=replace,
+            clouds=clouds,
+            map_poses=map_poses,
+            hashes=hashes,
         )
 
     def add_arrays(
         self,
         batch: PlaceArrays,
         replace: bool = False,
-        clouds: Mapping[str, tuple[np.ndarray, np.ndarray]] | None = None,
+        clouds: Mapping[str, tuple[np.ndarray, np.ndarray] | bytes] | None = None,
         map_poses: Mapping[str, np.ndarray] | None = None,
+        hashes: Mapping[str, str] | None = None,
     ) -> int:
         """:meth:`add` for a batch given as arrays (the bulk path; same encoding)."""
         batch.validate()
@@ -804,8 +895,11 @@ class PlaceDatabase:
         unknown = [s for s in clouds if s not in set(batch.scans)]
         if unknown:
             raise DatabaseError(f"a cloud for scan {unknown[0]!r}, which is not added", self.path)
-        try:  # encoded before the write lock is taken
-            blobs = [(s, encode_cloud(p, lab, CLOUD_VOXEL)) for s, (p, lab) in clouds.items()]
+        try:  # encoded before the write lock is taken (bytes: encoded already)
+            blobs = [
+                (s, c if isinstance(c, bytes) else cloud_record(c[0], c[1]))
+                for s, c in clouds.items()
+            ]
         except ValueError as exc:
             raise DatabaseError(f"cannot store a cloud: {exc}", self.path) from None
         poses = []
@@ -815,6 +909,12 @@ class PlaceDatabase:
                 raise DatabaseError(f"map pose of {s!r}: not a finite 4x4 of an added scan",
                                     self.path)  # fmt: skip
             poses.append((s, T.astype("<f8").tobytes()))
+        digests = []
+        for s, h in (hashes or {}).items():
+            if s not in set(batch.scans) or not isinstance(h, str) or not h:
+                raise DatabaseError(f"content hash of {s!r}: not a string of an added scan",
+                                    self.path)  # fmt: skip
+            digests.append((s, h))
         now = time.time()
         replaced = 0
         with self._write():
@@ -850,6 +950,9 @@ class PlaceDatabase:
             if poses:
                 self._conn.execute(_MAP_POSES)
                 self._conn.executemany("INSERT INTO map_poses (scan, pose) VALUES (?, ?)", poses)
+            if digests:
+                self._conn.execute(_HASHES)
+                self._conn.executemany("INSERT INTO hashes (scan, hash) VALUES (?, ?)", digests)
             self._bump_generation()
         for s in batch.scans:
             self._clouds.pop(s, None)
@@ -901,27 +1004,33 @@ class PlaceDatabase:
         return out
 
     def _delete(self, ids: Sequence[int]) -> dict[str, sp.csr_matrix]:
-        """Delete rows by id; returns their counts per descriptor (to take off the stats)."""
-        blobs: dict[str, list[bytes]] = {d: [] for d in DESCRIPTORS}
+        """Delete rows by id; returns their counts per descriptor (to take off the stats).
+        A damaged row is a :class:`DatabaseError` naming it (inside the caller's write:
+        nothing is deleted)."""
+        parts: dict[str, list[sp.csr_matrix]] = {d: [] for d in DESCRIPTORS}
         for lo in range(0, len(ids), 500):
             part = list(ids[lo : lo + 500])
             marks = ",".join("?" * len(part))
-            for sw, swp in self._conn.execute(
-                f"SELECT bosw, boswp FROM places WHERE id IN ({marks})", part
-            ):
-                blobs["bosw"].append(sw)
-                blobs["boswp"].append(swp)
-            scans = [r[0] for r in self._conn.execute(
-                f"SELECT scan FROM places WHERE id IN ({marks})", part
-            )]  # fmt: skip
+            rows = self._conn.execute(
+                "SELECT id, scan, place, condition, bosw, boswp, objects, NULL FROM places "
+                f"WHERE id IN ({marks}) ORDER BY id",
+                part,
+            ).fetchall()
+            batch = self._decode_rows(rows, graphs=False)  # the one row decoder
+            parts["bosw"].append(batch.bosw)
+            parts["boswp"].append(batch.boswp)
+            scans = batch.scans
             self._conn.execute(f"DELETE FROM places WHERE id IN ({marks})", part)
-            for table in ("clouds", "map_poses"):
+            for table in ("clouds", "map_poses", "hashes"):
                 if table in self._tables():
                     self._conn.execute(
                         f"DELETE FROM {table} WHERE scan IN ({','.join('?' * len(scans))})",
                         scans,
                     )
-        return {d: decode_sparse(blobs[d], DIMS[d]) for d in DESCRIPTORS}
+        return {
+            d: sp.vstack(parts[d], format="csr") if parts[d] else decode_sparse([], DIMS[d])
+            for d in DESCRIPTORS
+        }
 
     def _bump_generation(self) -> None:
         """Raise the generation (inside the write): the index cache is then stale."""
@@ -980,34 +1089,103 @@ def _stats_problems(d: str, stored: DescriptorStats | None, counts: sp.csr_matri
     return out
 
 
+class NotText:
+    """A TEXT value that is not UTF-8, as read from a damaged row (the connection's
+    ``text_factory``): reading it is not an error, using it as a name is."""
+
+    __slots__ = ("raw",)
+
+    def __init__(self, raw: bytes) -> None:
+        self.raw = bytes(raw)
+
+    def __repr__(self) -> str:
+        return f"<text that is not UTF-8: {self.raw[:32]!r}>"
+
+
+def _text(raw: bytes) -> str | NotText:
+    try:
+        return raw.decode("utf-8")
+    except UnicodeDecodeError:
+        return NotText(raw)
+
+
+def _kind(v: Any) -> str:
+    """What a stored value is, in SQLite's words."""
+    if v is None:
+        return "NULL"
+    if isinstance(v, NotText):
+        return "text that is not UTF-8"
+    return {bool: "an integer", int: "an integer", float: "a real", str: "text",
+            bytes: "a blob"}.get(type(v), f"a {type(v).__name__}")  # fmt: skip
+
+
+#: objects of a stored place lie within this many metres of its origin (as the readers
+#: of clouds and place.json require)
+_MAX_COORD = 1e6
+
+
 def _row_name(row: Sequence[Any]) -> str:
     """A row named by its scan (or its id when the scan name is damaged)."""
     scan = row[1]
     return repr(scan) if isinstance(scan, str) else f"id {row[0]}"
 
 
-def _row_problem(row: Sequence[Any]) -> str | None:
-    """What is wrong with one ``places`` row (id, scan, place, condition, bosw, boswp,
-    objects, graph), or None: every column of its type, every blob decodable."""
+def _names_problem(scan: Any, place: Any, condition: Any) -> str | None:
+    for name, v in (("scan name", scan), ("place", place), ("condition", condition)):
+        if isinstance(v, str) or (v is None and name != "scan name"):
+            continue
+        if isinstance(v, NotText):
+            return f"{name} is not UTF-8 text"
+        return f"{name} is {_kind(v)}, not text"
+    return None
+
+
+def _types_problem(row: Sequence[Any]) -> str | None:
+    """A ``places`` row's value of the wrong type (row as in :func:`_row_problem`)."""
     _, scan, place, condition, sw, swp, obj, graph = row
-    if not isinstance(scan, str):
-        return f"scan name is a {type(scan).__name__}, not text"
-    for name, v in (("place", place), ("condition", condition)):
-        if v is not None and not isinstance(v, str):
-            return f"{name} is a {type(v).__name__}, not text"
+    problem = _names_problem(scan, place, condition)
+    if problem:
+        return problem
     for name, v in (("bosw", sw), ("boswp", swp), ("objects", obj)):
         if not isinstance(v, bytes):
-            return f"{name} is a {type(v).__name__}, not a blob"
+            return f"{name} is {_kind(v)}, not a blob"
     if graph is not None and not isinstance(graph, bytes):
-        return f"graph is a {type(graph).__name__}, not a blob"
+        return f"graph is {_kind(graph)}, not a blob"
+    return None
+
+
+def _objects_problem(words: np.ndarray, centers: np.ndarray, radii: np.ndarray) -> str | None:
+    """Decoded objects out of range: a word beyond the vocabulary, a centre or radius
+    that is not finite or lies beyond 1e6 m."""
+    if words.size and int(words.max()) >= N_WORDS:
+        return f"an object's word {int(words.max())} is beyond the {N_WORDS} words"
+    with np.errstate(invalid="ignore"):
+        if not (np.isfinite(centers).all() and np.isfinite(radii).all()):
+            return "objects hold non-finite centres or radii"
+        if centers.size and np.abs(centers).max() > _MAX_COORD:
+            return f"an object's centre lies beyond {_MAX_COORD:g} m"
+        if radii.size and (radii.min() < 0 or radii.max() > _MAX_COORD):
+            return f"an object's radius lies outside 0..{_MAX_COORD:g} m"
+    return None
+
+
+def _row_problem(row: Sequence[Any]) -> str | None:
+    """What is wrong with one ``places`` row (id, scan, place, condition, bosw, boswp,
+    objects, graph), or None: every column of its type, every blob decodable, every
+    object in range."""
+    problem = _types_problem(row)
+    if problem:
+        return problem
+    _, _, _, _, sw, swp, obj, graph = row
     try:
         decode_sparse([sw], DIMS["bosw"])
         decode_sparse([swp], DIMS["boswp"])
-        _, (_, centers, radii, _) = decode_objects([obj])
-        if not (np.all(np.isfinite(centers)) and np.all(np.isfinite(radii))):
-            return "objects hold non-finite centres or radii"
+        _, (words, centers, radii, _) = decode_objects([obj])
+        problem = _objects_problem(words, centers, radii)
+        if problem:
+            return problem
         decode_graph(graph, radii)
-    except (ValueError, zlib.error, TypeError) as exc:
+    except (ValueError, zlib.error) as exc:
         return f"undecodable ({exc})"
     return None
 
@@ -1020,7 +1198,7 @@ class DatabaseStore:
     def __init__(self, db: PlaceDatabase, index: PlaceIndex) -> None:
         self.db = db
         self.index = index
-        self._places: dict[int, Place] = {}
+        self._places: dict[int, ScanDescription] = {}
 
     def row(self, i: int) -> tuple[str, str, str | None]:
         return self.index.scans[i], self.index.places[i], self.index.conditions[i]
@@ -1030,11 +1208,19 @@ class DatabaseStore:
         found = self.db._places_of([self.index.scans[i] for i in want])
         self._places.update({i: p for i, p in zip(want, found) if p is not None})
 
-    def place(self, i: int) -> Place:
+    def place(self, i: int) -> ScanDescription:
         if i not in self._places:
             self.prefetch([i])
         if i not in self._places:
-            raise DatabaseError("a candidate scan vanished from the database", self.db.path)
+            # the index (from its cache) names a scan the rows do not hold: the rows were
+            # changed outside semloc; a damaged row is named by building from the rows
+            with self.db._read():
+                self.db._build_index()
+            raise DatabaseError(
+                f"scan {self.index.scans[i]!r} of the index is not in the places table "
+                "(modified outside semloc? semloc db check lists every damaged row)",
+                self.db.path,
+            )
         return self._places[i]
 
     def cloud(self, i: int) -> LabelledCloud | None:
@@ -1045,5 +1231,11 @@ def prepared_cloud(points: np.ndarray, labels: np.ndarray) -> LabelledCloud:
     """A labelled cloud as the database stores it (reduced and encoded, then decoded),
     prepared for ICP: a query side compared with stored clouds sees what they see.
     points: (N, 3); labels: (N,) sunrgbd37 ids."""
-    p, lab, voxel = decode_cloud(encode_cloud(points, labels, CLOUD_VOXEL))
+    p, lab, voxel = decode_cloud(cloud_record(points, labels))
     return LabelledCloud(p, lab, voxel)
+
+
+def cloud_record(points: np.ndarray, labels: np.ndarray) -> bytes:
+    """The stored record of a labelled cloud: :data:`CLOUD_VOXEL`, coarser for a room
+    whose record would exceed :data:`CLOUD_MAX_BYTES`."""
+    return encode_cloud_within(points, labels, CLOUD_VOXEL, CLOUD_MAX_BYTES)

@@ -59,18 +59,12 @@ from typing import Any
 import numpy as np
 
 from ..errors import FormatError, InputError
+from ..io.images import image_size
 from ..io.ply import read_ply
-from ..io.poses import quat_to_matrix
+from ..io.poses import check_pose, quat_to_matrix
 from ..io.scan import IMAGE_SUFFIXES
-from .base import (
-    Frame,
-    Importer,
-    ImportSummary,
-    check_pose,
-    image_size,
-    register_importer,
-    write_scan,
-)
+from ..io.text import read_text
+from .base import FrameFiles, Importer, ImportSummary, register_importer, write_scan
 
 log = logging.getLogger(__name__)
 
@@ -80,22 +74,6 @@ def read_poses(path: Path) -> tuple[str, np.ndarray, np.ndarray]:
     :func:`read_pose_file`, which also gives the node ids)."""
     fmt, stamps, poses, _ = read_pose_file(path)
     return fmt, stamps, poses
-
-
-def _read_text(path: Path) -> str:
-    """A text file's contents; FormatError naming the file (and the line) when it is not
-    readable text."""
-    if not path.is_file():
-        raise FormatError("file not found", path)
-    try:
-        data = path.read_bytes()
-    except OSError as exc:
-        raise FormatError(f"cannot read ({exc.strerror})", path) from None
-    try:
-        return data.decode("utf-8")
-    except UnicodeDecodeError as exc:
-        line = data[: exc.start].count(b"\n") + 1
-        raise FormatError(f"line {line}: not UTF-8 text", path) from None
 
 
 def read_pose_file(path: Path) -> tuple[str, np.ndarray, np.ndarray, np.ndarray | None]:
@@ -108,7 +86,7 @@ def read_pose_file(path: Path) -> tuple[str, np.ndarray, np.ndarray, np.ndarray 
     """
     fmt = None
     stamps, poses, ids = [], [], []
-    for lineno, line in enumerate(_read_text(path).splitlines(), start=1):
+    for lineno, line in enumerate(read_text(path).splitlines(), start=1):
         s = line.strip()
         if not s or s.startswith("#"):
             continue
@@ -251,7 +229,7 @@ def read_calibration_file(path: Path) -> tuple[dict[str, float], np.ndarray | No
     A small tolerant text parser (no PyYAML): finds each matrix's ``data: [...]`` (which
     may span lines) and ``image_width`` / ``image_height``.
     """
-    text = _read_text(path)
+    text = read_text(path)
     out: dict[str, float] = {}
     for key, name in (("image_width", "width"), ("image_height", "height")):
         m = re.search(rf"^\s*{key}\s*:\s*([0-9.eE+-]+)", text, re.M)
@@ -469,7 +447,7 @@ class RtabmapImporter(Importer):
                 )
         cams = to_optical_camera(P, pose_format, pose_frame, L)
         frames = [
-            Frame(
+            FrameFiles(
                 stamp=float(stamps[i]),
                 pose=T,
                 rgb=rgbs[j],

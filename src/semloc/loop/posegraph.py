@@ -27,6 +27,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import DependencyError, FormatError, InputError, check_shape
+from ..io.text import read_lines
 
 KINDS = ("odometry", "loop")
 KERNELS = ("cauchy", "huber", "none")
@@ -243,7 +244,7 @@ def write_g2o(path: str | os.PathLike[str], graph: PoseGraph) -> None:
     ``EDGE_SE3:QUAT i j x y z qx qy qz qw`` + the upper triangle of the information
     (21 numbers, g2o's order: translation, then rotation) per edge (odometry first, then
     loops, each in graph order). Written atomically."""
-    from ..importers.base import matrix_to_quat
+    from ..geometry import matrix_to_quat
     from ..io.atomic import atomic_open
 
     def fmt(T: np.ndarray) -> str:
@@ -280,7 +281,7 @@ def read_g2o(path: str | os.PathLike[str]) -> PoseGraph:
         return T
 
     p = [3, 4, 5, 0, 1, 2]
-    for lineno, line in enumerate(path.read_text().splitlines(), start=1):
+    for lineno, line in read_lines(path):
         parts = line.split()
         if not parts:
             continue
@@ -319,7 +320,7 @@ def write_tum_trajectory(
     path: str | os.PathLike[str], stamps: np.ndarray, poses: np.ndarray
 ) -> None:
     """(N, 4, 4) camera-to-world poses as TUM ``t tx ty tz qx qy qz qw`` lines (atomic)."""
-    from ..importers.base import matrix_to_quat
+    from ..geometry import matrix_to_quat
     from ..io.atomic import atomic_open
 
     poses = np.asarray(poses, dtype=np.float64)

@@ -132,12 +132,20 @@ class AlignConfig:
       and the RANSAC pose are screened by a coarse ICP (``screen``), and the
       best-overlapping candidate gets a full ICP (``icp``); the full ICP is kept unless
       its object overlap falls more than ``max_drop`` below the screen's.
+    wide_top, widen_below: the adaptive shortlist of ``dense``: when the screened
+      alignments of the first ``top`` places are weak (the best co-visible overlap is
+      below ``widen_below``, or another place comes within half of it; see
+      :func:`semloc.matching.matcher.weak_shortlist`), the next places up to
+      ``wide_top`` in all are screened too (a partial revisit is often ranked low by
+      its descriptors). wide_top <= top or widen_below = 0: a fixed shortlist.
     """
 
     method: str = "none"
     top: int = 3
     per_place: int = 2
     graph_top: int = 10
+    wide_top: int = 0
+    widen_below: float = 0.0
     admit_fraction: float = 0.15
     max_drop: float = 0.05
     icp: IcpConfig = field(default_factory=IcpConfig)
@@ -151,6 +159,8 @@ class AlignConfig:
         check(self.graph_top >= 1, "align.graph_top must be >= 1")
         check(0 <= self.admit_fraction <= 1, "align.admit_fraction must lie in [0, 1]")
         check(self.max_drop >= 0, "align.max_drop must be >= 0")
+        check(self.wide_top >= 0, "align.wide_top must be >= 0")
+        check(0 <= self.widen_below <= 1, "align.widen_below must lie in [0, 1]")
 
 
 @dataclass(frozen=True)
@@ -169,6 +179,9 @@ class AcceptConfig:
     min_overlap, min_covisible, overlap_ratio: aligned on the clouds, a match needs this
       object overlap, this co-visible overlap, and the best overlap of any other place
       <= ``overlap_ratio`` times its own.
+    rival_on: what that runner-up test compares: ``object`` (the object overlaps) or
+      ``covisible`` (the co-visible overlaps: fair to partial views, see
+      :func:`semloc.matching.matcher.accept_alignment`).
     """
 
     rule: str = "ratio"
@@ -182,9 +195,11 @@ class AcceptConfig:
     min_overlap: float = 0.0
     min_covisible: float = 0.0
     overlap_ratio: float = 1.0
+    rival_on: str = "object"
 
     def __post_init__(self) -> None:
         check_choice("accept.rule", self.rule, ("ratio", "margin", "probability"))
+        check_choice("accept.rival_on", self.rival_on, ("object", "covisible"))
         for name in ("min_prob", "min_fraction", "min_overlap", "min_covisible"):
             v = getattr(self, name)
             check(0 <= v <= 1, f"accept.{name}={v!r} must lie in [0, 1]")

@@ -30,7 +30,7 @@ import numpy as np
 from ..geometry import rigid, rotation_between
 from ..types import Place
 from .calibrate import sigmoid
-from .config import DEFAULT, MatchConfig, get_preset
+from .config import DEFAULT, AcceptConfig, MatchConfig, get_preset
 from .graph import match_graphs
 from .icp import IcpResult, LabelledCloud, icp
 from .index import Decision, PlaceIndex, Scores, decide, missing_runner_up, top_k_order
@@ -345,22 +345,30 @@ class Matcher:
             graph = d.score
         else:
             graph, _ = self._graph_scores(query, base.score, groups, cands, cfg.align.graph_top)
+        wide = max(cfg.align.top, cfg.align.wide_top)
         chosen = interleaved_places(
-            (graph, base.score), groups, cfg.align.top, cfg.align.per_place, base.score
+            (graph, base.score), groups, wide, cfg.align.per_place, base.score
         )
+        first, rest = split_shortlist(chosen, groups, cfg.align.top)
         screened: dict[int, IcpResult] = {}
         prepared: dict = {}  # the query's registration maps, shared by the candidates
-        for i in chosen:
-            target = cands.cloud(i)
-            if target is None:
-                continue
-            v = d.verified.get(i)
-            seeds = [v.pose] if v is not None and v.pose is not None else []
-            r = self.align_clouds(
-                query_cloud, target, query.up, cands.place(i).up, seeds, prepared=prepared
-            )
-            if r is not None:
-                screened[i] = r
+
+        def screen(batch: list[int]) -> None:
+            for i in batch:
+                target = cands.cloud(i)
+                if target is None:
+                    continue
+                v = d.verified.get(i)
+                seeds = [v.pose] if v is not None and v.pose is not None else []
+                r = self.align_clouds(
+                    query_cloud, target, query.up, cands.place(i).up, seeds, prepared=prepared
+                )
+                if r is not None:
+                    screened[i] = r
+
+        screen(first)
+        if rest and weak_shortlist(screened, groups, cfg.align.widen_below):
+            screen(rest)
         if not screened:
             v = d.verification
             ok = v is not None and v.fraction >= acc.min_fraction
@@ -370,16 +378,7 @@ class Matcher:
         final = icp(query_cloud, cands.cloud(best_i), screened[best_i].pose, cfg.align.icp, up=up)
         if not _overlap(final) >= _overlap(screened[best_i]) - cfg.align.max_drop:
             final = screened[best_i]  # the full ICP drifted off: keep the screen
-        overlap = _overlap(final)
-        rival = max(
-            (_overlap(r) for i, r in screened.items() if groups[i] != groups[best_i]),
-            default=0.0,
-        )
-        accepted = (
-            overlap >= acc.min_overlap
-            and _covisible(final) >= acc.min_covisible
-            and rival <= acc.overlap_ratio * overlap
-        )
+        accepted = accept_alignment(final, screened, groups, best_i, acc)
         v = d.verified.get(best_i)
         if v is None:
             v = Verification(0, 0.0, final.pose, np.zeros((0, 2), np.int64), float("nan"))
@@ -526,6 +525,71 @@ def top_places(score: np.ndarray, groups: np.ndarray, k: int, per_place: int = 3
                 break
     out = _best_scans(chosen, groups, score, per_place)
     return sorted(out, key=lambda i: (-score[i], i))
+
+
+def accept_alignment(
+    final: IcpResult,
+    screened: dict[int, IcpResult],
+    groups: np.ndarray,
+    best: int,
+    accept: AcceptConfig,
+) -> bool:
+    """The accept stage of a dense alignment: candidate ``best``, refined to ``final``,
+    against the best screened alignment of every other place (``screened``: candidate
+    -> result; groups: place code by candidate).
+
+    Accepted iff its object overlap >= ``min_overlap``, its co-visible overlap >=
+    ``min_covisible`` and the runner-up place's best measure <= ``overlap_ratio`` times
+    its own, the measure being ``accept.rival_on``: ``object`` (the object overlap) or
+    ``covisible`` (the co-visible overlap, the share of the object points lying where
+    the other side saw the room that agree: it does not fall with how little two
+    partial views share, so two partial views of one room are judged against an
+    impostor as two full views are; on full views both measures are the same)."""
+    measure = _covisible if accept.rival_on == "covisible" else _overlap
+    own = measure(final)
+    rival = max(
+        (measure(r) for i, r in screened.items() if groups[i] != groups[best]),
+        default=0.0,
+    )
+    return bool(
+        _overlap(final) >= accept.min_overlap
+        and _covisible(final) >= accept.min_covisible
+        and rival <= accept.overlap_ratio * own
+    )
+
+
+def split_shortlist(
+    chosen: Sequence[int], groups: np.ndarray, k: int
+) -> tuple[list[int], list[int]]:
+    """``chosen`` (candidates grouped place by place, as :func:`interleaved_places`
+    returns them) cut after its first ``k`` places: (those candidates, the rest)."""
+    seen: list[int] = []
+    first: list[int] = []
+    rest: list[int] = []
+    for i in chosen:
+        g = int(groups[i])
+        if g not in seen:
+            seen.append(g)
+        (first if len(seen) <= k else rest).append(int(i))
+    return first, rest
+
+
+def weak_shortlist(screened: dict[int, IcpResult], groups: np.ndarray, below: float) -> bool:
+    """Whether the screened alignments of a shortlist are too weak to stop at: no
+    candidate, or the best one's co-visible overlap is below ``below``, or another
+    place's best co-visible overlap comes within a factor 2 of it (the evidence does not
+    single one place out). below <= 0: never weak."""
+    if below <= 0:
+        return False
+    if not screened:
+        return True
+    best = max(screened, key=lambda i: (_covisible(screened[i]), -i))
+    top = _covisible(screened[best])
+    rival = max(
+        (_covisible(r) for i, r in screened.items() if groups[i] != groups[best]),
+        default=0.0,
+    )
+    return top < below or rival > 0.5 * top
 
 
 def interleaved_places(

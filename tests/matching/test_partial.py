@@ -1,0 +1,221 @@
+"""Partial views: co-visibility, the co-visible runner-up test, the adaptive shortlist."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from semloc.errors import InputError
+from semloc.labels import WALL
+from semloc.matching import matcher as matcher_module
+from semloc.matching.config import DEFAULT, AcceptConfig, MatchConfig
+from semloc.matching.covisible import covisibility
+from semloc.matching.icp import IcpResult, LabelledCloud
+from semloc.matching.index import PlaceIndex
+from semloc.matching.matcher import (
+    ListStore,
+    Matcher,
+    accept_alignment,
+    split_shortlist,
+    weak_shortlist,
+)
+from semloc.labels import STRUCTURE_IDS
+
+# --- co-visibility, by hand ------------------------------------------------------------
+# candidate: object points (label 5) at x = 0, 1, 1.1, 2, 3 (y = z = 0);
+# query: objects at x = 0, 1 (label 5), 2 (label 7), 10 (label 5) and a wall point at 3.
+# inlier 5 cm, co-visible 25 cm, identity pose:
+#   query side: objects 0, 1, 2 lie near a candidate point (10 does not): seen 3/4;
+#     0 and 1 have a same-label partner within 5 cm, 2 (label 7) has none: agree 2/3;
+#   candidate side: all 5 lie near a query point (3 by the wall point): seen 5/5;
+#     0 and 1 agree, 1.1 (10 cm from the query's 1), 2 (label 7 there) and 3 (a wall)
+#     do not: agree 2/5;
+#   agreement = (2/3 * 3 + 2/5 * 5) / (3 + 5) = 4 / 8; shared = min(3/4, 1) = 3/4.
+
+
+def _line(xs, labels):
+    pts = np.column_stack([np.asarray(xs, float), np.zeros(len(xs)), np.zeros(len(xs))])
+    return pts, np.asarray(labels)
+
+
+def _clouds(shift=np.zeros(3)):
+    cp, cl = _line([0, 1, 1.1, 2, 3], [5, 5, 5, 5, 5])
+    qp, ql = _line([0, 1, 2, 10, 3], [5, 5, 7, 5, WALL])
+    return LabelledCloud(qp - shift, ql, voxel=0), LabelledCloud(cp, cl, voxel=0)
+
+
+def test_covisibility_hand_case():
+    q, c = _clouds()
+    cv = covisibility(q, c, np.eye(4), structure=STRUCTURE_IDS)
+    assert cv.seen_query == pytest.approx(3 / 4) and cv.agree_query == pytest.approx(2 / 3)
+    assert cv.seen_candidate == pytest.approx(1.0) and cv.agree_candidate == pytest.approx(2 / 5)
+    assert (cv.points_query, cv.points_candidate) == (3, 5)
+    assert cv.agreement == pytest.approx(0.5)
+    assert cv.shared == pytest.approx(0.75)
+
+
+def test_covisibility_follows_the_pose():
+    # the query moved by t and the pose t brings it back: the same numbers
+    t = np.array([0.4, -2.0, 0.3])
+    q, c = _clouds(shift=t)
+    pose = np.eye(4)
+    pose[:3, 3] = t
+    cv = covisibility(q, c, pose, structure=STRUCTURE_IDS)
+    assert cv.agreement == pytest.approx(0.5) and cv.shared == pytest.approx(0.75)
+    # without the pose the two views share nothing
+    far = covisibility(q, c, np.eye(4), structure=STRUCTURE_IDS)
+    assert far.shared < 0.75
+
+
+def test_covisibility_without_object_points():
+    qp, _ = _line([0, 1], [WALL, WALL])
+    q = LabelledCloud(qp, np.array([WALL, WALL]), voxel=0)
+    _, c = _clouds()
+    cv = covisibility(q, c, np.eye(4), structure=STRUCTURE_IDS)
+    assert np.isnan(cv.seen_query) and cv.points_query == 0
+    assert cv.shared == 0.0
+    # the candidate's objects at 0 and 1 lie by the walls but none agrees
+    assert cv.points_candidate == 3 and cv.agreement == pytest.approx(0.0)
+
+
+# --- the accept stage, by hand ---------------------------------------------------------
+
+
+def _r(obj, cov):
+    return IcpResult(np.eye(4), 0.01, obj, 100, 10, True, obj, cov)
+
+
+# a partial revisit: object overlap 0.2 (it shares little), co-visible overlap 0.5; the
+# runner-up place: object overlap 0.15, co-visible 0.2. With overlap_ratio 0.6:
+#   on the object overlap: 0.15 > 0.6 * 0.2 = 0.12, rejected;
+#   on the co-visible one: 0.2 <= 0.6 * 0.5 = 0.3, accepted.
+GROUPS = np.array([0, 0, 1])
+
+
+@pytest.mark.parametrize(
+    ("rival_on", "min_covisible", "expected"),
+    [("object", 0.28, False), ("covisible", 0.28, True), ("covisible", 0.55, False)],
+)
+def test_accept_alignment_hand_cases(rival_on, min_covisible, expected):
+    acc = AcceptConfig(min_covisible=min_covisible, overlap_ratio=0.6, rival_on=rival_on)
+    screened = {0: _r(0.2, 0.5), 1: _r(0.9, 0.9), 2: _r(0.15, 0.2)}  # 1: the same place
+    assert accept_alignment(_r(0.2, 0.5), screened, GROUPS, 0, acc) is expected
+
+
+def test_accept_alignment_boundaries():
+    acc = AcceptConfig(min_covisible=0.28, overlap_ratio=0.6, rival_on="covisible")
+    # rival exactly at 0.6 * 0.5 = 0.3: accepted; just above: rejected
+    assert accept_alignment(_r(0.2, 0.5), {2: _r(0.1, 0.3)}, GROUPS, 0, acc)
+    assert not accept_alignment(_r(0.2, 0.5), {2: _r(0.1, 0.31)}, GROUPS, 0, acc)
+    # no rival: the thresholds alone
+    assert accept_alignment(_r(0.2, 0.28), {}, GROUPS, 0, acc)
+    assert not accept_alignment(_r(0.2, 0.27), {}, GROUPS, 0, acc)
+    # a NaN co-visible overlap falls back to the object overlap (0.3 >= 0.28)
+    assert accept_alignment(_r(0.3, float("nan")), {2: _r(0.1, 0.15)}, GROUPS, 0, acc)
+
+
+def test_full_views_decide_alike_on_either_measure():
+    # full views: the co-visible overlap equals the object overlap, and so do the tests
+    for own, rival in [(0.8, 0.3), (0.5, 0.31), (0.5, 0.29), (0.3, 0.1)]:
+        got = {
+            on: accept_alignment(
+                _r(own, own),
+                {2: _r(rival, rival)},
+                GROUPS,
+                0,
+                AcceptConfig(min_covisible=0.28, overlap_ratio=0.6, rival_on=on),
+            )
+            for on in ("object", "covisible")
+        }
+        assert got["object"] == got["covisible"]
+
+
+def test_rival_on_is_checked():
+    with pytest.raises(InputError, match="accept.rival_on"):
+        MatchConfig.from_json({"accept": {"rival_on": "walls"}})
+
+
+# --- the adaptive shortlist ------------------------------------------------------------
+
+
+def test_split_shortlist_cuts_after_k_places():
+    groups = np.array([3, 3, 1, 0, 0, 2])
+    chosen = [0, 1, 2, 3, 4, 5]  # place by place: 3, 3, 1, 0, 0, 2
+    assert split_shortlist(chosen, groups, 2) == ([0, 1, 2], [3, 4, 5])
+    assert split_shortlist(chosen, groups, 4) == (chosen, [])
+    assert split_shortlist([], groups, 2) == ([], [])
+
+
+def test_weak_shortlist_cases():
+    g = np.array([0, 0, 1])
+    assert not weak_shortlist({0: _r(0.1, 0.1)}, g, 0.0)  # off
+    assert weak_shortlist({}, g, 0.3)  # nothing aligned
+    assert weak_shortlist({0: _r(0.2, 0.25), 2: _r(0.0, 0.0)}, g, 0.3)  # best below 0.3
+    assert not weak_shortlist({0: _r(0.6, 0.6), 2: _r(0.2, 0.3)}, g, 0.3)  # clear best
+    assert weak_shortlist({0: _r(0.6, 0.6), 2: _r(0.3, 0.31)}, g, 0.3)  # rival > half
+    # a scan of the best's own place is no rival
+    assert not weak_shortlist({0: _r(0.6, 0.6), 1: _r(0.6, 0.59)}, g, 0.3)
+
+
+PLACES = "ABCDEF"
+
+
+@pytest.fixture
+def ranked(make_place):
+    """Six places, one scan each, ranked A > B > ... > F by their words."""
+    places = []
+    for k, name in enumerate(PLACES):
+        bosw = np.zeros(34, np.int64)
+        bosw[:6] = 1
+        bosw[k] = 12 - 2 * k
+        places.append(make_place(bosw, scan=name.lower(), place=name))
+    q = np.zeros(34, np.int64)
+    q[:6] = 1
+    q[0] = 12
+    return places, make_place(q, scan="q", place="?")
+
+
+def _run(places, query, monkeypatch, covisible, **align):
+    """Match ``query`` with canned alignments (co-visible overlap by place name); the
+    places that were screened, and the decision."""
+    calls: list[str] = []
+
+    def fake_align(self, source, target, *a, **k):
+        calls.append(target)
+        return _r(covisible[target], covisible[target])
+
+    def fake_icp(source, target, init, config=None, *, up=None):
+        return _r(covisible[target], covisible[target])
+
+    monkeypatch.setattr(Matcher, "align_clouds", fake_align)
+    monkeypatch.setattr(matcher_module, "icp", fake_icp)
+    cfg = DEFAULT.updated({"align": {"per_place": 1, **align}})
+    index = PlaceIndex.from_places(places)
+    store = ListStore(places, lambda i: PLACES[i])  # a "cloud" is the place's name
+    d = Matcher(cfg).match(query, index, store, query_cloud=object()).decision
+    return calls, d
+
+
+def test_adaptive_shortlist_widens_only_when_weak(ranked, monkeypatch):
+    places, query = ranked
+    strong = dict(zip(PLACES, [0.8, 0.1, 0.05, 0.0, 0.0, 0.0]))
+    weak = dict(zip(PLACES, [0.1, 0.12, 0.05, 0.0, 0.7, 0.0]))
+    wide = {"top": 2, "wide_top": 5, "widen_below": 0.3}
+    # strong evidence in the first 2 places: no more is aligned
+    calls, d = _run(places, query, monkeypatch, strong, **wide)
+    assert len(calls) == 2 and d.accepted and PLACES[int(d.best)] == "A"
+    # weak: 3 more places are aligned, and the revisit ranked 5th is found and accepted
+    calls, d = _run(places, query, monkeypatch, weak, **wide)
+    assert len(calls) == 5 and len(set(calls)) == 5
+    assert d.accepted and PLACES[int(d.best)] == "E"
+    # a fixed shortlist never sees it (widen_below 0, or wide_top <= top)
+    for fixed in ({"top": 2, "wide_top": 5, "widen_below": 0.0}, {"top": 2}):
+        calls, d = _run(places, query, monkeypatch, weak, **fixed)
+        assert len(calls) == 2 and "E" not in calls and not d.accepted
+
+
+def test_adaptive_shortlist_options_are_checked():
+    with pytest.raises(InputError, match="align.widen_below"):
+        MatchConfig.from_json({"align": {"widen_below": 2}})
+    with pytest.raises(InputError, match="align.wide_top"):
+        MatchConfig.from_json({"align": {"wide_top": -1}})

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from semloc.errors import InputError
-from semloc.labels import WALL
+from semloc.labels import STRUCTURE_IDS, WALL
 from semloc.matching import matcher as matcher_module
 from semloc.matching.config import DEFAULT, AcceptConfig, MatchConfig
 from semloc.matching.covisible import covisibility
@@ -19,7 +19,6 @@ from semloc.matching.matcher import (
     split_shortlist,
     weak_shortlist,
 )
-from semloc.labels import STRUCTURE_IDS
 
 # --- co-visibility, by hand ------------------------------------------------------------
 # candidate: object points (label 5) at x = 0, 1, 1.1, 2, 3 (y = z = 0);
@@ -131,7 +130,7 @@ def test_full_views_decide_alike_on_either_measure():
 
 
 def test_rival_on_is_checked():
-    with pytest.raises(InputError, match="accept.rival_on"):
+    with pytest.raises(InputError, match=r"accept\.rival_on"):
         MatchConfig.from_json({"accept": {"rival_on": "walls"}})
 
 
@@ -215,7 +214,7 @@ def test_adaptive_shortlist_widens_only_when_weak(ranked, monkeypatch):
 
 
 def test_adaptive_shortlist_options_are_checked():
-    with pytest.raises(InputError, match="align.widen_below"):
+    with pytest.raises(InputError, match=r"align\.widen_below"):
         MatchConfig.from_json({"align": {"widen_below": 2}})
-    with pytest.raises(InputError, match="align.wide_top"):
+    with pytest.raises(InputError, match=r"align\.wide_top"):
         MatchConfig.from_json({"align": {"wide_top": -1}})

@@ -264,7 +264,10 @@ PAPER = MatchConfig()
 # by score in turn, 2 scans each, are registered and ICP-refined; the best-overlapping
 # one needs 28% of its co-visible object points to agree, and no other place an object
 # overlap above 0.6 times its own (chosen on the calibration seed and a rendered
-# calibration set, seed 100: docs/graph.md); the pose is the ICP one. Weights and
+# calibration set, seed 100: docs/graph.md), both measured as co-visible overlaps (the
+# share of the object points lying where the other side saw the room that agree: fair
+# to two partial views, the object overlap on full ones; checked on the partial-view
+# development sets, seeds 501 and 502: docs/benchmarks.md); the pose is the ICP one. Weights and
 # thresholds come from
 # `semloc sim cal --rooms 80 --scans 3 --seed 100 --once 0.4` then
 # `semloc calibrate cal --verify-tol 0.1 --max-false-accept 0.01`, and are tested on
@@ -286,6 +289,7 @@ DEFAULT = MatchConfig(
         min_inliers=2,
         min_covisible=0.28,
         overlap_ratio=0.6,
+        rival_on="covisible",
     ),
 )
 

@@ -336,10 +336,11 @@ class Matcher:
         ranking (over the base ranking's ``align.graph_top`` best places; the decision's
         own score when it is a graph decision) and the base ranking in turn. Each is
         aligned (:meth:`align_clouds`, seeded also by its RANSAC pose); the
-        best-overlapping one is refined by a full ICP and accepted iff its object
-        overlap >= ``accept.min_overlap``, its co-visible overlap >=
-        ``accept.min_covisible`` and every other place's best screened overlap <=
-        ``accept.overlap_ratio`` times its own. No candidate cloud: the object check."""
+        best-overlapping one is refined by a full ICP and judged by
+        :func:`accept_alignment` (its object and co-visible overlaps, and the runner-up
+        place's best screened one). When ``align.wide_top`` > ``align.top`` and the first
+        places' alignments are weak (:func:`weak_shortlist`), the next places up to
+        ``wide_top`` are aligned too. No candidate cloud: the object check."""
         cfg, acc = self.config, self.config.accept
         if cfg.shortlist.graph_top > 0:
             graph = d.score

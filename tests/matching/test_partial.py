@@ -218,3 +218,12 @@ def test_adaptive_shortlist_options_are_checked():
         MatchConfig.from_json({"align": {"widen_below": 2}})
     with pytest.raises(InputError, match=r"align\.wide_top"):
         MatchConfig.from_json({"align": {"wide_top": -1}})
+
+
+def test_partial_preset_is_the_default_with_the_covisible_rival_test():
+    from semloc.matching.config import PARTIAL, get_preset
+
+    assert get_preset("partial") is PARTIAL
+    assert DEFAULT.accept.rival_on == "object"
+    assert PARTIAL == DEFAULT.updated({"accept": {"rival_on": "covisible"}})
+    assert MatchConfig.from_json({"preset": "partial"}) == PARTIAL

@@ -264,10 +264,7 @@ PAPER = MatchConfig()
 # by score in turn, 2 scans each, are registered and ICP-refined; the best-overlapping
 # one needs 28% of its co-visible object points to agree, and no other place an object
 # overlap above 0.6 times its own (chosen on the calibration seed and a rendered
-# calibration set, seed 100: docs/graph.md), both measured as co-visible overlaps (the
-# share of the object points lying where the other side saw the room that agree: fair
-# to two partial views, the object overlap on full ones; checked on the partial-view
-# development sets, seeds 501 and 502: docs/benchmarks.md); the pose is the ICP one. Weights and
+# calibration set, seed 100: docs/graph.md); the pose is the ICP one. Weights and
 # thresholds come from
 # `semloc sim cal --rooms 80 --scans 3 --seed 100 --once 0.4` then
 # `semloc calibrate cal --verify-tol 0.1 --max-false-accept 0.01`, and are tested on
@@ -282,6 +279,26 @@ DEFAULT = MatchConfig(
     ),
     verify=VerifyStageConfig(top=3, ransac=VerifyConfig(tol=0.1)),
     align=AlignConfig(method="dense", top=4),
+    accept=AcceptConfig(
+        rule="probability",
+        min_prob=0.0,
+        min_fraction=0.45,
+        min_inliers=2,
+        min_covisible=0.28,
+        overlap_ratio=0.6,
+    ),
+)
+
+# The default for partial views (both sides seeing part of a room): the runner-up test
+# on co-visible overlaps (accept.rival_on). Measured (docs/benchmarks.md, "partial views:
+# the runner-up judged on co-visible overlap"): 87 of 108 on the held-out partial set
+# (seed 500) against the default's 83, but 173 of 176 on full views (seed 200) against
+# 175, so it is a preset of its own.
+PARTIAL = MatchConfig(
+    rank=DEFAULT.rank,
+    shortlist=DEFAULT.shortlist,
+    verify=DEFAULT.verify,
+    align=DEFAULT.align,
     accept=AcceptConfig(
         rule="probability",
         min_prob=0.0,
@@ -313,7 +330,12 @@ GRAPH = DEFAULT.updated(
     }
 )
 
-PRESETS: dict[str, MatchConfig] = {"paper": PAPER, "graph": GRAPH, "default": DEFAULT}
+PRESETS: dict[str, MatchConfig] = {
+    "paper": PAPER,
+    "graph": GRAPH,
+    "default": DEFAULT,
+    "partial": PARTIAL,
+}
 
 
 def load_config(path: str) -> MatchConfig:

@@ -142,12 +142,20 @@ class AlignConfig:
       and the RANSAC pose are screened by a coarse ICP (``screen``), and the
       best-overlapping candidate gets a full ICP (``icp``); the full ICP is kept unless
       its object overlap falls more than ``max_drop`` below the screen's.
+    wide_top, widen_below: the adaptive shortlist of ``dense``: when the screened
+      alignments of the first ``top`` places are weak (the best co-visible overlap is
+      below ``widen_below``, or another place comes within half of it; see
+      :func:`semloc.matching.matcher.weak_shortlist`), the next places up to
+      ``wide_top`` in all are screened too (a partial revisit is often ranked low by
+      its descriptors). wide_top <= top or widen_below = 0: a fixed shortlist.
     """
 
     method: str = "none"
     top: int = 3
     per_place: int = 2
     graph_top: int = 10
+    wide_top: int = 0
+    widen_below: float = 0.0
     admit_fraction: float = 0.15
     max_drop: float = 0.05
     icp: IcpConfig = field(default_factory=IcpConfig)
@@ -161,6 +169,8 @@ class AlignConfig:
         check(self.graph_top >= 1, "align.graph_top must be >= 1")
         check(0 <= self.admit_fraction <= 1, "align.admit_fraction must lie in [0, 1]")
         check(self.max_drop >= 0, "align.max_drop must be >= 0")
+        check(self.wide_top >= 0, "align.wide_top must be >= 0")
+        check(0 <= self.widen_below <= 1, "align.widen_below must lie in [0, 1]")
 
 
 @dataclass(frozen=True)
@@ -179,6 +189,9 @@ class AcceptConfig:
     min_overlap, min_covisible, overlap_ratio: aligned on the clouds, a match needs this
       object overlap, this co-visible overlap, and the best overlap of any other place
       <= ``overlap_ratio`` times its own.
+    rival_on: what that runner-up test compares: ``object`` (the object overlaps) or
+      ``covisible`` (the co-visible overlaps: fair to partial views, see
+      :func:`semloc.matching.matcher.accept_alignment`).
     """
 
     rule: str = "ratio"
@@ -192,9 +205,11 @@ class AcceptConfig:
     min_overlap: float = 0.0
     min_covisible: float = 0.0
     overlap_ratio: float = 1.0
+    rival_on: str = "object"
 
     def __post_init__(self) -> None:
         check_choice("accept.rule", self.rule, ("ratio", "margin", "probability"))
+        check_choice("accept.rival_on", self.rival_on, ("object", "covisible"))
         for name in ("min_prob", "min_fraction", "min_overlap", "min_covisible"):
             v = getattr(self, name)
             check(0 <= v <= 1, f"accept.{name}={v!r} must lie in [0, 1]")
@@ -284,6 +299,27 @@ DEFAULT = MatchConfig(
     ),
 )
 
+# The default for partial views (both sides seeing part of a room): the runner-up test
+# on co-visible overlaps (accept.rival_on). Measured (docs/benchmarks.md, "partial views:
+# the runner-up judged on co-visible overlap"): 87 of 108 on the held-out partial set
+# (seed 500) against the default's 83, but 173 of 176 on full views (seed 200) against
+# 175, so it is a preset of its own.
+PARTIAL = MatchConfig(
+    rank=DEFAULT.rank,
+    shortlist=DEFAULT.shortlist,
+    verify=DEFAULT.verify,
+    align=DEFAULT.align,
+    accept=AcceptConfig(
+        rule="probability",
+        min_prob=0.0,
+        min_fraction=0.45,
+        min_inliers=2,
+        min_covisible=0.28,
+        overlap_ratio=0.6,
+        rival_on="covisible",
+    ),
+)
+
 # The object graph as a descriptor of its own: the default ranking shortlists 10 places,
 # graph matching re-ranks them, and a ratio test on the graph similarity decides (no
 # geometric verification, no pose refinement).
@@ -304,7 +340,12 @@ GRAPH = DEFAULT.updated(
     }
 )
 
-PRESETS: dict[str, MatchConfig] = {"paper": PAPER, "graph": GRAPH, "default": DEFAULT}
+PRESETS: dict[str, MatchConfig] = {
+    "paper": PAPER,
+    "graph": GRAPH,
+    "default": DEFAULT,
+    "partial": PARTIAL,
+}
 
 
 def load_config(path: str) -> MatchConfig:

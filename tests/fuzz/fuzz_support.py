@@ -85,8 +85,9 @@ def run_cli(*argv) -> tuple[int, str, str]:
 
 
 def assert_contract(rc: int, err: str, *, outputs=()) -> None:
-    """Exit 1 with one error line (no traceback, no warning), or exit 0 with finite
-    ``outputs`` (paths of .json, .ply, .npy, .npz or poses .txt files written)."""
+    """Exit 1 with one error line (no traceback, no warning), or exit 0 with no Python
+    warning and finite ``outputs`` (paths of .json, .ply, .npy, .npz or poses .txt
+    files written)."""
     assert "Traceback" not in err, err
     if rc == 1:
         lines = err.strip().splitlines()
@@ -94,7 +95,9 @@ def assert_contract(rc: int, err: str, *, outputs=()) -> None:
         assert lines[0].startswith("semloc: error: "), lines[0]
         return
     assert rc == 0, f"exit status {rc}: {err}"
-    noise = [s for s in err.splitlines() if "Warning" in s or s.startswith("WARNING")]
+    # on success semloc's own logged warnings may stand (a sidecar that says nothing of
+    # the normalisation: "assuming ..."); a Python warning (numpy, PIL) may not
+    noise = [s for s in err.splitlines() if "Warning" in s]
     assert not noise, err
     for path in outputs:
         assert_finite_file(Path(path))

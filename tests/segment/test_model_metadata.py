@@ -486,3 +486,19 @@ def test_real_model_configured_by_its_own_metadata(tmp_path, frames_scan, capsys
         maps.append(_maps(scan))
     for a, b in zip(*maps, strict=True):
         np.testing.assert_array_equal(a, b)
+
+
+def test_a_damaged_packed_label_file_is_no_crash():
+    """Regression (fuzz, 1000 cases): a packed labels.txt whose local header claims a
+    longer file name than it has made zipfile read past the end and raise EOFError from
+    inside the metadata reader."""
+    from semloc.segment.metadata import _packed_file
+
+    z = io.BytesIO()
+    with zipfile.ZipFile(z, "w") as zf:
+        zf.writestr("labels.txt", "background\nwall\nbuilding\nsky\nfloor\n")
+    blob = b"\x00" * 64 + z.getvalue()  # appended to a model, as in a .tflite
+    assert _packed_file(blob, "labels.txt", Path("m.tflite")).startswith("background")
+    damaged = bytearray(blob)
+    damaged[64 + 28] = 0xFF  # the local header's extra-field length: 255 bytes
+    assert _packed_file(bytes(damaged), "labels.txt", Path("m.tflite")) is None

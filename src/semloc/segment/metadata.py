@@ -264,8 +264,8 @@ def _packed_file(model_bytes: bytes, name: str, path: Path) -> str | None:
     try:
         with zipfile.ZipFile(io.BytesIO(model_bytes)) as zf:
             return zf.read(name).decode("utf-8")
-    except (zipfile.BadZipFile, KeyError, OSError, UnicodeDecodeError, ValueError):
-        return None
+    except (zipfile.BadZipFile, KeyError, OSError, EOFError, UnicodeDecodeError, ValueError):
+        return None  # a truncated member raises EOFError from inside zipfile
 
 
 # ------------------------------------------------------------------------------- ONNX

@@ -304,21 +304,7 @@ DEFAULT = MatchConfig(
 # the runner-up judged on co-visible overlap"): 87 of 108 on the held-out partial set
 # (seed 500) against the default's 83, but 173 of 176 on full views (seed 200) against
 # 175, so it is a preset of its own.
-PARTIAL = MatchConfig(
-    rank=DEFAULT.rank,
-    shortlist=DEFAULT.shortlist,
-    verify=DEFAULT.verify,
-    align=DEFAULT.align,
-    accept=AcceptConfig(
-        rule="probability",
-        min_prob=0.0,
-        min_fraction=0.45,
-        min_inliers=2,
-        min_covisible=0.28,
-        overlap_ratio=0.6,
-        rival_on="covisible",
-    ),
-)
+PARTIAL = DEFAULT.updated({"accept": {"rival_on": "covisible"}})
 
 # The object graph as a descriptor of its own: the default ranking shortlists 10 places,
 # graph matching re-ranks them, and a ratio test on the graph similarity decides (no

@@ -14,7 +14,7 @@ The stable Python API (the README's "Python API" section runs it):
 - :class:`PlaceDatabase`: open or create a database, ``add`` scans (with their
   labelled clouds), ``match`` a place -> :class:`Match` (``query`` gives its JSON).
 - :class:`Matcher` with its :class:`MatchConfig` tree and :data:`PRESETS`
-  (``paper``, ``default``, ``graph``); :class:`ListStore` matches against places held
+  (``paper``, ``default``, ``graph``, ``partial``); :class:`ListStore` matches against scans held
   in memory (any :class:`CandidateStore` will do).
 - :func:`prepared_cloud`: a labelled cloud reduced as the database stores it, for the
   query side.

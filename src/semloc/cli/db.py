@@ -22,6 +22,7 @@ class Preset(StrEnum):
     default = "default"
     paper = "paper"
     graph = "graph"
+    partial = "partial"
 
 
 def register(app: typer.Typer) -> None:
@@ -116,7 +117,9 @@ def query(
             help="Matching rule: 'default' (idf, sqrt tf, calibrated logistic ranking over "
             "BoSW/BoSWP/BoSWD, geometric verification of the 3 best places) or 'paper' "
             "(the paper's Eq. 3-6 and ratio test) or 'graph' (the default ranking's 10 best "
-            "places re-ranked by object-graph matching, ratio test on the graph similarity).",
+            "places re-ranked by object-graph matching, ratio test on the graph similarity) "
+            "or 'partial' (the default, with the runner-up judged on co-visible overlap: for "
+            "partial views).",
         ),
     ] = Preset.default,
     config: Annotated[

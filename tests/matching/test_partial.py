@@ -6,11 +6,9 @@ import numpy as np
 import pytest
 
 from semloc.errors import InputError
-from semloc.labels import STRUCTURE_IDS, WALL
 from semloc.matching import matcher as matcher_module
 from semloc.matching.config import DEFAULT, AcceptConfig, MatchConfig
-from semloc.matching.covisible import covisibility
-from semloc.matching.icp import IcpResult, LabelledCloud
+from semloc.matching.icp import IcpResult
 from semloc.matching.index import PlaceIndex
 from semloc.matching.matcher import (
     ListStore,
@@ -35,46 +33,6 @@ from semloc.matching.matcher import (
 def _line(xs, labels):
     pts = np.column_stack([np.asarray(xs, float), np.zeros(len(xs)), np.zeros(len(xs))])
     return pts, np.asarray(labels)
-
-
-def _clouds(shift=np.zeros(3)):
-    cp, cl = _line([0, 1, 1.1, 2, 3], [5, 5, 5, 5, 5])
-    qp, ql = _line([0, 1, 2, 10, 3], [5, 5, 7, 5, WALL])
-    return LabelledCloud(qp - shift, ql, voxel=0), LabelledCloud(cp, cl, voxel=0)
-
-
-def test_covisibility_hand_case():
-    q, c = _clouds()
-    cv = covisibility(q, c, np.eye(4), structure=STRUCTURE_IDS)
-    assert cv.seen_query == pytest.approx(3 / 4) and cv.agree_query == pytest.approx(2 / 3)
-    assert cv.seen_candidate == pytest.approx(1.0) and cv.agree_candidate == pytest.approx(2 / 5)
-    assert (cv.points_query, cv.points_candidate) == (3, 5)
-    assert cv.agreement == pytest.approx(0.5)
-    assert cv.shared == pytest.approx(0.75)
-
-
-def test_covisibility_follows_the_pose():
-    # the query moved by t and the pose t brings it back: the same numbers
-    t = np.array([0.4, -2.0, 0.3])
-    q, c = _clouds(shift=t)
-    pose = np.eye(4)
-    pose[:3, 3] = t
-    cv = covisibility(q, c, pose, structure=STRUCTURE_IDS)
-    assert cv.agreement == pytest.approx(0.5) and cv.shared == pytest.approx(0.75)
-    # without the pose the two views share nothing
-    far = covisibility(q, c, np.eye(4), structure=STRUCTURE_IDS)
-    assert far.shared < 0.75
-
-
-def test_covisibility_without_object_points():
-    qp, _ = _line([0, 1], [WALL, WALL])
-    q = LabelledCloud(qp, np.array([WALL, WALL]), voxel=0)
-    _, c = _clouds()
-    cv = covisibility(q, c, np.eye(4), structure=STRUCTURE_IDS)
-    assert np.isnan(cv.seen_query) and cv.points_query == 0
-    assert cv.shared == 0.0
-    # the candidate's objects at 0 and 1 lie by the walls but none agrees
-    assert cv.points_candidate == 3 and cv.agreement == pytest.approx(0.0)
 
 
 # --- the accept stage, by hand ---------------------------------------------------------

@@ -78,14 +78,16 @@ def test_world_voxels_and_covisibility_by_hand():
     # four points in two 0.2 m voxels; moved 1 m along x by the pose
     pts = np.array([[0.01, 0.01, 0.01], [0.05, 0.1, 0.1], [0.25, 0.01, 0.01], [0.3, 0.1, 0.1]])
     pose = rigid(np.eye(3), np.array([1.0, 0.0, 0.0]))
+    from semloc.geometry.voxels import pack_keys
+
     v = world_voxels(pts, pose)
-    assert v.tolist() == [[5, 0, 0], [6, 0, 0]]
+    assert v.tolist() == pack_keys(np.array([[5, 0, 0], [6, 0, 0]])).tolist()
     # 3 voxels against 2, one in common: 1 / min(3, 2)
-    w = np.array([[6, 0, 0], [7, 0, 0], [-3, 2, 9]])
+    w = np.unique(pack_keys(np.array([[6, 0, 0], [7, 0, 0], [-3, 2, 9]])))
     assert covisibility(v, w) == 0.5 and covisibility(w, v) == 0.5
     assert covisibility(v, v) == 1.0
-    assert covisibility(v, np.empty((0, 3), np.int64)) == 0.0
-    assert covisibility(v, np.array([[-40, 0, 0]])) == 0.0
+    assert covisibility(v, np.empty(0, np.int64)) == 0.0
+    assert covisibility(v, pack_keys(np.array([[-40, 0, 0]]))) == 0.0
 
 
 def test_geometric_truth_counts_corridors_and_needs_a_right_pose():

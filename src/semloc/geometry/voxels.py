@@ -10,7 +10,7 @@ _PACK_BITS = 21
 _PACK_OFF = 1 << (_PACK_BITS - 1)
 
 
-def _pack(keys: np.ndarray) -> np.ndarray | None:
+def pack_keys(keys: np.ndarray) -> np.ndarray | None:
     """(N,) int64 keys that sort like the (N, 3) int64 voxel indices ``keys`` sort
     lexicographically, or None when an index is beyond +-2^20 voxels."""
     if len(keys) and (keys.min() < -_PACK_OFF or keys.max() >= _PACK_OFF):
@@ -63,7 +63,7 @@ class VoxelGrid:
     def _keys(self, points: np.ndarray) -> np.ndarray:
         keys = np.floor(points / self.voxel).astype(np.int64)
         if self._packed is not False:
-            packed = _pack(keys)
+            packed = pack_keys(keys)
             if packed is not None:
                 self._packed = True
                 return packed

@@ -70,33 +70,27 @@ TRUTH_OVERLAP = 0.2
 
 
 def world_voxels(points: np.ndarray, pose: np.ndarray, voxel: float = TRUTH_VOXEL) -> np.ndarray:
-    """The sorted unique voxels (K, 3) int64 that ``points`` (M, 3), in a submap's anchor
-    frame, occupy once placed in the world by ``pose`` (4, 4)."""
+    """The voxels that ``points`` (M, 3), in a submap's anchor frame, occupy once placed
+    in the world by ``pose`` (4, 4): (K,) sorted unique int64 keys, one per voxel
+    (:func:`semloc.geometry.voxels.pack_keys`)."""
     from ..errors import check_shape
+    from ..geometry.voxels import pack_keys
 
     check_shape("points", points, (None, 3))
     check_shape("pose", pose, (4, 4))
     world = np.asarray(points, np.float64) @ pose[:3, :3].T + pose[:3, 3]
-    return np.unique(np.floor(world / voxel).astype(np.int64), axis=0)
+    keys = pack_keys(np.floor(world / voxel).astype(np.int64))
+    if keys is None:
+        raise ValueError("world_voxels: a point lies beyond 2^20 voxels of the origin")
+    return np.unique(keys)
 
 
 def covisibility(a: np.ndarray, b: np.ndarray) -> float:
-    """``|a ∩ b| / min(|a|, |b|)`` of two voxel sets (K, 3) from :func:`world_voxels`;
-    0 when either is empty."""
+    """``|a ∩ b| / min(|a|, |b|)`` of two voxel sets from :func:`world_voxels`; 0 when
+    either is empty."""
     if len(a) == 0 or len(b) == 0:
         return 0.0
-    # one int64 key per voxel: offsets keep every coordinate within 21 bits
-    both = np.concatenate([a, b])
-    lo = both.min(axis=0)
-    span = both.max(axis=0) - lo + 1
-    if np.any(span >= 1 << 21):
-        raise ValueError("covisibility: voxel coordinates span too far for one key")
-
-    def keys(v: np.ndarray) -> np.ndarray:
-        d = v - lo
-        return (d[:, 0] << 42) | (d[:, 1] << 21) | d[:, 2]
-
-    common = np.intersect1d(keys(a), keys(b), assume_unique=True).size
+    common = np.intersect1d(a, b, assume_unique=True).size
     return common / min(len(a), len(b))
 
 

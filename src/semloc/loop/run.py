@@ -83,7 +83,7 @@ def run_sequence(
     voxels: dict[str, np.ndarray] = {}  # each submap's world voxels at its true pose
 
     def export(built) -> None:
-        if seq.truth is not None:
+        if seq.truth is not None and seq.sim is not None:  # only the evaluation reads them
             from .evaluate import world_voxels
 
             voxels[built.name] = world_voxels(built.points, seq.truth[built.first])

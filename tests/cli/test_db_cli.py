@@ -135,3 +135,13 @@ def test_help_lists_defaults():
     result = CliRunner().invoke(app, ["db", "query", "--help"])
     assert result.exit_code == 0
     assert "default: 5" in result.output and "--preset" in result.output
+
+
+def test_help_keeps_extras_in_brackets():
+    """Help texts are plain text: `pip install 'semloc[dask]'` keeps its brackets."""
+    for argv, extra in ((["evaluate", "--help"], "semloc[dask]"),
+                        (["evaluate", "--help"], "semloc[appearance]"),
+                        (["batch", "--help"], "semloc[dask]")):  # fmt: skip
+        result = CliRunner().invoke(app, argv, terminal_width=200)
+        assert result.exit_code == 0
+        assert extra in result.output, (argv, extra)

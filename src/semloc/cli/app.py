@@ -16,6 +16,7 @@ app = typer.Typer(
     name="semloc",
     help="Recognise indoor places from dense semantic labels.",
     no_args_is_help=True,
+    rich_markup_mode=None,  # help texts are plain: brackets such as semloc[dask] stay
     add_completion=False,
     pretty_exceptions_enable=False,
     context_settings={"help_option_names": ["-h", "--help"]},

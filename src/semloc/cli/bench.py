@@ -18,6 +18,7 @@ bench_app = typer.Typer(
     name="bench",
     help="Benchmarks on synthetic data: timings and sizes, as a table or --json.",
     no_args_is_help=True,
+    rich_markup_mode=None,  # help texts are plain: brackets such as semloc[dask] stay
 )
 
 

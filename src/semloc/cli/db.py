@@ -15,6 +15,7 @@ db_app = typer.Typer(
     name="db",
     help="The place database: add scans, query a scan against it, show what it holds.",
     no_args_is_help=True,
+    rich_markup_mode=None,  # help texts are plain: brackets such as semloc[dask] stay
 )
 
 

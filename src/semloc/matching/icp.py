@@ -25,9 +25,11 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from ..errors import check_shape
 from ..geometry import estimate_normals, rigid, so3_exp, transform, voxel_indices
+from ..geometry.nearest import RadiusGrid, compiled
 from ..labels import STRUCTURE_IDS
 
 _LABEL_SCALE = 1.0e4  # metres per label unit in the 4-D search space
@@ -49,7 +51,10 @@ class IcpConfig:
     abandon: after the first stage, a start whose share of sampled object points (labels
     not in ``structure``) with a same-label partner within the last stage's radius is
     below this stops there (a hopeless start is not refined further; its overlap is
-    measured where the first stage left it; 0: never)."""
+    measured where the first stage left it; 0: never); coarse_samples: source points
+    used per iteration in every stage but the last (the first ones of the ``samples``
+    subset, itself a random subset: coarse stages move the pose by decimetres, which a
+    few hundred correspondences fix as well as thousands; 0: ``samples`` throughout)."""
 
     voxel: float = 0.04
     samples: int = 3000
@@ -64,6 +69,7 @@ class IcpConfig:
     structure: tuple[int, ...] = STRUCTURE_IDS
     covisible_dist: float = 0.25
     abandon: float = 0.0
+    coarse_samples: int = 0
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -76,6 +82,7 @@ class IcpConfig:
         check(self.dof in (4, 6), f"icp.dof={self.dof!r} not one of 4, 6")
         check(self.inlier_dist > 0 and self.covisible_dist > 0, "icp distances must be > 0")
         check(0 <= self.abandon <= 1, "icp.abandon must lie in [0, 1]")
+        check(self.coarse_samples >= 0, "icp.coarse_samples must be >= 0")
 
 
 @dataclass
@@ -112,8 +119,6 @@ class LabelledCloud:
     """
 
     def __init__(self, points: np.ndarray, labels: np.ndarray, voxel: float = 0.04) -> None:
-        from scipy.spatial import cKDTree
-
         points = np.asarray(points, dtype=np.float64)
         check_shape("points", points, (None, 3))
         labels = np.asarray(labels).ravel()
@@ -122,16 +127,23 @@ class LabelledCloud:
         self.points = points[keep]
         self.labels = labels[keep].astype(np.float64)
         self.voxel = voxel
-        self.tree = cKDTree(self._lift(self.points, self.labels))
+        self._tree = None
         self._normals = np.full((len(self.points), 3), np.nan)
         self._tree3 = None
+        self._grids: dict[tuple[float, bool], RadiusGrid] = {}
         self.memo: dict = {}
+
+    @property
+    def tree(self):
+        """The 4-D KD-tree of (points, label x a scale beyond any radius), built on
+        first use (the search without numba)."""
+        if self._tree is None:
+            self._tree = cKDTree(self._lift(self.points, self.labels))
+        return self._tree
 
     @property
     def tree3(self):
         """A 3-D KD-tree of the points (built on first use)."""
-        from scipy.spatial import cKDTree
-
         if self._tree3 is None:
             self._tree3 = cKDTree(self.points)
         return self._tree3
@@ -154,11 +166,31 @@ class LabelledCloud:
 
     def nearest(self, points: np.ndarray, labels: np.ndarray, radius: float):
         """Nearest same-label point of this cloud within ``radius`` for each of
-        ``points`` (K, 3): (distances (K,), indices (K,)); inf / len(self) when none."""
+        ``points`` (K, 3): (distances (K,), indices (K,)); inf / len(self) when none.
+        With numba, a hash of cubes of that radius per radius met (kept with the
+        cloud; :class:`semloc.geometry.nearest.RadiusGrid`, the same answers);
+        without, the 4-D KD-tree."""
+        if compiled():
+            return self._grid(radius, True).query(points, labels)
         workers = -1 if len(points) >= 20000 else 1  # threads cost more than they save
         return self.tree.query(
             self._lift(points, labels), distance_upper_bound=radius, workers=workers
         )
+
+    def near_any(self, points: np.ndarray, radius: float) -> np.ndarray:
+        """Distance (K,) from each of ``points`` (K, 3) to the nearest point of this
+        cloud of any label, inf beyond ``radius``."""
+        if compiled():
+            return self._grid(radius, False).query(points)[0]
+        return self.tree3.query(points, distance_upper_bound=radius)[0]
+
+    def _grid(self, radius: float, by_label: bool) -> RadiusGrid:
+        key = (float(radius), by_label)
+        grid = self._grids.get(key)
+        if grid is None:
+            labels = self.labels.astype(np.int64) if by_label else None
+            grid = self._grids[key] = RadiusGrid(self.points, labels, radius)
+        return grid
 
 
 def _step(x, q, n, w, dof: int, up: np.ndarray) -> np.ndarray:
@@ -204,10 +236,12 @@ def icp(
     total, converged = 0, False
     for stage, radius in enumerate(config.radii):
         converged = False
+        last = stage == len(config.radii) - 1
+        cut = config.coarse_samples if not last and config.coarse_samples > 0 else len(sp)
         for _ in range(config.iterations):
             total += 1
-            x = transform(T, sp)
-            d, j = target.nearest(x, sl, radius)
+            x = transform(T, sp[:cut])
+            d, j = target.nearest(x, sl[:cut], radius)
             ok = np.isfinite(d)
             if ok.sum() < config.min_pairs:
                 break
@@ -241,8 +275,7 @@ def icp(
     obj_overlap = float(ok[objects].mean()) if objects.any() else float("nan")
     covisible = float("nan")
     if objects.any():
-        near, _ = target.tree3.query(x[objects], distance_upper_bound=config.covisible_dist)
-        seen = np.isfinite(near)
+        seen = np.isfinite(target.near_any(x[objects], config.covisible_dist))
         covisible = float(ok[objects][seen].mean()) if seen.any() else 0.0
     return IcpResult(
         T, rmse, pairs / max(len(check), 1), pairs, total, converged, obj_overlap, covisible

@@ -1,0 +1,187 @@
+"""Nearest same-label neighbour within a fixed radius, by hashing points into cubes.
+
+ICP asks one question thousands of times per query: for each of ~1,500 moved source
+points, the nearest target point *of the same label* within the stage's radius. A
+KD-tree answers it in about 1.6 us per point (docs/benchmarks.md). Here the target's
+points are put into cubes of side ``radius``, keyed by (cube, label) in an
+open-addressing hash table; a point's answer lies in the 27 cubes around its own, so
+one compiled pass over them is exact. The kernel needs numba (the optional
+``semloc[fast]`` extra); without it the same answers come from a KD-tree.
+
+Pure: arrays in, arrays out.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from ..errors import check_shape
+
+_SIDE = 1 << 16  # cubes per axis a grid can index (65 km at 1 m, 3.2 km at 5 cm)
+_KERNELS: list = []  # (build_table, query) once compiled; [None] when numba is missing
+
+
+def _kernels():
+    """The compiled table builder and query, or None without numba."""
+    if not _KERNELS:
+        try:
+            import numba
+        except ImportError:
+            _KERNELS.append(None)
+            return None
+
+        @numba.njit(nogil=True, cache=True)
+        def build_table(keys, bits):  # pragma: no cover
+            """Open-addressing table (2**bits slots) of the distinct sorted ``keys``:
+            slot -> key (-1 empty) and slot -> position in ``keys``."""
+            size = 1 << bits
+            tk = np.full(size, -1, np.int64)
+            tv = np.zeros(size, np.int64)
+            mask = size - 1
+            for u in range(keys.shape[0]):
+                k = keys[u]
+                h = (np.uint64(k) * np.uint64(0x9E3779B97F4A7C15)) >> np.uint64(64 - bits)
+                s = np.int64(h)
+                while tk[s] != -1:
+                    s = (s + 1) & mask
+                tk[s] = k
+                tv[s] = u
+            return tk, tv
+
+        @numba.njit(nogil=True, cache=True)
+        def query(  # pragma: no cover
+            x, lab, origin, inv_h, n_labels, tk, tv, bits, starts, pts, order, r2, n
+        ):
+            m = x.shape[0]
+            dist = np.full(m, np.inf)
+            idx = np.full(m, n, np.int64)
+            mask = (1 << bits) - 1
+            side = np.int64(_SIDE)
+            for i in range(m):
+                if lab[i] < 0:
+                    continue  # a label the grid holds no point of
+                x0, x1, x2 = x[i, 0], x[i, 1], x[i, 2]
+                c0 = np.int64(np.floor((x0 - origin[0]) * inv_h))
+                c1 = np.int64(np.floor((x1 - origin[1]) * inv_h))
+                c2 = np.int64(np.floor((x2 - origin[2]) * inv_h))
+                best = r2
+                bj = -1
+                for a in range(c0 - 1, c0 + 2):
+                    if a < 0 or a >= side:
+                        continue
+                    for b in range(c1 - 1, c1 + 2):
+                        if b < 0 or b >= side:
+                            continue
+                        for c in range(c2 - 1, c2 + 2):
+                            if c < 0 or c >= side:
+                                continue
+                            key = ((a * side + b) * side + c) * n_labels + lab[i]
+                            h = (np.uint64(key) * np.uint64(0x9E3779B97F4A7C15)) >> np.uint64(
+                                64 - bits
+                            )
+                            s = np.int64(h)
+                            while tk[s] != -1 and tk[s] != key:
+                                s = (s + 1) & mask
+                            if tk[s] == -1:
+                                continue
+                            u = tv[s]
+                            for p in range(starts[u], starts[u + 1]):
+                                d0 = pts[p, 0] - x0
+                                d1 = pts[p, 1] - x1
+                                d2 = pts[p, 2] - x2
+                                dd = d0 * d0 + d1 * d1 + d2 * d2
+                                if dd < best or (dd == best and bj >= 0 and order[p] < bj):
+                                    best = dd
+                                    bj = order[p]
+                if bj >= 0:
+                    dist[i] = np.sqrt(best)
+                    idx[i] = bj
+            return dist, idx
+
+        _KERNELS.append((build_table, query))
+    return _KERNELS[0]
+
+
+def compiled() -> bool:
+    """Whether the compiled kernel is in use (numba imports)."""
+    return _kernels() is not None
+
+
+class RadiusGrid:
+    """Nearest neighbour of the same label within ``radius`` of each query point.
+
+    points: (N, 3) float; labels: (N,) non-negative integer class ids, or None (any
+    label: every point counts); radius: metres, > 0. :meth:`query` answers exactly as
+    ``cKDTree.query(..., distance_upper_bound=radius)`` on the points of each label
+    (ties between equally distant points go to the lower index).
+    """
+
+    def __init__(self, points: np.ndarray, labels: np.ndarray | None, radius: float) -> None:
+        pts = np.asarray(points, dtype=np.float64)
+        check_shape("points", pts, (None, 3))
+        if not radius > 0:
+            raise ValueError(f"radius must be > 0, found {radius!r}")
+        self.radius = float(radius)
+        self.n = len(pts)
+        lab = (
+            np.zeros(self.n, np.int64)
+            if labels is None
+            else np.asarray(labels).ravel().astype(np.int64)
+        )
+        check_shape("labels", lab, (self.n,))
+        if self.n and lab.min() < 0:
+            raise ValueError("labels must be >= 0")
+        self.any_label = labels is None
+        self.n_labels = int(lab.max()) + 1 if self.n else 1
+        self.origin = (pts.min(axis=0) if self.n else np.zeros(3)) - 2 * self.radius
+        self.inv_h = 1.0 / self.radius
+        kernels = _kernels()
+        self._tree = None
+        if kernels is None:
+            scale = 4.0 * self.radius + 1.0  # labels apart by more than any search
+            self._scale = scale
+            self._tree = cKDTree(np.column_stack([pts, lab * scale]))
+            return
+        cells = np.floor((pts - self.origin) * self.inv_h).astype(np.int64)
+        if self.n and cells.max() >= _SIDE:
+            raise ValueError(f"points span more than {_SIDE} cubes of {radius} m")
+        keys = ((cells[:, 0] * _SIDE + cells[:, 1]) * _SIDE + cells[:, 2]) * self.n_labels + lab
+        order = np.argsort(keys, kind="stable")
+        keys = keys[order]
+        distinct, starts = np.unique(keys, return_index=True)
+        self._order = order.astype(np.int64)
+        self._pts = np.ascontiguousarray(pts[order])
+        self._starts = np.append(starts, self.n).astype(np.int64)
+        self._bits = max(4, int(np.ceil(np.log2(max(2 * len(distinct), 2)))))
+        self._tk, self._tv = kernels[0](distinct, self._bits)
+
+    def query(
+        self, x: np.ndarray, labels: np.ndarray | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """x: (K, 3) points; labels: (K,) their class ids (ignored for an any-label
+        grid). Returns (distances (K,), indices (K,)): inf and N where no point of the
+        label lies within the radius."""
+        x = np.ascontiguousarray(x, dtype=np.float64)
+        check_shape("x", x, (None, 3))
+        if self.any_label or labels is None:
+            lab = np.zeros(len(x), np.int64)
+        else:
+            lab = np.asarray(labels).ravel().astype(np.int64)
+            check_shape("labels", lab, (len(x),))
+        if self._tree is not None:
+            d, j = self._tree.query(
+                np.column_stack([x, lab * self._scale]), distance_upper_bound=self.radius
+            )
+            return d, j
+        # a label the grid holds no point of has no key (-1: no answer)
+        lab = np.where((lab >= 0) & (lab < self.n_labels), lab, -1)
+        _, query = _kernels()
+        r2 = np.nextafter(self.radius**2, np.inf)
+        return query(
+            x, lab, self.origin, self.inv_h, np.int64(self.n_labels), self._tk, self._tv,
+            self._bits, self._starts, self._pts, self._order, r2, self.n,
+        )  # fmt: skip
+
+
+__all__ = ["RadiusGrid", "compiled"]

@@ -7,8 +7,7 @@ from typing import Annotated
 
 import typer
 
-from ..sim.config import SimConfig
-from ..sim.sequence import DriftConfig, SequenceConfig
+from ..sim.config import DriftConfig, SequenceConfig, SimConfig
 
 _D = SimConfig()  # the defaults shown in --help are the library's
 _Q = SequenceConfig()

@@ -12,37 +12,51 @@ flaws: :func:`scan_room`). :mod:`~semloc.sim.dataset` ties them together
 connected rooms with drifting odometry: :mod:`~semloc.sim.sequence`
 (:func:`generate_sequence`, :class:`SequenceConfig`); partial scans:
 :mod:`~semloc.sim.partial`.
+
+Names are imported on first use (the command line reads only the configs).
 """
 
-from .config import SimConfig
-from .dataset import RoomPlan, SimScan, generate_dataset, plan_dataset, simulate
-from .rgbd import RgbdScan, generate_rgbd_dataset, plan_rgbd
-from .scan import ScanArrays, ScanParams, draw_scan_params, render_scan, scan_room
-from .scene import Room, RoomChanges, SceneObject, make_room, make_twin, perturb_room
-from .sequence import DriftConfig, SequenceConfig, generate_sequence
+from __future__ import annotations
 
-__all__ = [
-    "DriftConfig",
-    "RgbdScan",
-    "Room",
-    "RoomChanges",
-    "RoomPlan",
-    "ScanArrays",
-    "ScanParams",
-    "SceneObject",
-    "SequenceConfig",
-    "SimConfig",
-    "SimScan",
-    "draw_scan_params",
-    "generate_dataset",
-    "generate_rgbd_dataset",
-    "generate_sequence",
-    "make_room",
-    "make_twin",
-    "perturb_room",
-    "plan_dataset",
-    "plan_rgbd",
-    "render_scan",
-    "scan_room",
-    "simulate",
-]
+from importlib import import_module
+from typing import Any
+
+_EXPORTS = {
+    "SimConfig": "semloc.sim.config",
+    "RoomPlan": "semloc.sim.dataset",
+    "SimScan": "semloc.sim.dataset",
+    "generate_dataset": "semloc.sim.dataset",
+    "plan_dataset": "semloc.sim.dataset",
+    "simulate": "semloc.sim.dataset",
+    "RgbdScan": "semloc.sim.rgbd",
+    "generate_rgbd_dataset": "semloc.sim.rgbd",
+    "plan_rgbd": "semloc.sim.rgbd",
+    "ScanArrays": "semloc.sim.scan",
+    "ScanParams": "semloc.sim.scan",
+    "draw_scan_params": "semloc.sim.scan",
+    "render_scan": "semloc.sim.scan",
+    "scan_room": "semloc.sim.scan",
+    "Room": "semloc.sim.scene",
+    "RoomChanges": "semloc.sim.scene",
+    "SceneObject": "semloc.sim.scene",
+    "make_room": "semloc.sim.scene",
+    "make_twin": "semloc.sim.scene",
+    "perturb_room": "semloc.sim.scene",
+    "DriftConfig": "semloc.sim.config",
+    "SequenceConfig": "semloc.sim.config",
+    "generate_sequence": "semloc.sim.sequence",
+}
+
+__all__ = sorted(_EXPORTS)
+
+
+def __getattr__(name: str) -> Any:
+    if name not in _EXPORTS:
+        raise AttributeError(f"module 'semloc.sim' has no attribute {name!r}")
+    value = getattr(import_module(_EXPORTS[name]), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted([*globals(), *_EXPORTS])

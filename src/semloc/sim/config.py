@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, fields
+from dataclasses import asdict, dataclass, field, fields
 from typing import Any
 
 from ..errors import InputError
@@ -222,3 +222,112 @@ class SimConfig:
 
 
 RENDER_FIELDS = ("render", "frames", "conditions", "viewpoints", "voxel", "cloud_stride", "drift")
+
+
+# -- one long trajectory (semloc.sim.sequence) ------------------------------------------
+
+LIGHTINGS: tuple[str, ...] = ("daylight", "dim", "warm", "directional")
+SEQUENCE_KINDS = ("office", "kitchen", "bedroom", "living_room", "bathroom")
+INSTANCE_BASE = 1000  # instance id = INSTANCE_BASE * (room index + 1) + uid
+
+
+@dataclass(frozen=True)
+class DriftConfig:
+    """Odometry drift (module docs): ``translation`` (0.02) scale error of each step
+    (fraction; noise std half of it per metre), ``yaw`` (0.4) heading bias, degrees per
+    metre travelled (noise std half of it per square-root metre)."""
+
+    translation: float = 0.02
+    yaw: float = 0.4
+
+
+@dataclass(frozen=True)
+class SequenceConfig:
+    """Everything that shapes a simulated trajectory. Same config, same bytes.
+
+    ``rooms`` (6) rooms along the corridor, ``twins`` (1) twin pairs among them (rooms
+    ``3k + 1`` and ``3k + 2``, 0-based: pair ``k``), ``revisits`` (3) rooms visited a
+    second time (one of them a twin when there are twins; the others are drawn), ``seed``
+    (0), ``kinds`` (office, kitchen, bedroom, living room, bathroom: classrooms make long
+    walks) cycled in a seed-shuffled order. Walk: ``speed`` (0.5 m/s), ``fps`` (2.5
+    frames per second: 5 frames per metre), ``turn_rate`` (60 degrees/s at most),
+    ``corridor_width`` (2.0 m), ``conditions`` (the lightings visits cycle through;
+    each room starts at a seed-drawn offset, a revisit takes the next),
+    ``corridor_lighting`` (daylight). ``drift``: :class:`DriftConfig`. ``scene``: the
+    room generator's settings (:class:`SimConfig`: placement, rescan changes; its seed
+    is not used).
+    """
+
+    rooms: int = 6
+    twins: int = 1
+    revisits: int = 3
+    seed: int = 0
+    kinds: tuple[str, ...] = SEQUENCE_KINDS
+    speed: float = 0.5
+    fps: float = 2.5
+    turn_rate: float = 60.0
+    corridor_width: float = 2.0
+    conditions: tuple[str, ...] = LIGHTINGS
+    corridor_lighting: str = "daylight"
+    drift: DriftConfig = field(default_factory=DriftConfig)
+    scene: SimConfig = field(default_factory=SimConfig)
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            v = getattr(self, f.name)
+            if isinstance(v, list):
+                object.__setattr__(self, f.name, tuple(v))
+
+    def validate(self) -> SequenceConfig:
+        """Return ``self`` if every value is usable, else raise :class:`InputError`."""
+        problems = []
+        for name, lo in (("rooms", 1), ("twins", 0), ("revisits", 0), ("seed", 0)):
+            v = getattr(self, name)
+            if not isinstance(v, int) or isinstance(v, bool) or v < lo:
+                problems.append(f"{name} must be an integer >= {lo}, found {v!r}")
+        if not problems:
+            if self.twins and 3 * self.twins > self.rooms:
+                problems.append(
+                    f"twins: {self.twins} twin pairs need at least {3 * self.twins} rooms, "
+                    f"found {self.rooms}"
+                )
+            if self.revisits > self.rooms:
+                problems.append(
+                    f"revisits must be at most rooms ({self.rooms}), found {self.revisits}"
+                )
+            if self.rooms + 1 > 65535 // INSTANCE_BASE:
+                problems.append(f"rooms must be at most {65535 // INSTANCE_BASE - 1}")
+        for name, lo in (("speed", 0.0), ("fps", 0.0), ("turn_rate", 0.0)):
+            v = getattr(self, name)
+            if not isinstance(v, int | float) or not math.isfinite(v) or not v > lo:
+                problems.append(f"{name} must be a positive number, found {v!r}")
+        w = self.corridor_width
+        if not isinstance(w, int | float) or not math.isfinite(w) or not 1.2 <= w <= 5.0:
+            problems.append(f"corridor_width must be in [1.2, 5] metres, found {w!r}")
+        for name in ("translation", "yaw"):
+            v = getattr(self.drift, name)
+            if not isinstance(v, int | float) or not math.isfinite(v) or v < 0:
+                problems.append(f"drift {name} must be a number >= 0, found {v!r}")
+        if not self.conditions or any(c not in LIGHTINGS for c in self.conditions):
+            problems.append(
+                f"conditions must name lightings among {', '.join(LIGHTINGS)}, "
+                f"found {','.join(self.conditions)!r}"
+            )
+        if self.corridor_lighting not in LIGHTINGS:
+            problems.append(f"unknown corridor lighting {self.corridor_lighting!r}")
+        try:
+            self.scene.validate()
+            SimConfig(kinds=tuple(self.kinds)).validate()
+        except InputError as exc:
+            problems.append(str(exc))
+        if problems:
+            raise InputError("; ".join(problems))
+        return self
+
+    def to_json(self) -> dict[str, Any]:
+        doc = asdict(self)
+        doc["kinds"] = list(self.kinds)
+        doc["conditions"] = list(self.conditions)
+        doc["scene"] = self.scene.to_json()
+        doc["scene"].pop("seed", None)
+        return doc

@@ -40,9 +40,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .config import LIGHTINGS
 from .render import Geometry, Render
-
-LIGHTINGS: tuple[str, ...] = ("daylight", "dim", "warm", "directional")
 
 _COOL = (0.88, 0.96, 1.10)
 _WARM = (1.0, 0.66, 0.36)

@@ -141,7 +141,9 @@ def test_help_keeps_extras_in_brackets():
     """Help texts are plain text: `pip install 'semloc[dask]'` keeps its brackets."""
     for argv, extra in ((["evaluate", "--help"], "semloc[dask]"),
                         (["evaluate", "--help"], "semloc[appearance]"),
-                        (["batch", "--help"], "semloc[dask]")):  # fmt: skip
+                        (["batch", "--help"], "semloc[dask]"),
+                        (["loop", "--help"], "semloc[loop]")):  # fmt: skip
         result = CliRunner().invoke(app, argv, terminal_width=200)
         assert result.exit_code == 0
         assert extra in result.output, (argv, extra)
+        assert "\\[" not in result.output

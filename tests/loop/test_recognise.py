@@ -8,7 +8,7 @@ import pytest
 
 from semloc.describe import describe_cloud
 from semloc.geometry import pose_error, rigid, so3_exp, transform
-from semloc.loop.recognise import SubmapStore, recognise
+from semloc.loop.recognise import RecogniseConfig, SubmapStore, recognise
 
 UP = np.array([0.0, 0.0, 1.0])
 
@@ -60,3 +60,32 @@ def test_a_look_alike_elsewhere_is_a_rival(room):
     store.add("a", place, cloud, np.eye(4), "g1")
     store.add("b", place, cloud, rigid(np.eye(3), np.array([20.0, 0, 0])), "g2")
     assert recognise(query, store.labelled_cloud(q, labs), store) is None
+
+
+def test_shared_space_of_a_revisit_and_the_min_shared_gate(room):
+    pts, labs, place, q, query, _ = room
+    store = SubmapStore()
+    store.add("a", place, store.labelled_cloud(pts, labs), np.eye(4))
+    m = recognise(query, store.labelled_cloud(q, labs), store)
+    # the whole room seen twice: nearly every 0.2 m voxel of one is in the other
+    # (voxel boundaries cut a few surface cells differently after the 0.5 rad turn)
+    assert m is not None and 0.8 < m.shared <= 1.0
+    assert m.document["shared"] == pytest.approx(m.shared, abs=1e-4)
+    # the same match, refused when more shared space is asked than the two have
+    strict = RecogniseConfig(min_shared=min(1.0, m.shared + 0.01))
+    assert recognise(query, store.labelled_cloud(q, labs), store, strict) is None
+    loose = RecogniseConfig(min_shared=m.shared - 0.01)
+    assert recognise(query, store.labelled_cloud(q, labs), store, loose) is not None
+
+
+def test_min_shared_is_validated():
+    from semloc.errors import InputError
+
+    with pytest.raises(InputError, match="min_shared"):
+        RecogniseConfig(min_shared=1.5)
+
+
+def test_loop_cli_default_is_the_library_default():
+    from semloc.cli.loop import MIN_SHARED
+
+    assert RecogniseConfig().min_shared == MIN_SHARED

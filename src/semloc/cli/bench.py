@@ -463,7 +463,7 @@ def loop(
     """Loop closure on a simulated trajectory: loop precision and recall, ATE before and
     after, seconds per submap to fuse, ms per submap to query; then one submap added and
     queried against a store of --stored submaps, with the retrieval against a reference
-    that rebuilds its index per query. Needs the loop extra (pip install 'semloc\\[loop]')."""
+    that rebuilds its index per query. Needs the loop extra (pip install 'semloc[loop]')."""
     from ..bench.loop import run
 
     doc = run(

@@ -11,6 +11,10 @@ import typer
 from ..errors import InputError
 from .common import err_console, print_json, progress
 
+# the loop closer's default (semloc.loop.recognise.RecogniseConfig.min_shared; a test
+# keeps the two equal), here so that --help needs no import of the matching stages
+MIN_SHARED = 0.0
+
 JsonOpt = Annotated[
     bool, typer.Option("--json", help="Print one JSON document on stdout (off by default).")
 ]
@@ -82,6 +86,17 @@ def loop(
             "drift allows over the path between them (5 deg + 0.6 deg/m, 0.5 m + 6%).",
         ),
     ] = True,
+    min_shared: Annotated[
+        float | None,
+        typer.Option(
+            "--min-shared",
+            min=0.0,
+            max=1.0,
+            show_default=False,
+            help="Refuse a loop whose two submaps, placed by its pose, share less than "
+            f"this share of the smaller one's 0.2 m voxels (0: no test). Default: {MIN_SHARED}.",
+        ),
+    ] = None,
     model: ModelOpt = "sim",
     seed: Annotated[int, typer.Option("--seed", help="Seed of the simulated segmenter.")] = 0,
     out: Annotated[
@@ -106,10 +121,11 @@ def loop(
     and loop edges with information matrices), loops.json (the --json document:
     {"loops": [{"from", "to", "frames", "pose", "inliers", "score", ...}], "ate_before",
     "ate_after", ...}) and report.html. Needs the loop extra (GTSAM and evo:
-    pip install 'semloc\\[loop]').
+    pip install 'semloc[loop]').
     """
     from ..loop.closer import GateConfig, LoopConfig
     from ..loop.posegraph import GraphConfig, OdometryNoise
+    from ..loop.recognise import RecogniseConfig
     from ..loop.run import run_sequence
     from ..loop.submaps import SubmapConfig
 
@@ -123,7 +139,10 @@ def loop(
         exclude_seconds=exclude,
     )  # fmt: skip
     graph = GraphConfig(kernel=kernel, odometry=OdometryNoise(t0, t1, r0, r1))
-    cfg = LoopConfig(submap=sub, graph=graph, gate=GateConfig(enabled=gate))
+    cfg = LoopConfig(
+        submap=sub, graph=graph, gate=GateConfig(enabled=gate),
+        recognise=RecogniseConfig(min_shared=MIN_SHARED if min_shared is None else min_shared),
+    )  # fmt: skip
     with progress(None, "loop") as (bar, task):
         doc = run_sequence(
             sequence,
@@ -172,6 +191,17 @@ def relocalise(
         Path,
         typer.Argument(help="A scan folder, or a short sequence folder (fused into one submap)."),
     ],
+    min_shared: Annotated[
+        float | None,
+        typer.Option(
+            "--min-shared",
+            min=0.0,
+            max=1.0,
+            show_default=False,
+            help="Refuse a loop whose two submaps, placed by its pose, share less than "
+            f"this share of the smaller one's 0.2 m voxels (0: no test). Default: {MIN_SHARED}.",
+        ),
+    ] = None,
     model: ModelOpt = "sim",
     seed: Annotated[int, typer.Option("--seed", help="Seed of the simulated segmenter.")] = 0,
     top_k: Annotated[int, typer.Option("--top-k", min=1, help="Candidates listed.")] = 5,

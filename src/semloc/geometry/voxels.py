@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..errors import InputError
+from ..errors import InputError, check_shape
 
 _PACK_BITS = 21
 _PACK_OFF = 1 << (_PACK_BITS - 1)
@@ -142,3 +142,24 @@ def _unpack(packed: np.ndarray) -> np.ndarray:
         np.stack([packed >> (2 * _PACK_BITS), (packed >> _PACK_BITS) & mask, packed & mask], axis=1)
         - _PACK_OFF
     )
+
+
+def voxel_set(points: np.ndarray, pose: np.ndarray, voxel: float) -> np.ndarray:
+    """The voxels of side ``voxel`` (metres) that ``points`` (M, 3) occupy once moved by
+    ``pose`` (4, 4): (K,) sorted unique int64 keys, one per voxel (:func:`pack_keys`)."""
+    check_shape("points", points, (None, 3))
+    check_shape("pose", pose, (4, 4))
+    moved = np.asarray(points, np.float64) @ pose[:3, :3].T + pose[:3, 3]
+    keys = pack_keys(np.floor(moved / voxel).astype(np.int64))
+    if keys is None:
+        raise ValueError("voxel_set: a point lies beyond 2^20 voxels of the origin")
+    return np.unique(keys)
+
+
+def shared_fraction(a: np.ndarray, b: np.ndarray) -> float:
+    """``|a ∩ b| / min(|a|, |b|)`` of two voxel sets from :func:`voxel_set`; 0 when
+    either is empty."""
+    if len(a) == 0 or len(b) == 0:
+        return 0.0
+    common = np.intersect1d(a, b, assume_unique=True).size
+    return common / min(len(a), len(b))

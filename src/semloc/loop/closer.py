@@ -65,7 +65,7 @@ class LoopConstraint:
     target anchor (``p_target = pose @ p_query``, i.e. ``inv(X_target) @ X_query``);
     information: (6, 6), rotation then translation (:mod:`semloc.loop.constraints`);
     inliers: alignment pairs the information rests on; score: object overlap of the
-    alignment; covisible, rival, rmse: from the decision; odometry: the path walked
+    alignment; covisible, rival, rmse, shared: from the decision; odometry: the path walked
     between the anchors (``path_m``) and how far ``pose`` is from the odometry's
     (``odometry_deg``, ``odometry_m``).
     """
@@ -81,6 +81,7 @@ class LoopConstraint:
     rival: float = 0.0
     rmse: float = float("nan")
     odometry: dict[str, float] = field(default_factory=dict)
+    shared: float = float("nan")
 
     def edge(self) -> Edge:
         """The pose-graph edge ``target anchor -> query anchor``."""
@@ -100,6 +101,7 @@ class LoopConstraint:
             "covisible": num(self.covisible),
             "rival": num(self.rival),
             "rmse": num(self.rmse, 5),
+            "shared": num(self.shared),
             "information": np.round(self.information, 3).tolist(),
             "odometry": dict(self.odometry),
         }
@@ -313,6 +315,7 @@ class LoopCloser:
             covisible=match.covisible,
             rival=match.rival,
             rmse=rms,
+            shared=match.shared,
         )
 
     # -- output

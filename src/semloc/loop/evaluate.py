@@ -38,6 +38,8 @@ from typing import Any
 import numpy as np
 
 from ..errors import DependencyError
+from ..geometry.voxels import shared_fraction as covisibility
+from ..geometry.voxels import voxel_set
 from .submaps import Submap, queryable
 
 
@@ -65,33 +67,18 @@ def submap_visits(submaps: Sequence[Submap], visits: Sequence[dict]) -> list[int
 
 #: voxel (m) of the ground-truth co-visibility of two submaps
 TRUTH_VOXEL = 0.2
-#: co-visibility from which two submaps see the same place (module docstring)
-TRUTH_OVERLAP = 0.2
 
 
 def world_voxels(points: np.ndarray, pose: np.ndarray, voxel: float = TRUTH_VOXEL) -> np.ndarray:
     """The voxels that ``points`` (M, 3), in a submap's anchor frame, occupy once placed
-    in the world by ``pose`` (4, 4): (K,) sorted unique int64 keys, one per voxel
-    (:func:`semloc.geometry.voxels.pack_keys`)."""
-    from ..errors import check_shape
-    from ..geometry.voxels import pack_keys
-
-    check_shape("points", points, (None, 3))
-    check_shape("pose", pose, (4, 4))
-    world = np.asarray(points, np.float64) @ pose[:3, :3].T + pose[:3, 3]
-    keys = pack_keys(np.floor(world / voxel).astype(np.int64))
-    if keys is None:
-        raise ValueError("world_voxels: a point lies beyond 2^20 voxels of the origin")
-    return np.unique(keys)
+    in the world by ``pose`` (4, 4): (K,) sorted unique int64 keys
+    (:func:`semloc.geometry.voxels.voxel_set`); :func:`covisibility` of two such sets is
+    ``|a ∩ b| / min(|a|, |b|)``."""
+    return voxel_set(points, pose, voxel)
 
 
-def covisibility(a: np.ndarray, b: np.ndarray) -> float:
-    """``|a ∩ b| / min(|a|, |b|)`` of two voxel sets from :func:`world_voxels`; 0 when
-    either is empty."""
-    if len(a) == 0 or len(b) == 0:
-        return 0.0
-    common = np.intersect1d(a, b, assume_unique=True).size
-    return common / min(len(a), len(b))
+#: co-visibility from which two submaps see the same place (module docstring)
+TRUTH_OVERLAP = 0.2
 
 
 def covisibility_matrix(voxels: Sequence[np.ndarray]) -> np.ndarray:

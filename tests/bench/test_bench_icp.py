@@ -21,3 +21,12 @@ def test_bench_icp_refines_and_reports(capsys):
 def test_bench_icp_is_deterministic():
     a, b = run(1, seed=3), run(1, seed=3)
     assert a["error"] == b["error"] and a["points"] == b["points"]
+
+
+def test_bench_icp_nearest_gives_the_kdtree_answers(capsys):
+    assert main(["bench", "icp", "--repeats", "1", "--json"]) == 0
+    near = json.loads(capsys.readouterr().out)["nearest"]
+    assert near["engine"] in ("numba", "kdtree") and near["points"] > 0
+    assert [r["radius"] for r in near["radii"]] == [0.4, 0.2, 0.1, 0.05]
+    for row in near["radii"]:
+        assert row["same_answers"] and 0 < row["found"] <= 1

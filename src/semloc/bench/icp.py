@@ -6,6 +6,12 @@ leaves it. The fast path is :func:`semloc.matching.icp.icp` (one 4-D KD-tree who
 coordinate is the label, a fixed subset of source points, normals only where needed);
 the reference does the same point-to-plane Gauss-Newton with every source point, one
 KD-tree per label and every target normal computed up front.
+
+``nearest``: the question ICP asks most, the nearest same-label target point within a
+stage's radius for 1,500 moved source points, as ICP asks it
+(:meth:`semloc.matching.icp.LabelledCloud.nearest`: with numba, the hash of cubes of
+:mod:`semloc.geometry.nearest`, 10 cm first), against the 4-D KD-tree on the same
+points (best of 50 calls each, and whether every answer is the same).
 """
 
 from __future__ import annotations
@@ -16,6 +22,7 @@ from typing import Any
 import numpy as np
 
 from ..geometry import estimate_normals, pose_error, rigid, so3_exp, transform, voxel_indices
+from ..geometry.nearest import compiled
 from ..matching.icp import IcpConfig, LabelledCloud, _step, icp
 
 
@@ -89,6 +96,8 @@ def run(repeats: int = 5, seed: int = 0) -> dict[str, Any]:
         start_e.append(pose_error(init, truth))
     fast_e, ref_e, start_e = map(np.asarray, (fast_e, ref_e, start_e))
     f, r = float(np.median(fast_t)), float(np.median(ref_t))
+    near = bench_nearest(LabelledCloud(pa, la, config.voxel),
+                         LabelledCloud(pb, lb, config.voxel), starts[0], seed)  # fmt: skip
     return {
         "points": [len(pa), len(pb)],
         "repeats": repeats,
@@ -101,4 +110,42 @@ def run(repeats: int = 5, seed: int = 0) -> dict[str, Any]:
                   "translation_m_max": round(float(fast_e[:, 1].max()), 4)},
         "reference_error": {"rotation_deg_max": round(float(ref_e[:, 0].max()), 4),
                             "translation_m_max": round(float(ref_e[:, 1].max()), 4)},
+        "nearest": near,
     }  # fmt: skip
+
+
+def _best_ms(f, calls: int) -> float:
+    best = float("inf")
+    for _ in range(calls):
+        t0 = time.perf_counter()
+        f()
+        best = min(best, time.perf_counter() - t0)
+    return 1000 * best
+
+
+def bench_nearest(
+    source: LabelledCloud, target: LabelledCloud, pose: np.ndarray, seed: int = 0,
+    radii: tuple[float, ...] = (0.4, 0.2, 0.1, 0.05), samples: int = 1500, calls: int = 50,
+) -> dict[str, Any]:
+    """Nearest same-label queries of ``samples`` source points moved by ``pose`` (4, 4),
+    per radius: ICP's path against the 4-D KD-tree (module doc)."""
+    rng = np.random.default_rng(seed)
+    pick = rng.choice(len(source), min(samples, len(source)), replace=False)
+    x, lab = transform(pose, source.points[pick]), source.labels[pick]
+    lifted = target._lift(x, lab)
+    rows = []
+    for radius in radii:
+        d, j = target.nearest(x, lab, radius)  # builds what the path keeps
+        kd_d, kd_j = target.tree.query(target._lift(x, lab), distance_upper_bound=radius)
+        fast = _best_ms(lambda r=radius: target.nearest(x, lab, r), calls)
+        ref = _best_ms(lambda r=radius: target.tree.query(lifted, distance_upper_bound=r), calls)
+        same = np.array_equal(j, kd_j) and np.array_equal(np.isinf(d), np.isinf(kd_d))
+        rows.append({
+            "radius": radius,
+            "found": round(float(np.isfinite(d).mean()), 3),
+            "us_per_point": round(1000 * fast / len(x), 3),
+            "kdtree_us_per_point": round(1000 * ref / len(x), 3),
+            "speedup_vs_kdtree": round(ref / fast, 2),
+            "same_answers": bool(same),
+        })  # fmt: skip
+    return {"engine": "numba" if compiled() else "kdtree", "points": len(x), "radii": rows}

@@ -3,10 +3,11 @@
 ICP asks one question thousands of times per query: for each of ~1,500 moved source
 points, the nearest target point *of the same label* within the stage's radius. A
 KD-tree answers it in about 1.6 us per point (docs/benchmarks.md). Here the target's
-points are put into cubes of side ``radius``, keyed by (cube, label) in an
-open-addressing hash table; a point's answer lies in the 27 cubes around its own, so
-one compiled pass over them is exact. The kernel needs numba (the optional
-``semloc[fast]`` extra); without it the same answers come from a KD-tree.
+points are put into cubes of side ``2 radius``, keyed by (cube, label) in an
+open-addressing hash table; the ball of that radius about a point meets at most 2
+cubes along each axis, so one compiled pass over those (at most 8) is exact. The
+kernel needs numba (the optional ``semloc[fast]`` extra); without it the same answers
+come from a KD-tree.
 
 Pure: arrays in, arrays out.
 """
@@ -51,7 +52,7 @@ def _kernels():
 
         @numba.njit(nogil=True, cache=True)
         def query(  # pragma: no cover
-            x, lab, origin, inv_h, n_labels, tk, tv, bits, starts, pts, order, r2, n
+            x, lab, origin, inv_h, r, n_labels, tk, tv, bits, starts, pts, order, r2, n
         ):
             m = x.shape[0]
             dist = np.full(m, np.inf)
@@ -62,20 +63,18 @@ def _kernels():
                 if lab[i] < 0:
                     continue  # a label the grid holds no point of
                 x0, x1, x2 = x[i, 0], x[i, 1], x[i, 2]
-                c0 = np.int64(np.floor((x0 - origin[0]) * inv_h))
-                c1 = np.int64(np.floor((x1 - origin[1]) * inv_h))
-                c2 = np.int64(np.floor((x2 - origin[2]) * inv_h))
+                # the cubes (side 2 r) the ball of radius r about x meets: 1-2 per axis
+                a0 = np.int64(np.floor((x0 - r - origin[0]) * inv_h))
+                a1 = np.int64(np.floor((x0 + r - origin[0]) * inv_h))
+                b0 = np.int64(np.floor((x1 - r - origin[1]) * inv_h))
+                b1 = np.int64(np.floor((x1 + r - origin[1]) * inv_h))
+                c0 = np.int64(np.floor((x2 - r - origin[2]) * inv_h))
+                c1 = np.int64(np.floor((x2 + r - origin[2]) * inv_h))
                 best = r2
                 bj = -1
-                for a in range(c0 - 1, c0 + 2):
-                    if a < 0 or a >= side:
-                        continue
-                    for b in range(c1 - 1, c1 + 2):
-                        if b < 0 or b >= side:
-                            continue
-                        for c in range(c2 - 1, c2 + 2):
-                            if c < 0 or c >= side:
-                                continue
+                for a in range(max(a0, 0), min(a1, side - 1) + 1):
+                    for b in range(max(b0, 0), min(b1, side - 1) + 1):
+                        for c in range(max(c0, 0), min(c1, side - 1) + 1):
                             key = ((a * side + b) * side + c) * n_labels + lab[i]
                             h = (np.uint64(key) * np.uint64(0x9E3779B97F4A7C15)) >> np.uint64(
                                 64 - bits
@@ -135,7 +134,7 @@ class RadiusGrid:
         self.any_label = labels is None
         self.n_labels = int(lab.max()) + 1 if self.n else 1
         self.origin = (pts.min(axis=0) if self.n else np.zeros(3)) - 2 * self.radius
-        self.inv_h = 1.0 / self.radius
+        self.inv_h = 0.5 / self.radius  # cubes of side 2 r: a ball meets at most 8
         kernels = _kernels()
         self._tree = None
         if kernels is None:
@@ -179,7 +178,8 @@ class RadiusGrid:
         _, query = _kernels()
         r2 = np.nextafter(self.radius**2, np.inf)
         return query(
-            x, lab, self.origin, self.inv_h, np.int64(self.n_labels), self._tk, self._tv,
+            x, lab, self.origin, self.inv_h, self.radius, np.int64(self.n_labels),
+            self._tk, self._tv,
             self._bits, self._starts, self._pts, self._order, r2, self.n,
         )  # fmt: skip
 

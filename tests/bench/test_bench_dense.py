@@ -20,7 +20,7 @@ def test_dense_bench_small(tmp_path):
     (row,) = doc["results"]
     assert doc["bench"] == "query-dense" and KEYS <= row.keys()
     assert row["scans"] == 40 and row["queries"] == 2 and row["clouds"] == 4
-    # prepared once or per query, hopeless starts abandoned or not: the same answers
+    # prepared once or per query, hashed cubes or the KD-tree: the same answers
     assert row["same_decisions"] == row["same_decisions_first"] == 2
     assert list(tmp_path.iterdir()) == []
 

@@ -143,8 +143,7 @@ def test_abandon_stops_only_hopeless_starts(box_room):
     truth = rigid(so3_exp(np.array([0.0, 0.0, 0.5])), np.array([0.6, -0.3, 0.0]))
     src = LabelledCloud(transform(np.linalg.inv(truth), pts), labs, 0.04)
     dst = LabelledCloud(pts, labs, 0.04)
-    screen = DEFAULT.align.screen
-    assert screen.abandon > 0
+    screen = IcpConfig(**{**DEFAULT.align.screen.__dict__, "abandon": 0.4})
     never = IcpConfig(**{**screen.__dict__, "abandon": 0.0})
     near = rigid(so3_exp(np.array([0.0, 0.0, np.radians(2)])), np.array([0.05, 0.0, 0.0])) @ truth
     a, b = icp(src, dst, near, screen), icp(src, dst, near, never)

@@ -200,7 +200,8 @@ def test_target_memo_gives_the_same_hypotheses(box_room):
 
 
 def test_dense_decision_the_same_with_and_without_abandon(box_room, make_place):
-    """The screening's early exit never changes the dense decision: the same best scan,
+    """The screening's early exit (off by default) does not change this clear-cut dense
+    decision: the same best scan,
     acceptance, pose and overlaps of the winner as when every start is refined."""
     from semloc.matching.index import PlaceIndex
 
@@ -215,12 +216,11 @@ def test_dense_decision_the_same_with_and_without_abandon(box_room, make_place):
     index = PlaceIndex.from_places(db)
     query = make_place(bosw, scan="q", place="A")
     out = []
-    for abandon in (DEFAULT.align.screen.abandon, 0.0):
+    for abandon in (0.4, 0.0):
         cfg = DEFAULT.updated({"align": {"screen": {"abandon": abandon}}})
         m = Matcher(cfg).match(query, index, ListStore(db, lambda i: clouds[i]), query_cloud=q)
         out.append(m)
     fast, slow = out
-    assert DEFAULT.align.screen.abandon > 0
     assert (fast.accepted, fast.scan) == (slow.accepted, slow.scan) == (True, "a")
     np.testing.assert_array_equal(fast.pose, slow.pose)
     best = fast.decision.best

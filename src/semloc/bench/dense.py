@@ -8,11 +8,12 @@ twice in the same process:
 
 - **this path**: the database's prepared-cloud cache (each stored cloud decoded and
   prepared for ICP once per process, least recently used out, with what the global
-  registration derives from it), and the default screening, which abandons hopeless
-  starts after its first stage (``align.screen.abandon``);
+  registration derives from it), and ICP's nearest-neighbour search by hashed cubes
+  (:mod:`semloc.geometry.nearest`, with numba);
 - **the reference**: the earlier path, every candidate's cloud decoded and prepared
-  again for each query (as it was read again from its scan folder), every screening
-  start refined to the end (``abandon`` 0).
+  again for each query (as it was read again from its scan folder), and every
+  nearest-neighbour search by the 4-D KD-tree. The decision is the same
+  (``same_decisions``).
 
 Both decisions are compared query by query (``same_decisions``). Times are wall and
 process CPU (``*_cpu_ms``: other jobs on the machine inflate the wall time); this path
@@ -28,6 +29,7 @@ import os
 import tempfile
 import time
 from collections.abc import Callable, Sequence
+from contextlib import nullcontext
 from pathlib import Path
 from typing import Any
 
@@ -35,6 +37,7 @@ import numpy as np
 
 from ..database import PlaceDatabase, prepared_cloud
 from ..describe import describe_cloud
+from ..geometry.nearest import kdtree_only
 from ..matching.config import DEFAULT
 from ..matching.matcher import Matcher
 from ..sim.dataset import SimConfig, simulate
@@ -42,9 +45,8 @@ from .synth import synthetic_places
 
 log = logging.getLogger(__name__)
 
-# the decision before the screening abandoned hopeless starts (and, in the bench, with
-# no cloud kept across queries)
-REFERENCE = DEFAULT.updated({"align": {"screen": {"abandon": 0.0}}})
+# the reference makes the default decision (with the KD-tree and no cloud kept)
+REFERENCE = DEFAULT
 
 
 def _sim_places(rooms: int, seed: int):
@@ -85,6 +87,7 @@ def bench_dense_size(
                            "build_s": round(build_s, 2)}  # fmt: skip
     decisions: dict[str, list] = {}
     runs = (("first_", DEFAULT, True), ("", DEFAULT, True), ("reference_", REFERENCE, False))
+    engines = {"first_": nullcontext, "": nullcontext, "reference_": kdtree_only}
     with PlaceDatabase.open(path) as db:
         db.index()
         for label, config, keep_cache in runs:
@@ -94,7 +97,8 @@ def bench_dense_size(
                 if not keep_cache:
                     db._clouds.clear()  # the earlier path prepared every cloud per query
                 t, c = time.perf_counter(), time.process_time()
-                m = db.match(places[i], matcher, query_cloud=qclouds[i])
+                with engines[label]():
+                    m = db.match(places[i], matcher, query_cloud=qclouds[i])
                 times.append(time.perf_counter() - t)
                 cpu.append(time.process_time() - c)
                 out.append((m.accepted, m.scan))

@@ -14,6 +14,9 @@ Pure: arrays in, arrays out.
 
 from __future__ import annotations
 
+from collections.abc import Iterator
+from contextlib import contextmanager
+
 import numpy as np
 from scipy.spatial import cKDTree
 
@@ -103,8 +106,23 @@ def _kernels():
 
 
 def compiled() -> bool:
-    """Whether the compiled kernel is in use (numba imports)."""
-    return _kernels() is not None
+    """Whether the compiled kernel is in use (numba imports, and no
+    :func:`kdtree_only` block is open)."""
+    return not _KDTREE_ONLY and _kernels() is not None
+
+
+_KDTREE_ONLY: list[bool] = []
+
+
+@contextmanager
+def kdtree_only() -> Iterator[None]:
+    """Within the block, searches that would use the kernel take the KD-tree instead
+    (benchmarks time the two in one process)."""
+    _KDTREE_ONLY.append(True)
+    try:
+        yield
+    finally:
+        _KDTREE_ONLY.pop()
 
 
 class RadiusGrid:
@@ -184,4 +202,4 @@ class RadiusGrid:
         )  # fmt: skip
 
 
-__all__ = ["RadiusGrid", "compiled"]
+__all__ = ["RadiusGrid", "compiled", "kdtree_only"]

@@ -113,11 +113,11 @@ class VerifyStageConfig:
         check(self.top >= 0, "verify.top must be >= 0")
 
 
-# The coarse ICP that screens every registration hypothesis: fewer points, no 5 cm stage;
-# a start with under 40% of its sampled object points within 10 cm of a same-label point
-# after the 40 cm stage is not refined further (docs/benchmarks.md: on the bench's rooms
-# every hopeless start had at most 30%, every start of a true match at least 52%, and
-# the first stage's overlap is within 0.07 of the screen's).
+# The coarse ICP that screens every registration hypothesis: fewer points, no 5 cm stage.
+# Every start runs to the end: abandoning starts after the 40 cm stage (``abandon`` 0.4,
+# the default for a while) left rival places' overlaps lower than they reach, and the
+# runner-up test then let two new places of `sim --seed 200` through as look-alikes
+# (docs/benchmarks.md, "The dense decision").
 _SCREEN_ICP = IcpConfig(
     dof=4,
     samples=1500,
@@ -125,7 +125,6 @@ _SCREEN_ICP = IcpConfig(
     iterations=8,
     tol=1e-3,
     overlap_samples=4000,
-    abandon=0.4,
 )
 
 

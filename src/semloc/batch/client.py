@@ -25,6 +25,20 @@ from .core import STAGE_NAMES, BatchConfig, TaskFailure, TaskResult, one_line, s
 DEFAULT_RETRIES = 2  # extra attempts of a task that raised (a flaky file system, a worker)
 CONNECT_TIMEOUT = 10.0  # seconds to reach a scheduler given by its address
 
+#: the environment a local cluster's worker processes start with: one OpenMP / BLAS
+#: thread per worker thread (as Dask sets it), and none of Dask's MALLOC_TRIM_THRESHOLD_.
+#: Setting that variable at all turns off glibc's adaptive mmap threshold, so every
+#: array above 128 KiB (a 640x480 frame's probabilities, a fusion buffer) is mapped
+#: fresh and its pages zeroed again at every allocation: measured on the segment + fuse
+#: + describe task, 2.2x its CPU time (0.56 s of it in the kernel) and 90x the page
+#: faults per scan (docs/benchmarks.md, batch). None removes a variable Dask would set.
+WORKER_ENV: dict[str, str | None] = {
+    "OMP_NUM_THREADS": "1",
+    "MKL_NUM_THREADS": "1",
+    "OPENBLAS_NUM_THREADS": "1",
+    "MALLOC_TRIM_THRESHOLD_": None,
+}
+
 
 def require_dask():
     """``distributed`` (imported lazily), or a DependencyError naming the extra."""
@@ -37,22 +51,55 @@ def require_dask():
     return distributed
 
 
+def worker_environment(trim_memory: bool = False) -> dict[str, str | None]:
+    """Dask's ``distributed.nanny.pre-spawn-environ`` for a local cluster's workers:
+    :data:`WORKER_ENV`, with Dask's own MALLOC_TRIM_THRESHOLD_ kept when
+    ``trim_memory`` (workers hand freed memory back to the system sooner, and run the
+    per-scan stages at about half the speed)."""
+    env = dict(WORKER_ENV)
+    if trim_memory:
+        env["MALLOC_TRIM_THRESHOLD_"] = "65536"  # Dask's default
+    return env
+
+
+def local_cluster(workers: int, *, processes: bool = True, trim_memory: bool = False):
+    """A ``distributed.LocalCluster`` of ``workers`` single-threaded workers started with
+    :func:`worker_environment` (the nannies keep it for a worker they restart)."""
+    import dask
+
+    distributed = require_dask()
+    if workers < 1:
+        raise InputError(f"--workers must be >= 1, found {workers}")
+    env = worker_environment(trim_memory)
+    # a nanny copies what it sets into this process's environment, which the next
+    # cluster's workers would inherit: the variables removed here stay out while they start
+    removed = {k: os.environ.pop(k) for k, v in env.items() if v is None and k in os.environ}
+    try:
+        with dask.config.set({"distributed.nanny.pre-spawn-environ": env}):
+            return distributed.LocalCluster(
+                n_workers=workers,
+                threads_per_worker=1,
+                processes=processes,
+                dashboard_address=None,
+                silence_logs=50,  # logging.CRITICAL: a restarted worker, a worker closing
+            )
+    finally:
+        os.environ.update(removed)
+
+
 @contextmanager
-def dask_client(scheduler: str = "local", workers: int = 2, *, processes: bool = True):
+def dask_client(
+    scheduler: str = "local", workers: int = 2, *, processes: bool = True,
+    trim_memory: bool = False,
+):  # fmt: skip
     """A ``distributed.Client``: ``local`` starts a LocalCluster of ``workers`` worker
-    processes (one thread each; ``processes=False``: threads of this process), anything
-    else is the address of a running ``dask scheduler`` (``tcp://HOST:8786``)."""
+    processes (one thread each, :func:`local_cluster`; ``processes=False``: threads of
+    this process), anything else is the address of a running ``dask scheduler``
+    (``tcp://HOST:8786``), whose workers have the environment they were started with
+    (docs/batch.md)."""
     distributed = require_dask()
     if scheduler == "local":
-        if workers < 1:
-            raise InputError(f"--workers must be >= 1, found {workers}")
-        cluster = distributed.LocalCluster(
-            n_workers=workers,
-            threads_per_worker=1,
-            processes=processes,
-            dashboard_address=None,
-            silence_logs=50,  # logging.CRITICAL: a restarted worker, a worker closing at the end
-        )
+        cluster = local_cluster(workers, processes=processes, trim_memory=trim_memory)
         try:
             with distributed.Client(cluster) as client:
                 yield client

@@ -82,3 +82,60 @@ def test_appearance_on_rendered_scans(tmp_path, capsys):
     assert all(w > 10 for w in info["vocabulary_words"]) and info["bytes_per_place"] > 0
     assert set(doc["cell_facets"]) == {"lighting", "viewpoint", "twins"}
     assert "lighting" in next(iter(a["cells"])) or " / " in next(iter(a["cells"]))
+
+
+def test_baselines_on_dask_give_the_serial_result(dataset, tmp_path):
+    """`evaluate --baselines ... --scheduler`: the per-scan work and the oracle's queries
+    as Dask tasks on a LocalCluster in this process give what the serial path gives."""
+    distributed = pytest.importorskip("distributed", reason="needs semloc[dask]")
+    from semloc.baselines.evaluate import add_to_summary, map_scans, run_baselines
+    from semloc.evaluate.run import dataset_scans
+
+    scans = dataset_scans(dataset)
+    names = ["geometry", "oracle"]
+    serial = run_baselines(names, scans, workers=1)
+    with (
+        distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=False,
+                                 dashboard_address=None) as cluster,
+        distributed.Client(cluster) as client,
+    ):  # fmt: skip
+        steps = []
+        on_dask = run_baselines(names, scans, client=client,
+                                on_step=lambda what, done, n: steps.append((what, n)))  # fmt: skip
+        prefixes = client.run_on_scheduler(
+            lambda dask_scheduler: sorted(dask_scheduler.task_prefixes)
+        )
+        # tasks in the order they finish, results in the order of the scans
+        assert map_scans(str, scans[::-1], client=client) == list(map(str, scans[::-1]))
+    assert {"geometry_descriptor", "truth_place", "call_job"} <= set(prefixes)  # the queries
+    assert ("oracle: describe", len(scans)) in steps
+    for name in names:
+        assert on_dask[name].outcomes == serial[name].outcomes, name
+        assert on_dask[name].info == serial[name].info
+    docs = []
+    for results in (serial, on_dask):
+        doc = {"descriptors": {}}
+        add_to_summary(doc, results)
+        docs.append(json.dumps(doc, sort_keys=True, default=str))
+    assert docs[0] == docs[1]
+    assert sum(o.correct for o in serial["oracle"].outcomes) > 0
+
+
+def test_evaluate_scheduler_runs_the_baselines_on_dask(dataset, capsys):
+    """The CLI hands one client to the queries and the baselines: the same summary as
+    without --scheduler."""
+    distributed = pytest.importorskip("distributed", reason="needs semloc[dask]")
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=False,
+                                  protocol="tcp", host="127.0.0.1",
+                                  dashboard_address=None) as cluster:  # fmt: skip
+        docs = []
+        for extra in (["--workers", "1"], ["--scheduler", cluster.scheduler_address]):
+            args = ["evaluate", str(dataset), "--baselines", "geometry,oracle", "--json"]
+            assert main([*args, *extra]) == 0
+            docs.append(json.loads(capsys.readouterr().out))
+        with distributed.Client(cluster) as c:
+            prefixes = c.run_on_scheduler(
+                lambda dask_scheduler: sorted(dask_scheduler.task_prefixes)
+            )
+    assert {"geometry_descriptor", "truth_place"} <= set(prefixes)
+    assert docs[0]["descriptors"]["oracle"] and docs[0] == docs[1]

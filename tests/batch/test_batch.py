@@ -21,7 +21,14 @@ import pytest
 
 distributed = pytest.importorskip("distributed", reason="needs semloc[dask]")
 
-from semloc.batch import BatchConfig, run_batch, run_scan  # noqa: E402
+from semloc.batch import (  # noqa: E402
+    BatchConfig,
+    local_cluster,
+    run_batch,
+    run_scan,
+    scan_cost,
+    worker_environment,
+)
 from semloc.cli.app import main  # noqa: E402
 from semloc.database import PlaceDatabase  # noqa: E402
 from semloc.database.rows import content_hash  # noqa: E402
@@ -32,7 +39,7 @@ REPO = Path(__file__).resolve().parents[2]
 SUMMARY_KEYS = {
     "db", "scheduler", "workers", "stages", "scans", "added", "skipped", "failed",
     "failures", "added_scans", "skipped_scans", "in_database", "seconds", "add_seconds",
-    "scans_per_minute", "stage_seconds",
+    "scans_per_minute", "stage_seconds", "task_seconds", "task_cpu_seconds", "per_worker",
 }  # fmt: skip
 STAGES = {"hash", "segment", "fuse", "describe", "cloud"}
 
@@ -119,6 +126,9 @@ def test_two_workers_add_every_scan_as_db_add_does(tmp_path, client, scans, caps
     summary = run_batch(scans, batch_db, client=client)
     assert summary.failed == [] and sorted(summary.added) == sorted(map(str, scans))
     assert summary.workers == 2
+    per_worker = summary.to_json()["per_worker"]
+    assert sum(w["tasks"] for w in per_worker.values()) == len(scans)
+    assert all(w["task_seconds"] > 0 and w["cpu_seconds"] > 0 for w in per_worker.values())
     assert not any((s / "place.json").exists() for s in scans)  # workers write nothing
     assert main(["db", "add", str(add_db), *map(str, scans)]) == 0
     a, b = _rows(batch_db), _rows(add_db)
@@ -234,11 +244,7 @@ def test_killed_worker_loses_no_scan(tmp_path, box_room):
     scans = _write_scans(tmp_path / "s", box_room, 6, spacing=0.04)
     db = tmp_path / "p.db"
     killed: list[int] = []
-    with (
-        distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
-                                 dashboard_address=None, silence_logs=50) as cluster,
-        distributed.Client(cluster) as c,
-    ):  # fmt: skip
+    with local_cluster(2) as cluster, distributed.Client(cluster) as c:
 
         def on_event(kind, scan):
             if killed or kind != "added":
@@ -250,7 +256,11 @@ def test_killed_worker_loses_no_scan(tmp_path, box_room):
                 killed.append(pid)
 
         s = run_batch(scans, db, client=c, on_event=on_event)
+        c.wait_for_workers(2, timeout=60)
+        # the worker its nanny restarted starts with the same environment
+        env = c.run(lambda: os.environ.get("MALLOC_TRIM_THRESHOLD_", "unset"))
     assert killed, "no worker was busy when the first scan finished"
+    assert set(env.values()) == {"unset"} and len(env) == 2
     assert not s.failed and sorted(s.added) == sorted(map(str, scans))
     names = [r[0] for r in _table(db, "SELECT scan FROM places")]
     assert sorted(names) == sorted(p.name for p in scans)
@@ -347,3 +357,44 @@ def test_evaluate_on_dask_gives_the_pool_result(tmp_path, cluster, capsys):
         assert main(["evaluate", str(tmp_path / "scans"), "--json", *extra]) == 0
         docs.append(json.loads(capsys.readouterr().out))
     assert docs[0]["descriptors"] and docs[0] == docs[1]
+
+
+def test_worker_environment_limits_threads_and_keeps_malloc_adaptive():
+    env = worker_environment()
+    assert env["OMP_NUM_THREADS"] == env["OPENBLAS_NUM_THREADS"] == env["MKL_NUM_THREADS"] == "1"
+    assert env["MALLOC_TRIM_THRESHOLD_"] is None  # removed: Dask would set it
+    assert worker_environment(trim_memory=True)["MALLOC_TRIM_THRESHOLD_"] == "65536"
+
+
+@pytest.mark.slow
+def test_local_workers_start_without_malloc_trim_even_when_set_here(monkeypatch):
+    """A variable a nanny copied into this process (or a user set) does not reach the
+    workers; this process's own environment is the same again afterwards."""
+    monkeypatch.setenv("MALLOC_TRIM_THRESHOLD_", "65536")
+    monkeypatch.delenv("OMP_NUM_THREADS", raising=False)
+
+    def probe():
+        return os.environ.get("MALLOC_TRIM_THRESHOLD_", "unset"), os.environ["OMP_NUM_THREADS"]
+
+    with local_cluster(1) as cluster, distributed.Client(cluster) as c:
+        ((trim, omp),) = c.run(probe).values()
+        assert "MALLOC_TRIM_THRESHOLD_" not in os.environ
+    assert (trim, omp) == ("unset", "1")
+    assert os.environ["MALLOC_TRIM_THRESHOLD_"] == "65536"
+    with local_cluster(1, trim_memory=True) as cluster, distributed.Client(cluster) as c:
+        ((trim, _),) = c.run(probe).values()
+    assert trim == "65536"
+
+
+def test_scan_cost_orders_by_cloud_and_frames(tmp_path, box_room):
+    small, large = _write_scans(tmp_path / "s", box_room, 2)
+    points, labels = box_room(seed=1, spacing=0.03)
+    write_ply(large / "cloud.ply", points, None, {"label": labels.astype(np.int32)})
+    assert scan_cost(large, BatchConfig()) > scan_cost(small, BatchConfig()) > 0
+    fused = BatchConfig(fuse=True)
+    assert scan_cost(small, fused) == scan_cost(small, BatchConfig())  # no frames
+    (small / "rgb").mkdir()
+    for k in range(3):
+        (small / "rgb" / f"{k:06d}.png").write_bytes(b"x" * 1000)
+    assert scan_cost(small, fused) == scan_cost(small, BatchConfig()) + 3000
+    assert scan_cost(tmp_path / "missing", fused) == 0

@@ -22,4 +22,11 @@ def test_bench_batch_describe_only_document():
     assert stages["describe"] > 0 and stages["segment"] == stages["fuse"] == 0
     assert w["bottleneck_stage"] == max(stages, key=stages.get)
     assert w["speedup_2_vs_1"] > 0 and w["client_add_seconds_per_scan"] > 0
+    assert not doc["trim_memory"] and w["reference_serial"]["cpu_seconds"] > 0
+    for n, run_doc in w["workers"].items():
+        use = run_doc["worker_utilisation"]
+        assert len(use) == int(n) and sum(u["tasks"] for u in use) == 2
+        assert all(0 < u["cpu"] and 0 < u["busy"] <= 1 for u in use)
+        assert 0 < run_doc["task_cpu_seconds_per_scan"] and run_doc["client_cpu_seconds"] > 0
+        assert len(run_doc["load_average_before"]) == len(run_doc["load_average_after"]) == 3
     assert "segment_fuse_describe" not in doc

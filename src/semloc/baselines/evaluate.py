@@ -101,22 +101,58 @@ def _cases(places: Sequence[str]) -> list[str]:
 # -- appearance -------------------------------------------------------------------------
 
 
+def map_scans(
+    fn: Callable[..., Any],
+    scan_dirs: Sequence[Path],
+    *args: Any,
+    client=None,
+    on_done: Callable[[int, int], None] | None = None,
+) -> list[Any]:
+    """``[fn(s, *args) for s in scan_dirs]``: here, one after the other, or with a
+    ``distributed.Client`` as one Dask task per scan (whose workers must see the folders
+    at the same paths; a task that raised is retried as the batch's are). on_done(done,
+    n) reports progress as results arrive. fn must be importable by the workers (a
+    module-level function)."""
+    n = len(scan_dirs)
+    if client is None:
+        out = []
+        for k, s in enumerate(scan_dirs):
+            out.append(fn(s, *args))
+            if on_done:
+                on_done(k + 1, n)
+        return out
+    from ..batch.client import DEFAULT_RETRIES, require_dask
+
+    distributed = require_dask()
+    futures = {client.submit(fn, s, *args, retries=DEFAULT_RETRIES, pure=False): k
+               for k, s in enumerate(scan_dirs)}  # fmt: skip
+    results: list[Any] = [None] * n
+    for done, f in enumerate(distributed.as_completed(list(futures)), 1):
+        results[futures[f]] = f.result()
+        f.release()
+        if on_done:
+            on_done(done, n)
+    return results
+
+
 def run_appearance(
     scan_dirs: Sequence[Path],
     facets: Sequence[dict[str, str]],
     config=None,
     on_step: Callable[[str, int, int], None] | None = None,
+    client=None,
 ) -> BaselineResult:
-    """ORB bag-of-words retrieval (:mod:`semloc.baselines.appearance`) leave-one-out."""
+    """ORB bag-of-words retrieval (:mod:`semloc.baselines.appearance`) leave-one-out.
+    client: a ``distributed.Client`` that extracts each scan's features as a Dask task
+    (the vocabularies and queries then run here)."""
     from .appearance import AppearanceConfig, _cv2, leave_one_out, scan_features
 
     config = config or AppearanceConfig()
     _cv2()  # fail early, naming the extra
-    feats = []
-    for k, s in enumerate(scan_dirs):
-        feats.append(scan_features(s, config))
-        if on_step:
-            on_step("appearance: features", k + 1, len(scan_dirs))
+    feats = map_scans(
+        scan_features, scan_dirs, config, client=client,
+        on_done=(lambda k, n: on_step("appearance: features", k, n)) if on_step else None,
+    )  # fmt: skip
     decisions, info = leave_one_out(
         feats, config,
         on_query=(lambda i: on_step("appearance: queries", i + 1, len(feats))) if on_step
@@ -149,20 +185,30 @@ def run_appearance(
 # -- geometry (scan context) ------------------------------------------------------------
 
 
-def run_geometry(
-    scan_dirs: Sequence[Path], facets: Sequence[dict[str, str]], config=None
-) -> BaselineResult:
-    """Scan Context of each scan's registered cloud (cloud.ply), leave-one-out."""
+def geometry_descriptor(scan_dir: str | os.PathLike[str], config):
+    """(scan info, (rings, sectors) Scan Context of the scan's cloud.ply): one scan's
+    work of the geometry baseline."""
     from ..io.ply import read_ply
     from ..io.scan import read_scan_info
-    from .scancontext import ScanContextConfig, rank, scan_context
+    from .scancontext import scan_context
+
+    info = read_scan_info(scan_dir)
+    cloud = read_ply(Path(scan_dir) / "cloud.ply")
+    return info, scan_context(cloud.points, info.up, config)
+
+
+def run_geometry(
+    scan_dirs: Sequence[Path], facets: Sequence[dict[str, str]], config=None, client=None
+) -> BaselineResult:
+    """Scan Context of each scan's registered cloud (cloud.ply), leave-one-out.
+    client: a ``distributed.Client`` that computes each scan's descriptor as a Dask task
+    (the ranking then runs here)."""
+    from .scancontext import ScanContextConfig, rank
 
     config = config or ScanContextConfig()
-    infos = [read_scan_info(s) for s in scan_dirs]
-    descs = []
-    for s, info in zip(scan_dirs, infos):
-        cloud = read_ply(Path(s) / "cloud.ply")
-        descs.append(scan_context(cloud.points, info.up, config))
+    pairs = map_scans(geometry_descriptor, scan_dirs, config, client=client)
+    infos = [info for info, _ in pairs]
+    descs = [desc for _, desc in pairs]
     places = [i.place or i.name for i in infos]
     cases = _cases(places)
     outs = []
@@ -233,28 +279,36 @@ def truth_cloud(scan_dir: str | os.PathLike[str]):
     return cloud.points, labels, cloud.colors, info
 
 
+def truth_place(scan_dir: str | os.PathLike[str]):
+    """The place described from a scan's ground-truth labels (:func:`truth_cloud`): one
+    scan's work of the oracle baseline before its queries."""
+    from ..describe import describe_cloud
+
+    pts, labels, colors, info = truth_cloud(scan_dir)
+    place, _ = describe_cloud(pts, labels, "sunrgbd37", scan=info.name, place=info.place,
+                              condition=info.condition, colors=colors, up=info.up)  # fmt: skip
+    return place
+
+
 def run_oracle(
     scan_dirs: Sequence[Path],
     facets: Sequence[dict[str, str]],
     truth_poses: Sequence[np.ndarray | None] | None = None,
     workers: int = 1,
     on_step: Callable[[str, int, int], None] | None = None,
+    client=None,
 ) -> BaselineResult:
     """The default decision on places described from the ground-truth labels, with the
-    truth-labelled clouds for registration."""
-    from ..describe import describe_cloud
+    truth-labelled clouds for registration. client: a ``distributed.Client`` that runs
+    each scan's description and each leave-one-out query as Dask tasks (as ``evaluate
+    --scheduler`` runs the semantic methods' queries)."""
     from ..evaluate.protocol import evaluate_places
     from ..matching.config import DEFAULT
 
-    places = []
-    for k, s in enumerate(scan_dirs):
-        pts, labels, colors, info = truth_cloud(s)
-        place, _ = describe_cloud(pts, labels, "sunrgbd37", scan=info.name, place=info.place,
-                                  condition=info.condition, colors=colors,
-                                  up=info.up)  # fmt: skip
-        places.append(place)
-        if on_step:
-            on_step("oracle: describe", k + 1, len(scan_dirs))
+    places = map_scans(
+        truth_place, scan_dirs, client=client,
+        on_done=(lambda k, n: on_step("oracle: describe", k, n)) if on_step else None,
+    )  # fmt: skip
     ev = evaluate_places(
         places,
         {"oracle": DEFAULT},
@@ -262,6 +316,7 @@ def run_oracle(
         truth_poses=truth_poses,
         facets=facets,
         workers=workers,
+        client=client,
         on_query=(lambda i: on_step("oracle: queries", i + 1, len(places))) if on_step else None,
     )
     return BaselineResult(ev.outcomes["oracle"], DEFAULT, {})
@@ -276,19 +331,23 @@ def run_baselines(
     *,
     workers: int = 1,
     on_step: Callable[[str, int, int], None] | None = None,
+    client=None,
 ) -> dict[str, BaselineResult]:
-    """The named baselines (``appearance``, ``geometry``, ``oracle``) on ``scan_dirs``."""
+    """The named baselines (``appearance``, ``geometry``, ``oracle``) on ``scan_dirs``.
+    client: a ``distributed.Client`` (``evaluate --scheduler``) that runs the per-scan
+    work and the oracle's queries as Dask tasks; the results are the same."""
     from ..evaluate.run import scan_facets, truth_poses
 
     facets = scan_facets(scan_dirs)
     out: dict[str, BaselineResult] = {}
     for name in names:
         if name == "appearance":
-            out[name] = run_appearance(scan_dirs, facets, on_step=on_step)
+            out[name] = run_appearance(scan_dirs, facets, on_step=on_step, client=client)
         elif name == "geometry":
-            out[name] = run_geometry(scan_dirs, facets)
+            out[name] = run_geometry(scan_dirs, facets, client=client)
         elif name == "oracle":
-            out[name] = run_oracle(scan_dirs, facets, truth_poses(scan_dirs), workers, on_step)
+            out[name] = run_oracle(scan_dirs, facets, truth_poses(scan_dirs), workers, on_step,
+                                   client=client)  # fmt: skip
         else:
             raise InputError(f"unknown baseline {name!r}", "--baselines")
     return out

@@ -7,19 +7,33 @@ collects failures. Dask (``pip install 'semloc[dask]'``) is imported only when a
 runs.
 """
 
-from .client import BatchSummary, dask_client, one_line, require_dask, run_batch
+from .client import (
+    WORKER_ENV,
+    BatchSummary,
+    dask_client,
+    local_cluster,
+    one_line,
+    require_dask,
+    run_batch,
+    scan_cost,
+    worker_environment,
+)
 from .core import BatchConfig, TaskFailure, TaskResult, model_digest, run_scan, scan_task
 
 __all__ = [
+    "WORKER_ENV",
     "BatchConfig",
     "BatchSummary",
     "TaskFailure",
     "TaskResult",
     "dask_client",
+    "local_cluster",
     "model_digest",
     "one_line",
     "require_dask",
     "run_batch",
     "run_scan",
+    "scan_cost",
     "scan_task",
+    "worker_environment",
 ]

@@ -62,27 +62,31 @@ def worker_environment(trim_memory: bool = False) -> dict[str, str | None]:
     return env
 
 
+@contextmanager
 def local_cluster(workers: int, *, processes: bool = True, trim_memory: bool = False):
     """A ``distributed.LocalCluster`` of ``workers`` single-threaded workers started with
-    :func:`worker_environment` (the nannies keep it for a worker they restart)."""
+    :func:`worker_environment` (a worker its nanny restarts gets it again), closed on
+    exit. The variables the environment removes are also kept out of this process's
+    environment while the cluster runs: a nanny copies what it sets into it, and the
+    workers of a cluster started later would inherit it."""
     import dask
 
     distributed = require_dask()
     if workers < 1:
         raise InputError(f"--workers must be >= 1, found {workers}")
     env = worker_environment(trim_memory)
-    # a nanny copies what it sets into this process's environment, which the next
-    # cluster's workers would inherit: the variables removed here stay out while they start
     removed = {k: os.environ.pop(k) for k, v in env.items() if v is None and k in os.environ}
     try:
         with dask.config.set({"distributed.nanny.pre-spawn-environ": env}):
-            return distributed.LocalCluster(
+            cluster = distributed.LocalCluster(
                 n_workers=workers,
                 threads_per_worker=1,
                 processes=processes,
                 dashboard_address=None,
                 silence_logs=50,  # logging.CRITICAL: a restarted worker, a worker closing
             )
+        with cluster:
+            yield cluster
     finally:
         os.environ.update(removed)
 
@@ -99,12 +103,11 @@ def dask_client(
     (docs/batch.md)."""
     distributed = require_dask()
     if scheduler == "local":
-        cluster = local_cluster(workers, processes=processes, trim_memory=trim_memory)
-        try:
-            with distributed.Client(cluster) as client:
-                yield client
-        finally:
-            cluster.close()
+        with (
+            local_cluster(workers, processes=processes, trim_memory=trim_memory) as cluster,
+            distributed.Client(cluster) as client,
+        ):
+            yield client
         return
     try:
         client = distributed.Client(scheduler, timeout=f"{CONNECT_TIMEOUT}s")
@@ -120,7 +123,9 @@ def dask_client(
 class BatchSummary:
     """What a batch did: per scan folder one of added / skipped / failed (with its
     one-line error), the per-stage seconds summed over the added scans (on the workers),
-    the client's seconds adding rows (add_seconds: the one writer), wall time."""
+    the client's seconds adding rows (add_seconds: the one writer), wall time; per
+    worker (``host:pid``) the added scans' tasks, their wall and CPU seconds
+    (``task_seconds`` / ``cpu_seconds``; CPU below wall: the worker waited for a core)."""
 
     db: str
     scans: int = 0
@@ -134,6 +139,18 @@ class BatchSummary:
     scheduler: str = "local"
     stages: str = "describe"
     in_database: int = 0
+    per_worker: dict[str, dict[str, float]] = field(default_factory=dict)
+
+    def count_task(self, result: TaskResult) -> None:
+        """Add an added scan's stage, wall and CPU seconds."""
+        for k, v in result.seconds.items():
+            self.stage_seconds[k] = self.stage_seconds.get(k, 0.0) + v
+        w = self.per_worker.setdefault(
+            result.worker or str(result.pid), {"tasks": 0, "task_seconds": 0.0, "cpu_seconds": 0.0}
+        )
+        w["tasks"] += 1
+        w["task_seconds"] += result.wall_seconds
+        w["cpu_seconds"] += result.cpu_seconds
 
     def to_json(self) -> dict[str, Any]:
         """The ``semloc batch --json`` document (keys in docs/batch.md)."""
@@ -155,6 +172,12 @@ class BatchSummary:
             "add_seconds": round(self.add_seconds, 3),
             "scans_per_minute": round(60 * n / self.seconds, 2) if n and self.seconds else None,
             "stage_seconds": {k: round(v, 3) for k, v in self.stage_seconds.items()},
+            "task_seconds": round(sum(w["task_seconds"] for w in self.per_worker.values()), 3),
+            "task_cpu_seconds": round(sum(w["cpu_seconds"] for w in self.per_worker.values()), 3),
+            "per_worker": {
+                name: {k: round(v, 3) if isinstance(v, float) else v for k, v in w.items()}
+                for name, w in sorted(self.per_worker.items())
+            },
         }
 
 
@@ -238,6 +261,28 @@ def run_batch(
     return summary
 
 
+def scan_cost(scan: Path, config: BatchConfig) -> int:
+    """A scan's work, estimated from its size on disk, to submit the costliest scans
+    first: the cloud's bytes, and with ``config.fuse`` its frames' (the rgb/ folder's
+    file count times its first file's size: a few system calls, not one per frame).
+    Dask starts tasks in the order they were submitted, so the last task to finish is a
+    small one and the workers end close together instead of one idling while the other
+    runs a large scan. 0 for what cannot be read."""
+    try:
+        cost = (scan / "cloud.ply").stat().st_size
+    except OSError:
+        return 0
+    for sub in ("rgb", "semantics") if config.fuse else ():
+        try:
+            with os.scandir(scan / sub) as it:
+                entries = [e for e in it if e.is_file()]
+            if entries:
+                return cost + len(entries) * entries[0].stat().st_size
+        except OSError:
+            continue
+    return cost
+
+
 @contextmanager
 def _client(client, scheduler: str, workers: int):
     if client is not None:
@@ -248,10 +293,11 @@ def _client(client, scheduler: str, workers: int):
 
 
 def _collect(client, todo, config, database, summary, replace, retries, emit, add_rows) -> None:
-    """Submit every scan, add each as it completes (one transaction each)."""
+    """Submit every scan, the costliest first, add each as it completes (one transaction
+    each)."""
     distributed = require_dask()
     futures = {}
-    for s, name in todo:
+    for s, name in sorted(todo, key=lambda t: -scan_cost(t[0], config)):
         f = client.submit(scan_task, str(s), config, retries=retries, pure=False,
                           key=f"semloc-scan-{name}-{os.urandom(4).hex()}")  # fmt: skip
         futures[f] = s
@@ -277,6 +323,5 @@ def _collect(client, todo, config, database, summary, replace, retries, emit, ad
         finally:
             summary.add_seconds += time.perf_counter() - t
         summary.added.append(str(s))
-        for k, v in result.seconds.items():
-            summary.stage_seconds[k] = summary.stage_seconds.get(k, 0.0) + v
+        summary.count_task(result)
         emit("added", str(s))

@@ -9,6 +9,7 @@ database: the client adds the rows (:mod:`semloc.batch.client`).
 from __future__ import annotations
 
 import os
+import socket
 import time
 from collections.abc import Iterator
 from dataclasses import dataclass, field
@@ -77,12 +78,17 @@ def model_digest(spec: str) -> str:
 
 @dataclass
 class TaskResult:
-    """What a worker sends back: the row, and the seconds each stage took
-    (:data:`STAGE_NAMES`), and the worker's process id."""
+    """What a worker sends back: the row, the seconds each stage took
+    (:data:`STAGE_NAMES`), the worker's process id, the task's wall and CPU seconds
+    (``time.process_time`` of the worker process over the task: below the wall
+    seconds when the worker waited for a core) and the worker (``host:pid``)."""
 
     row: ScanRow
     seconds: dict[str, float] = field(default_factory=dict)
     pid: int = 0
+    wall_seconds: float = 0.0
+    cpu_seconds: float = 0.0
+    worker: str = ""
 
 
 @dataclass(frozen=True)
@@ -126,6 +132,7 @@ def run_scan(scan_dir: str | os.PathLike[str], config: BatchConfig) -> TaskResul
     """
     from ..database.rows import scan_row
 
+    wall0, cpu0 = time.perf_counter(), time.process_time()
     scan = Path(scan_dir)
     seconds = dict.fromkeys(STAGE_NAMES, 0.0)
     t = time.perf_counter()
@@ -141,7 +148,9 @@ def run_scan(scan_dir: str | os.PathLike[str], config: BatchConfig) -> TaskResul
     t = time.perf_counter()
     row = row.encoded()  # here, not by the database's one writer
     seconds["cloud"] += time.perf_counter() - t
-    return TaskResult(row, seconds, os.getpid())
+    wall, cpu = time.perf_counter() - wall0, time.process_time() - cpu0
+    worker = f"{socket.gethostname()}:{os.getpid()}"
+    return TaskResult(row, seconds, os.getpid(), wall, cpu, worker)
 
 
 def _with_hash(row: ScanRow, digest: str) -> ScanRow:

@@ -44,47 +44,84 @@ def _serial(scans: list[Path], config: BatchConfig, db: Path) -> dict[str, Any]:
     from ..database.rows import add_rows
 
     run_scan(scans[0], config)  # warm: imports and compiled kernels, as the workers get
-    t = time.perf_counter()
+    t, cpu = time.perf_counter(), time.process_time()
     with PlaceDatabase.open(db, create=True) as database:
         for s in scans:
             add_rows(database, [run_scan(s, config).row])
-    seconds = time.perf_counter() - t
-    return {"seconds": round(seconds, 3), "scans_per_minute": round(60 * len(scans) / seconds, 2)}
+    seconds, cpu = time.perf_counter() - t, time.process_time() - cpu
+    return {
+        "seconds": round(seconds, 3),
+        "cpu_seconds": round(cpu, 3),
+        "scans_per_minute": round(60 * len(scans) / seconds, 2),
+    }
 
 
-def _on_cluster(scans: list[Path], config: BatchConfig, db: Path, workers: int):
+def _on_cluster(scans: list[Path], config: BatchConfig, db: Path, workers: int, trim_memory):
+    """One timed ``run_batch`` on a new local cluster (:func:`semloc.batch.local_cluster`,
+    the one ``semloc batch --workers N`` starts), after one untimed scan per worker.
+
+    Besides the throughput: per worker, the share of the batch's wall time its tasks
+    ran (``busy``) and used a CPU (``cpu``: ``time.process_time`` of the worker over its
+    tasks, divided by the batch's seconds; 1.0 is one core all along), the CPU seconds
+    of the client process (this one: the client loop, the database writer and, with a
+    local cluster, the scheduler), and the load average before and after."""
     import distributed
 
-    from ..batch.client import run_batch
+    from ..batch.client import local_cluster, run_batch
 
+    load_before = os.getloadavg()
     with (
-        distributed.LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                                 dashboard_address=None, silence_logs=50) as cluster,
+        local_cluster(workers, trim_memory=trim_memory) as cluster,
         distributed.Client(cluster) as client,
-    ):  # fmt: skip
+    ):
         addresses = list(client.scheduler_info()["workers"])
         warm = [client.submit(run_scan, str(scans[0]), config, workers=[a], pure=False)
                 for a in addresses]  # fmt: skip
         client.gather(warm)
+        cpu = time.process_time()
         summary = run_batch(scans, db, config, client=client)
+        client_cpu = time.process_time() - cpu
     if summary.failed:
         raise RuntimeError(f"bench scan failed: {summary.failed[0]}")
     n = len(summary.added)
     per_stage = {k: round(v / n, 4) for k, v in summary.stage_seconds.items()}
+    wall = summary.seconds
+    task = sum(w["task_seconds"] for w in summary.per_worker.values())
+    task_cpu = sum(w["cpu_seconds"] for w in summary.per_worker.values())
     return {
         "workers": workers,
-        "seconds": round(summary.seconds, 3),
-        "scans_per_minute": round(60 * n / summary.seconds, 2),
+        "seconds": round(wall, 3),
+        "scans_per_minute": round(60 * n / wall, 2),
         "stage_seconds_per_scan": per_stage,
         "client_add_seconds_per_scan": round(summary.add_seconds / n, 4),
+        "task_seconds_per_scan": round(task / n, 4),
+        "task_cpu_seconds_per_scan": round(task_cpu / n, 4),
+        "worker_utilisation": [
+            {
+                "tasks": w["tasks"],
+                "busy": round(w["task_seconds"] / wall, 3),
+                "cpu": round(w["cpu_seconds"] / wall, 3),
+            }
+            for _, w in sorted(summary.per_worker.items())
+        ],
+        "client_cpu_seconds": round(client_cpu, 3),
+        "load_average_before": load_before,
+        "load_average_after": os.getloadavg(),
     }
 
 
 def run_workload(
-    name: str, scans: list[Path], config: BatchConfig, tmp: Path, workers=(1, 2)
+    name: str,
+    scans: list[Path],
+    config: BatchConfig,
+    tmp: Path,
+    workers=(1, 2),
+    trim_memory: bool = False,
 ) -> dict[str, Any]:
     serial = _serial(scans, config, tmp / f"{name}-serial.db")
-    runs = {str(w): _on_cluster(scans, config, tmp / f"{name}-{w}.db", w) for w in workers}
+    runs = {
+        str(w): _on_cluster(scans, config, tmp / f"{name}-{w}.db", w, trim_memory) for w in workers
+    }
     one = runs[str(workers[0])]
     doc: dict[str, Any] = {
         "scans": len(scans),
@@ -108,19 +145,28 @@ def run_workload(
 
 
 def run(
-    scans: int = 8, rendered: int = 4, frames: int = 6, seed: int = 0, workers=(1, 2)
+    scans: int = 16,
+    rendered: int = 12,
+    frames: int = 12,
+    seed: int = 0,
+    workers=(1, 2),
+    trim_memory: bool = False,
 ) -> dict[str, Any]:
-    """Both workloads (``rendered = 0``: describe only). Returns the JSON document."""
+    """Both workloads (``rendered = 0``: describe only). trim_memory: start the workers
+    with Dask's MALLOC_TRIM_THRESHOLD_ (:func:`semloc.batch.worker_environment`), to
+    measure what it costs. Returns the JSON document."""
     load_before = os.getloadavg()
-    doc: dict[str, Any] = {"cpu_count": os.cpu_count(), "load_average_before": load_before}
+    doc: dict[str, Any] = {"cpu_count": os.cpu_count(), "load_average_before": load_before,
+                           "trim_memory": trim_memory}  # fmt: skip
     with tempfile.TemporaryDirectory(prefix="semloc-bench-batch-") as tmp:
         root = Path(tmp)
         pts = make_scans(root / "points", scans, render=False, frames=frames, seed=seed)
-        doc["describe"] = run_workload("describe", pts, BatchConfig(), root, workers)
+        doc["describe"] = run_workload("describe", pts, BatchConfig(), root, workers, trim_memory)
         if rendered:
             ren = make_scans(root / "rendered", rendered, render=True, frames=frames, seed=seed)
             config = BatchConfig(segment="sim", fuse=True, seed=seed)
-            doc["segment_fuse_describe"] = run_workload("sfd", ren, config, root, workers)
+            doc["segment_fuse_describe"] = run_workload("sfd", ren, config, root, workers,
+                                                        trim_memory)  # fmt: skip
             doc["frames_per_scan"] = frames
     doc["load_average_after"] = os.getloadavg()
     return doc

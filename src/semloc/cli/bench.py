@@ -480,26 +480,34 @@ def loop(
 def batch(
     scans: Annotated[
         int, typer.Option("--scans", min=2, help="Point-sampled scans (describe only).")
-    ] = 8,
+    ] = 16,
     rendered: Annotated[
         int,
         typer.Option(
             "--rendered", min=0, help="Rendered scans (segment + fuse + describe; 0: skip)."
         ),
-    ] = 4,
-    frames: Annotated[int, typer.Option("--frames", min=1, help="Frames per rendered scan.")] = 6,
+    ] = 12,
+    frames: Annotated[int, typer.Option("--frames", min=1, help="Frames per rendered scan.")] = 12,
     seed: Annotated[int, typer.Option("--seed", help="Seed of the simulated scans.")] = 0,
+    trim_memory: Annotated[
+        bool,
+        typer.Option(
+            "--trim-memory",
+            help="Start the workers with Dask's MALLOC_TRIM_THRESHOLD_ (off by default, as "
+            "`semloc batch` starts them), to measure what it costs.",
+        ),
+    ] = False,
     json_out: JsonDoc = False,
 ) -> None:
     """Scans per minute of `semloc batch` on 1 and 2 local Dask workers, describe only and
     segment (sim) + fuse + describe, against the same scans run one after the other
-    without Dask; per-stage seconds per scan, and the load average (pip install
-    'semloc[dask]')."""
+    without Dask; per-stage seconds per scan, each worker's CPU use, and the load
+    average (pip install 'semloc[dask]')."""
     from ..batch.client import require_dask
     from ..bench.batch import run
 
     require_dask()
-    doc = run(scans=scans, rendered=rendered, frames=frames, seed=seed)
+    doc = run(scans=scans, rendered=rendered, frames=frames, seed=seed, trim_memory=trim_memory)
     if json_out:
         print_json(doc)
         return
@@ -507,18 +515,22 @@ def batch(
     from rich.table import Table
 
     t = Table(title="semloc batch: scans per minute")
-    for h in ("workload", "serial", "1 worker", "2 workers", "2 vs 1", "bottleneck"):
+    heads = ("workload", "serial", "1 worker", "2 workers", "2 vs 1", "CPU use, 2 workers",
+             "bottleneck")  # fmt: skip
+    for h in heads:
         t.add_column(h, justify="left" if h == "workload" else "right")
     for key in ("describe", "segment_fuse_describe"):
         if key not in doc:
             continue
         w = doc[key]
+        use = " + ".join(f"{u['cpu']:.2f}" for u in w["workers"]["2"]["worker_utilisation"])
         t.add_row(
             key,
             f"{w['reference_serial']['scans_per_minute']:.1f}",
             f"{w['workers']['1']['scans_per_minute']:.1f}",
             f"{w['workers']['2']['scans_per_minute']:.1f}",
             f"{w['speedup_2_vs_1']:.2f}x",
+            use,
             w["bottleneck_stage"],
         )
     Console().print(t)

@@ -55,11 +55,26 @@ def leave_one_out(
     bars; ``config`` (a match config JSON) replaces the default decision; the queries
     run in ``workers`` processes (on Dask when ``scheduler``: ``local`` or an address);
     ``baselines`` (``"appearance,geometry,oracle"``) adds
-    their rows (:mod:`semloc.baselines`). Returns (places, evaluation, summary)."""
+    their rows (:mod:`semloc.baselines`), their per-scan work and queries on the same
+    Dask cluster as the semantic methods' queries when ``scheduler``. Returns (places,
+    evaluation, summary)."""
+    from contextlib import nullcontext
+
     from ..baselines.evaluate import check_inputs, parse_baselines
 
     names = parse_baselines(baselines)
     check_inputs(names, scans)
+    if scheduler is None:
+        cluster = nullcontext(None)
+    else:
+        from ..batch.client import dask_client
+
+        cluster = dask_client(scheduler, workers)
+    with cluster as client:
+        return _leave_one_out(scans, config, workers, names, client)
+
+
+def _leave_one_out(scans, config, workers: int, names: list[str], client):
     from ..evaluate.protocol import METHODS, evaluate_places, summarise
     from ..evaluate.run import cloud_source, load_places, scan_facets, truth_poses
     from ..matching.config import load_config
@@ -78,14 +93,16 @@ def leave_one_out(
             truth_poses=truth_poses(scans),
             facets=scan_facets(scans),
             workers=workers,
-            scheduler=scheduler,
+            client=client,
         )
     summary = summarise(ev)
-    _add_baselines(summary, ev, names, scans, workers)
+    _add_baselines(summary, ev, names, scans, workers, client)
     return places, ev, summary
 
 
-def _add_baselines(summary, ev, names: list[str], scans: list[Path], workers: int) -> None:
+def _add_baselines(
+    summary, ev, names: list[str], scans: list[Path], workers: int, client=None
+) -> None:
     from ..baselines.evaluate import add_to_summary, run_baselines
     from ..evaluate.report import add_cells
 
@@ -99,6 +116,7 @@ def _add_baselines(summary, ev, names: list[str], scans: list[Path], workers: in
                 on_step=lambda what, done, n: bar.update(
                     task, completed=done, total=n, description=what
                 ),
+                client=client,
             )
         add_to_summary(summary, results)
         outcomes.update({k: r.outcomes for k, r in results.items()})

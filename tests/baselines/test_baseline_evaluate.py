@@ -139,3 +139,26 @@ def test_evaluate_scheduler_runs_the_baselines_on_dask(dataset, capsys):
             )
     assert {"geometry_descriptor", "truth_place"} <= set(prefixes)
     assert docs[0]["descriptors"]["oracle"] and docs[0] == docs[1]
+
+
+@pytest.mark.slow
+def test_appearance_features_on_dask_give_the_serial_result(tmp_path):
+    pytest.importorskip("cv2")
+    distributed = pytest.importorskip("distributed", reason="needs semloc[dask]")
+    from semloc.baselines.evaluate import run_appearance
+    from semloc.evaluate.run import dataset_scans, scan_facets
+
+    ds = tmp_path / "r"
+    assert main(["sim", str(ds), "--render", "--rooms", "2", "--scans", "2", "--frames", "4",
+                 "--seed", "5", "--workers", "1"]) == 0  # fmt: skip
+    scans = dataset_scans(ds)
+    facets = scan_facets(scans)
+    serial = run_appearance(scans, facets)
+    with (
+        distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=False,
+                                 dashboard_address=None) as cluster,
+        distributed.Client(cluster) as client,
+    ):  # fmt: skip
+        on_dask = run_appearance(scans, facets, client=client)
+    assert len(serial.outcomes) == len(scans)
+    assert on_dask.outcomes == serial.outcomes and on_dask.info == serial.info

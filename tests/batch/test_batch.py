@@ -128,7 +128,9 @@ def test_two_workers_add_every_scan_as_db_add_does(tmp_path, client, scans, caps
     assert summary.workers == 2
     per_worker = summary.to_json()["per_worker"]
     assert sum(w["tasks"] for w in per_worker.values()) == len(scans)
-    assert all(w["task_seconds"] > 0 and w["cpu_seconds"] > 0 for w in per_worker.values())
+    for w in per_worker.values():
+        assert w["task_seconds"] > 0 and w["cpu_seconds"] >= w["system_seconds"] >= 0
+        assert w["cpu_seconds"] > 0 and w["page_faults"] >= 0
     assert not any((s / "place.json").exists() for s in scans)  # workers write nothing
     assert main(["db", "add", str(add_db), *map(str, scans)]) == 0
     a, b = _rows(batch_db), _rows(add_db)

@@ -28,5 +28,7 @@ def test_bench_batch_describe_only_document():
         assert len(use) == int(n) and sum(u["tasks"] for u in use) == 2
         assert all(0 < u["cpu"] and 0 < u["busy"] <= 1 for u in use)
         assert 0 < run_doc["task_cpu_seconds_per_scan"] and run_doc["client_cpu_seconds"] > 0
+        assert 0 <= run_doc["task_system_seconds_per_scan"] <= run_doc["task_cpu_seconds_per_scan"]
+        assert run_doc["page_faults_per_scan"] > 0  # a worker process, on Linux
         assert len(run_doc["load_average_before"]) == len(run_doc["load_average_after"]) == 3
     assert "segment_fuse_describe" not in doc

@@ -125,7 +125,8 @@ class BatchSummary:
     one-line error), the per-stage seconds summed over the added scans (on the workers),
     the client's seconds adding rows (add_seconds: the one writer), wall time; per
     worker (``host:pid``) the added scans' tasks, their wall and CPU seconds
-    (``task_seconds`` / ``cpu_seconds``; CPU below wall: the worker waited for a core)."""
+    (``task_seconds`` / ``cpu_seconds``; CPU below wall: the worker waited for a core),
+    the CPU seconds in the kernel and the page faults."""
 
     db: str
     scans: int = 0
@@ -146,11 +147,15 @@ class BatchSummary:
         for k, v in result.seconds.items():
             self.stage_seconds[k] = self.stage_seconds.get(k, 0.0) + v
         w = self.per_worker.setdefault(
-            result.worker or str(result.pid), {"tasks": 0, "task_seconds": 0.0, "cpu_seconds": 0.0}
-        )
+            result.worker or str(result.pid),
+            {"tasks": 0, "task_seconds": 0.0, "cpu_seconds": 0.0, "system_seconds": 0.0,
+             "page_faults": 0},
+        )  # fmt: skip
         w["tasks"] += 1
         w["task_seconds"] += result.wall_seconds
         w["cpu_seconds"] += result.cpu_seconds
+        w["system_seconds"] += result.system_seconds
+        w["page_faults"] += result.page_faults
 
     def to_json(self) -> dict[str, Any]:
         """The ``semloc batch --json`` document (keys in docs/batch.md)."""

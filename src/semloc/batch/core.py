@@ -81,7 +81,9 @@ class TaskResult:
     """What a worker sends back: the row, the seconds each stage took
     (:data:`STAGE_NAMES`), the worker's process id, the task's wall and CPU seconds
     (``time.process_time`` of the worker process over the task: below the wall
-    seconds when the worker waited for a core) and the worker (``host:pid``)."""
+    seconds when the worker waited for a core) and the worker (``host:pid``); of the
+    CPU seconds, those in the kernel (system_seconds), and the page faults the task
+    caused (both 0 where ``resource`` is missing, on Windows)."""
 
     row: ScanRow
     seconds: dict[str, float] = field(default_factory=dict)
@@ -89,6 +91,8 @@ class TaskResult:
     wall_seconds: float = 0.0
     cpu_seconds: float = 0.0
     worker: str = ""
+    system_seconds: float = 0.0
+    page_faults: int = 0
 
 
 @dataclass(frozen=True)
@@ -132,7 +136,7 @@ def run_scan(scan_dir: str | os.PathLike[str], config: BatchConfig) -> TaskResul
     """
     from ..database.rows import scan_row
 
-    wall0, cpu0 = time.perf_counter(), time.process_time()
+    wall0, cpu0, usage0 = time.perf_counter(), time.process_time(), _usage()
     scan = Path(scan_dir)
     seconds = dict.fromkeys(STAGE_NAMES, 0.0)
     t = time.perf_counter()
@@ -149,8 +153,20 @@ def run_scan(scan_dir: str | os.PathLike[str], config: BatchConfig) -> TaskResul
     row = row.encoded()  # here, not by the database's one writer
     seconds["cloud"] += time.perf_counter() - t
     wall, cpu = time.perf_counter() - wall0, time.process_time() - cpu0
+    usage = _usage()
     worker = f"{socket.gethostname()}:{os.getpid()}"
-    return TaskResult(row, seconds, os.getpid(), wall, cpu, worker)
+    return TaskResult(row, seconds, os.getpid(), wall, cpu, worker,
+                      usage[0] - usage0[0], int(usage[1] - usage0[1]))  # fmt: skip
+
+
+def _usage() -> tuple[float, int]:
+    """(kernel CPU seconds, minor + major page faults) of this process so far."""
+    try:
+        import resource
+    except ImportError:  # Windows
+        return 0.0, 0
+    r = resource.getrusage(resource.RUSAGE_SELF)
+    return r.ru_stime, r.ru_minflt + r.ru_majflt
 
 
 def _with_hash(row: ScanRow, digest: str) -> ScanRow:

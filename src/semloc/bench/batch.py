@@ -96,6 +96,12 @@ def _on_cluster(scans: list[Path], config: BatchConfig, db: Path, workers: int, 
         "client_add_seconds_per_scan": round(summary.add_seconds / n, 4),
         "task_seconds_per_scan": round(task / n, 4),
         "task_cpu_seconds_per_scan": round(task_cpu / n, 4),
+        "task_system_seconds_per_scan": round(
+            sum(w["system_seconds"] for w in summary.per_worker.values()) / n, 4
+        ),
+        "page_faults_per_scan": round(
+            sum(w["page_faults"] for w in summary.per_worker.values()) / n
+        ),
         "worker_utilisation": [
             {
                 "tasks": w["tasks"],

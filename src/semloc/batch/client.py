@@ -30,7 +30,7 @@ CONNECT_TIMEOUT = 10.0  # seconds to reach a scheduler given by its address
 #: Setting that variable at all turns off glibc's adaptive mmap threshold, so every
 #: array above 128 KiB (a 640x480 frame's probabilities, a fusion buffer) is mapped
 #: fresh and its pages zeroed again at every allocation: measured on the segment + fuse
-#: + describe task, 2.2x its CPU time (0.56 s of it in the kernel) and 90x the page
+#: + describe task, 1.6x its CPU time (0.54 s of it in the kernel) and 44x the page
 #: faults per scan (docs/benchmarks.md, batch). None removes a variable Dask would set.
 WORKER_ENV: dict[str, str | None] = {
     "OMP_NUM_THREADS": "1",
@@ -54,8 +54,8 @@ def require_dask():
 def worker_environment(trim_memory: bool = False) -> dict[str, str | None]:
     """Dask's ``distributed.nanny.pre-spawn-environ`` for a local cluster's workers:
     :data:`WORKER_ENV`, with Dask's own MALLOC_TRIM_THRESHOLD_ kept when
-    ``trim_memory`` (workers hand freed memory back to the system sooner, and run the
-    per-scan stages at about half the speed)."""
+    ``trim_memory`` (workers hand freed memory back to the system sooner, and spend
+    1.3-1.8x the CPU time on a scan)."""
     env = dict(WORKER_ENV)
     if trim_memory:
         env["MALLOC_TRIM_THRESHOLD_"] = "65536"  # Dask's default

@@ -2,12 +2,17 @@
 
 Two workloads on simulated scans: ``describe`` (point-sampled scans, the row of ``db
 add``) and ``segment_fuse_describe`` (rendered scans, the sim segmenter, fusion in
-memory, describe). Each is timed on a LocalCluster of 1, then 2, worker processes,
-after one untimed scan per worker (imports, compiled kernels), each time into a new
-database, and against the same scans run one after the other in this process without
-Dask (the reference: what Dask adds or saves). The per-stage seconds are the means over
-the scans of the 1-worker run. The machine's load average is recorded with the result:
-on a shared machine the 2-vs-1 ratio says more about the other load than about semloc.
+memory, describe). Each is timed on a local cluster of 1, then 2, worker processes
+(:func:`semloc.batch.local_cluster`, the one ``semloc batch`` starts, with its worker
+environment; ``trim_memory``: with Dask's MALLOC_TRIM_THRESHOLD_), after one untimed
+scan per worker (imports, compiled kernels), each time into a new database, and against
+the same scans run one after the other in this process without Dask (the reference:
+what Dask adds or saves). The per-stage seconds are the means over the scans of the
+1-worker run. Every run records its tasks' CPU seconds (``time.process_time`` in the
+worker), kernel seconds and page faults per scan, each worker's CPU use over the batch,
+the client's CPU seconds and the load average: on a shared machine the 2-vs-1 ratio of
+wall times says more about the other load than about semloc, the CPU seconds per scan
+much less so.
 """
 
 from __future__ import annotations

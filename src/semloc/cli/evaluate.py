@@ -149,7 +149,8 @@ def evaluate(
         str | None,
         typer.Option(
             "--scheduler",
-            help="Run the queries as Dask tasks (pip install 'semloc[dask]'): 'local' (a "
+            help="Run the queries, and the baselines' per-scan work, as Dask tasks (pip "
+            "install 'semloc[dask]'): 'local' (a "
             "LocalCluster of --workers processes) or the address of a running `dask "
             "scheduler` whose workers see the scan folders at the same paths. Default: "
             "the queries run in this machine's own process pool (--workers).",

@@ -400,3 +400,23 @@ def test_scan_cost_orders_by_cloud_and_frames(tmp_path, box_room):
         (small / "rgb" / f"{k:06d}.png").write_bytes(b"x" * 1000)
     assert scan_cost(small, fused) == scan_cost(small, BatchConfig()) + 3000
     assert scan_cost(tmp_path / "missing", fused) == 0
+
+
+def test_costliest_scans_are_submitted_first(tmp_path, client, box_room):
+    scans = _write_scans(tmp_path / "s", box_room, 3)
+    points, labels = box_room(seed=4, spacing=0.03)  # the last scan becomes the largest
+    write_ply(scans[2] / "cloud.ply", points, None, {"label": labels.astype(np.int32)})
+    submitted: list[str] = []
+
+    class Recording:
+        def __getattr__(self, name):
+            return getattr(client, name)
+
+        def submit(self, fn, scan, *args, **kwargs):
+            submitted.append(scan)
+            return client.submit(fn, scan, *args, **kwargs)
+
+    s = run_batch(scans, tmp_path / "p.db", client=Recording())
+    assert sorted(s.added) == sorted(map(str, scans))
+    expected = sorted(scans, key=lambda p: -scan_cost(p, BatchConfig()))
+    assert submitted == list(map(str, expected)) and submitted[0] == str(scans[2])

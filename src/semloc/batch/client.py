@@ -25,6 +25,20 @@ from .core import STAGE_NAMES, BatchConfig, TaskFailure, TaskResult, one_line, s
 DEFAULT_RETRIES = 2  # extra attempts of a task that raised (a flaky file system, a worker)
 CONNECT_TIMEOUT = 10.0  # seconds to reach a scheduler given by its address
 
+#: the environment a local cluster's worker processes start with: one OpenMP / BLAS
+#: thread per worker thread (as Dask sets it), and none of Dask's MALLOC_TRIM_THRESHOLD_.
+#: Setting that variable at all turns off glibc's adaptive mmap threshold, so every
+#: array above 128 KiB (a 640x480 frame's probabilities, a fusion buffer) is mapped
+#: fresh and its pages zeroed again at every allocation: measured on the segment + fuse
+#: + describe task, 1.6x its CPU time (0.54 s of it in the kernel) and 44x the page
+#: faults per scan (docs/benchmarks.md, batch). None removes a variable Dask would set.
+WORKER_ENV: dict[str, str | None] = {
+    "OMP_NUM_THREADS": "1",
+    "MKL_NUM_THREADS": "1",
+    "OPENBLAS_NUM_THREADS": "1",
+    "MALLOC_TRIM_THRESHOLD_": None,
+}
+
 
 def require_dask():
     """``distributed`` (imported lazily), or a DependencyError naming the extra."""
@@ -37,27 +51,63 @@ def require_dask():
     return distributed
 
 
+def worker_environment(trim_memory: bool = False) -> dict[str, str | None]:
+    """Dask's ``distributed.nanny.pre-spawn-environ`` for a local cluster's workers:
+    :data:`WORKER_ENV`, with Dask's own MALLOC_TRIM_THRESHOLD_ kept when
+    ``trim_memory`` (workers hand freed memory back to the system sooner, and spend
+    1.3-1.8x the CPU time on a scan)."""
+    env = dict(WORKER_ENV)
+    if trim_memory:
+        env["MALLOC_TRIM_THRESHOLD_"] = "65536"  # Dask's default
+    return env
+
+
 @contextmanager
-def dask_client(scheduler: str = "local", workers: int = 2, *, processes: bool = True):
+def local_cluster(workers: int, *, processes: bool = True, trim_memory: bool = False):
+    """A ``distributed.LocalCluster`` of ``workers`` single-threaded workers started with
+    :func:`worker_environment` (a worker its nanny restarts gets it again), closed on
+    exit. The variables the environment removes are also kept out of this process's
+    environment while the cluster runs: a nanny copies what it sets into it, and the
+    workers of a cluster started later would inherit it."""
+    import dask
+
+    distributed = require_dask()
+    if workers < 1:
+        raise InputError(f"--workers must be >= 1, found {workers}")
+    env = worker_environment(trim_memory)
+    removed = {k: os.environ.pop(k) for k, v in env.items() if v is None and k in os.environ}
+    try:
+        with dask.config.set({"distributed.nanny.pre-spawn-environ": env}):
+            cluster = distributed.LocalCluster(
+                n_workers=workers,
+                threads_per_worker=1,
+                processes=processes,
+                dashboard_address=None,
+                silence_logs=50,  # logging.CRITICAL: a restarted worker, a worker closing
+            )
+        with cluster:
+            yield cluster
+    finally:
+        os.environ.update(removed)
+
+
+@contextmanager
+def dask_client(
+    scheduler: str = "local", workers: int = 2, *, processes: bool = True,
+    trim_memory: bool = False,
+):  # fmt: skip
     """A ``distributed.Client``: ``local`` starts a LocalCluster of ``workers`` worker
-    processes (one thread each; ``processes=False``: threads of this process), anything
-    else is the address of a running ``dask scheduler`` (``tcp://HOST:8786``)."""
+    processes (one thread each, :func:`local_cluster`; ``processes=False``: threads of
+    this process), anything else is the address of a running ``dask scheduler``
+    (``tcp://HOST:8786``), whose workers have the environment they were started with
+    (docs/batch.md)."""
     distributed = require_dask()
     if scheduler == "local":
-        if workers < 1:
-            raise InputError(f"--workers must be >= 1, found {workers}")
-        cluster = distributed.LocalCluster(
-            n_workers=workers,
-            threads_per_worker=1,
-            processes=processes,
-            dashboard_address=None,
-            silence_logs=50,  # logging.CRITICAL: a restarted worker, a worker closing at the end
-        )
-        try:
-            with distributed.Client(cluster) as client:
-                yield client
-        finally:
-            cluster.close()
+        with (
+            local_cluster(workers, processes=processes, trim_memory=trim_memory) as cluster,
+            distributed.Client(cluster) as client,
+        ):
+            yield client
         return
     try:
         client = distributed.Client(scheduler, timeout=f"{CONNECT_TIMEOUT}s")
@@ -73,7 +123,10 @@ def dask_client(scheduler: str = "local", workers: int = 2, *, processes: bool =
 class BatchSummary:
     """What a batch did: per scan folder one of added / skipped / failed (with its
     one-line error), the per-stage seconds summed over the added scans (on the workers),
-    the client's seconds adding rows (add_seconds: the one writer), wall time."""
+    the client's seconds adding rows (add_seconds: the one writer), wall time; per
+    worker (``host:pid``) the added scans' tasks, their wall and CPU seconds
+    (``task_seconds`` / ``cpu_seconds``; CPU below wall: the worker waited for a core),
+    the CPU seconds in the kernel and the page faults."""
 
     db: str
     scans: int = 0
@@ -87,6 +140,22 @@ class BatchSummary:
     scheduler: str = "local"
     stages: str = "describe"
     in_database: int = 0
+    per_worker: dict[str, dict[str, float]] = field(default_factory=dict)
+
+    def count_task(self, result: TaskResult) -> None:
+        """Add an added scan's stage, wall and CPU seconds."""
+        for k, v in result.seconds.items():
+            self.stage_seconds[k] = self.stage_seconds.get(k, 0.0) + v
+        w = self.per_worker.setdefault(
+            result.worker or str(result.pid),
+            {"tasks": 0, "task_seconds": 0.0, "cpu_seconds": 0.0, "system_seconds": 0.0,
+             "page_faults": 0},
+        )  # fmt: skip
+        w["tasks"] += 1
+        w["task_seconds"] += result.wall_seconds
+        w["cpu_seconds"] += result.cpu_seconds
+        w["system_seconds"] += result.system_seconds
+        w["page_faults"] += result.page_faults
 
     def to_json(self) -> dict[str, Any]:
         """The ``semloc batch --json`` document (keys in docs/batch.md)."""
@@ -108,6 +177,12 @@ class BatchSummary:
             "add_seconds": round(self.add_seconds, 3),
             "scans_per_minute": round(60 * n / self.seconds, 2) if n and self.seconds else None,
             "stage_seconds": {k: round(v, 3) for k, v in self.stage_seconds.items()},
+            "task_seconds": round(sum(w["task_seconds"] for w in self.per_worker.values()), 3),
+            "task_cpu_seconds": round(sum(w["cpu_seconds"] for w in self.per_worker.values()), 3),
+            "per_worker": {
+                name: {k: round(v, 3) if isinstance(v, float) else v for k, v in w.items()}
+                for name, w in sorted(self.per_worker.items())
+            },
         }
 
 
@@ -191,6 +266,28 @@ def run_batch(
     return summary
 
 
+def scan_cost(scan: Path, config: BatchConfig) -> int:
+    """A scan's work, estimated from its size on disk, to submit the costliest scans
+    first: the cloud's bytes, and with ``config.fuse`` its frames' (the rgb/ folder's
+    file count times its first file's size: a few system calls, not one per frame).
+    Dask starts tasks in the order they were submitted, so the last task to finish is a
+    small one and the workers end close together instead of one idling while the other
+    runs a large scan. 0 for what cannot be read."""
+    try:
+        cost = (scan / "cloud.ply").stat().st_size
+    except OSError:
+        return 0
+    for sub in ("rgb", "semantics") if config.fuse else ():
+        try:
+            with os.scandir(scan / sub) as it:
+                entries = [e for e in it if e.is_file()]
+            if entries:
+                return cost + len(entries) * entries[0].stat().st_size
+        except OSError:
+            continue
+    return cost
+
+
 @contextmanager
 def _client(client, scheduler: str, workers: int):
     if client is not None:
@@ -201,10 +298,11 @@ def _client(client, scheduler: str, workers: int):
 
 
 def _collect(client, todo, config, database, summary, replace, retries, emit, add_rows) -> None:
-    """Submit every scan, add each as it completes (one transaction each)."""
+    """Submit every scan, the costliest first, add each as it completes (one transaction
+    each)."""
     distributed = require_dask()
     futures = {}
-    for s, name in todo:
+    for s, name in sorted(todo, key=lambda t: -scan_cost(t[0], config)):
         f = client.submit(scan_task, str(s), config, retries=retries, pure=False,
                           key=f"semloc-scan-{name}-{os.urandom(4).hex()}")  # fmt: skip
         futures[f] = s
@@ -230,6 +328,5 @@ def _collect(client, todo, config, database, summary, replace, retries, emit, ad
         finally:
             summary.add_seconds += time.perf_counter() - t
         summary.added.append(str(s))
-        for k, v in result.seconds.items():
-            summary.stage_seconds[k] = summary.stage_seconds.get(k, 0.0) + v
+        summary.count_task(result)
         emit("added", str(s))

@@ -90,10 +90,10 @@ def test_mean_field_hand_computed_two_points():
     u = np.log(np.array([[0.9, 0.1], [0.3, 0.7]], np.float32))
     w = np.array([[0.5], [0.5]], np.float32)
     nb = np.array([[1], [0]])
-    got, active = mean_field(u, w, nb, np.array([True, True]), 1, 0.0)
+    got, facts = mean_field(u, w, nb, np.array([True, True]), 1, 0.0)
     q = np.exp(u) / np.exp(u).sum(axis=1, keepdims=True)
     want = u + 0.5 * q[[1, 0]]
-    assert active == 2
+    assert facts == {"active": 2, "iterations": 1}
     np.testing.assert_allclose(got, want, rtol=1e-6)
 
 

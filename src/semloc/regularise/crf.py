@@ -63,6 +63,14 @@ class CrfConfig:
     theta_normal: θn on ``|n_i - n_j|`` (0.3; a 30° fold already weighs 0.4, 90° nothing).
     active_min: per-observation probability below which a class gets no message (1e-3).
     normal_cell: side of the cubes normals are estimated in, in point spacings (4.0).
+    tolerance: stop before ``iterations`` once an update changes the labels of at most
+        this share of the points (1e-4; 0: only when none changes; None: never).
+    w_segment: weight of the segment term (0: off): every two points of one geometric
+        segment (:func:`geometric_segments`) are joined by ``w_segment / (|S| - 1)``.
+    segment_color: largest RGB distance of two neighbours in one segment (20).
+    segment_normal: smallest ``|n_i . n_j|`` of two neighbours in one segment (0.9).
+    segment_distance: largest distance of two neighbours in one segment, in spacings (3).
+    segment_min_points: smallest segment that gets the term (20).
     """
 
     k: int = 8
@@ -75,6 +83,12 @@ class CrfConfig:
     theta_normal: float = 0.3
     active_min: float = 1e-3
     normal_cell: float = 4.0
+    tolerance: float | None = 1e-4
+    w_segment: float = 0.0
+    segment_color: float = 20.0
+    segment_normal: float = 0.9
+    segment_distance: float = 3.0
+    segment_min_points: int = 20
 
     def __post_init__(self) -> None:
         check_config(self)
@@ -96,10 +110,24 @@ def check_config(cfg: CrfConfig) -> None:
         v = getattr(cfg, name)
         if not isinstance(v, int | float) or isinstance(v, bool) or not 0 < v < float("inf"):
             raise InputError(f"crf {name} must be a positive number, found {v!r}")
-    for name in ("w_app", "w_smooth"):
+    for name in ("segment_color", "segment_distance"):
+        v = getattr(cfg, name)
+        if not isinstance(v, int | float) or isinstance(v, bool) or not 0 < v < float("inf"):
+            raise InputError(f"crf {name} must be a positive number, found {v!r}")
+    if not 0 <= cfg.segment_normal <= 1:
+        raise InputError(f"crf segment_normal must lie in [0, 1], found {cfg.segment_normal!r}")
+    smp = cfg.segment_min_points
+    if not isinstance(smp, int) or isinstance(smp, bool) or smp < 2:
+        raise InputError(f"crf segment_min_points must be an integer >= 2, found {smp!r}")
+    for name in ("w_app", "w_smooth", "w_segment"):
         v = getattr(cfg, name)
         if not isinstance(v, int | float) or isinstance(v, bool) or not 0 <= v < float("inf"):
             raise InputError(f"crf {name} must be a number >= 0, found {v!r}")
+    tol = cfg.tolerance
+    if tol is not None and (
+        not isinstance(tol, int | float) or isinstance(tol, bool) or not 0 <= tol < 1
+    ):
+        raise InputError(f"crf tolerance must lie in [0, 1) or be None, found {tol!r}")
     if not 0 <= cfg.active_min < 1:
         raise InputError(f"crf active_min must lie in [0, 1), found {cfg.active_min!r}")
 
@@ -213,6 +241,95 @@ def from_per_observation(logq: np.ndarray, counts: np.ndarray) -> np.ndarray:
     return _softmax_rows(x)
 
 
+def _softmax_restricted(logits, rest, send, out=None):
+    """Q of the columns of ``logits`` (N, A) when the rest of each row's mass is
+    ``exp(rest)`` (N,), times ``send`` (N, 1): (N, A) float32 (in ``out`` when given)."""
+    m = np.maximum(logits.max(axis=1), rest)
+    q = np.subtract(logits, m[:, None], out=out)
+    np.exp(q, out=q)
+    z = q.sum(axis=1) + np.exp(rest - m)
+    q *= send / z[:, None]
+    return q
+
+
+def _logsumexp_rows(x: np.ndarray) -> np.ndarray:
+    """log Σ_j exp(x_ij) per row of (N, B) (-inf for an empty or all -inf row): (N,)."""
+    if x.shape[1] == 0:
+        return np.full(len(x), -np.inf, np.float32)
+    top = x.max(axis=1)
+    safe = np.where(np.isfinite(top), top, 0).astype(np.float32)
+    with np.errstate(divide="ignore"):
+        return safe + np.log(np.exp(x - safe[:, None]).sum(axis=1))
+
+
+def geometric_segments(
+    dist: np.ndarray,
+    neighbours: np.ndarray,
+    normals: np.ndarray,
+    colors: np.ndarray | None,
+    members: np.ndarray,
+    spacing: float,
+    config: CrfConfig,
+) -> np.ndarray:
+    """Segments of the cloud, whatever its labels: the connected components of the k-NN
+    graph cut to the edges between members closer than ``segment_distance`` spacings,
+    whose colours differ by at most ``segment_color`` (RGB distance; no test without
+    colours) and whose normals meet at ``|n_i . n_j| >= segment_normal``.
+
+    dist, neighbours: (N, k) from :func:`knn`; normals: (N, 3) unit; colors: (N, 3) or
+    None; members: (N,) bool, the points that may join a segment. Returns (N,) int64
+    segment ids, -1 for points outside any segment of ``segment_min_points`` or more.
+    """
+    from scipy.sparse import csr_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    n, k = neighbours.shape
+    keep = dist <= np.float32(config.segment_distance * spacing)
+    keep &= members[:, None] & members[neighbours]
+    keep &= neighbours != np.arange(n)[:, None]
+    step = 262_144
+    nrm = np.asarray(normals, np.float32)
+    col = None if colors is None else np.asarray(colors, np.float32)
+    for s in range(0, n, step):
+        sl = slice(s, min(n, s + step))
+        nb = neighbours[sl]
+        cos = np.abs(np.einsum("bi,bki->bk", nrm[sl], nrm[nb]))
+        keep[sl] &= cos >= np.float32(config.segment_normal)
+        if col is not None:
+            dc = col[sl, None, :] - col[nb]
+            keep[sl] &= np.einsum("bki,bki->bk", dc, dc) <= np.float32(config.segment_color**2)
+    graph = csr_matrix(
+        (keep.ravel().astype(np.int8), neighbours.ravel(), np.arange(0, n * k + 1, k)),
+        shape=(n, n),
+    )
+    graph.eliminate_zeros()  # a stored 0 would still count as an edge
+    _, seg = connected_components(graph, directed=False)
+    size = np.bincount(seg)
+    seg = seg.astype(np.int64)
+    small = (size[seg] < config.segment_min_points) | ~members
+    seg[small] = -1
+    _, seg[~small] = np.unique(seg[~small], return_inverse=True)
+    return seg
+
+
+def _segment_operator(segments: np.ndarray, weight: float):
+    """(N, G) CSR indicator of the segments and (N, 1) ``weight / (|S_i| - 1)`` (0 for
+    points outside segments), for the segment message of :func:`mean_field`."""
+    from scipy.sparse import csr_matrix
+
+    n = len(segments)
+    inside = segments >= 0
+    g = int(segments.max()) + 1 if inside.any() else 0
+    rows = np.flatnonzero(inside)
+    ind = csr_matrix(
+        (np.ones(len(rows), np.float32), (rows, segments[inside])), shape=(n, max(g, 1))
+    )
+    size = np.bincount(segments[inside], minlength=g)
+    scale = np.zeros(n, np.float32)
+    scale[inside] = np.float32(weight) / np.maximum(size[segments[inside]] - 1, 1)
+    return ind, scale[:, None]
+
+
 def mean_field(
     unary: np.ndarray,
     weights: np.ndarray,
@@ -220,48 +337,73 @@ def mean_field(
     senders: np.ndarray,
     iterations: int,
     active_min: float,
-) -> tuple[np.ndarray, int]:
+    tolerance: float | None = None,
+    segments: np.ndarray | None = None,
+    segment_weight: float = 0.0,
+) -> tuple[np.ndarray, dict[str, int]]:
     """Mean-field inference of the Potts CRF.
 
     unary: (N, C) log potentials ``u_i``; weights, neighbours: (N, k); senders: (N,) bool,
     the points whose Q enters the messages. ``log Q_i = u_i + m_i`` up to a normaliser,
     with ``m_i = Σ_j w_ij Q_j`` on the active classes (0 on the others), iterated from
     ``Q = softmax(u)``. The inactive classes receive no message, so their share of each
-    row is carried as one log-sum-exp column. Returns (``u + m`` (N, C) float32, the
-    unnormalised log Q, and the number of active classes).
+    row is carried as one log-sum-exp column. tolerance: stop before ``iterations`` once
+    an update changes the labels (argmax) of at most this share of the N points (None:
+    run every iteration; the first two updates always run). segments: (N,) int ids
+    (-1: none, :func:`geometric_segments`); with ``segment_weight`` ``w_s`` > 0, every
+    two points of a segment S are also joined by a Potts weight ``w_s / (|S| - 1)``, so
+    the message gains ``w_s`` times the mean Q of the rest of the segment.
+
+    Returns (``u + m`` (N, C) float32, the unnormalised log Q, and facts: ``active``
+    classes, ``iterations`` run).
     """
     from scipy.sparse import csr_matrix
 
+    unary = np.asarray(unary, np.float32)
     n, c = unary.shape
     k = neighbours.shape[1]
-    out = np.array(unary, np.float32, copy=True)
     if iterations == 0 or n == 0 or not senders.any():
-        return out, 0
-    peak = np.exp(unary[senders] - unary[senders].max(axis=1, keepdims=True))
-    peak /= peak.sum(axis=1, keepdims=True)
-    active = np.flatnonzero((peak >= active_min).any(axis=0))
-    del peak
-    inactive = np.setdiff1d(np.arange(c), active)
-    ua = np.ascontiguousarray(unary[:, active])
-    if len(inactive):
-        ui = unary[:, inactive]
-        top = ui.max(axis=1)
-        rest = top + np.log(np.exp(ui - top[:, None]).sum(axis=1))
-    else:
-        rest = np.full(n, -np.inf, np.float32)
-    w = csr_matrix((weights.ravel(), neighbours.ravel(), np.arange(0, n * k + 1, k)), shape=(n, n))
+        return unary.copy(), {"active": 0, "iterations": 0}
     send = senders.astype(np.float32)[:, None]
-    msg = np.zeros_like(ua)
-    for _ in range(iterations):
-        la = ua + msg
-        m = np.maximum(la.max(axis=1), rest)
-        la -= m[:, None]
-        np.exp(la, out=la)
-        z = la.sum(axis=1) + np.exp(rest - m)
-        la *= send / z[:, None]  # Q of the active classes, 0 for non-senders
-        msg = w @ la
-    out[:, active] += msg
-    return out, len(active)
+    q = _softmax_restricted(unary, np.full(n, -np.inf, np.float32), send)  # softmax(u)
+    active = np.flatnonzero(q.max(axis=0) >= active_min)
+    a = len(active)
+    if a < c:
+        inactive = np.setdiff1d(np.arange(c), active)
+        ua = np.ascontiguousarray(unary[:, active])
+        rest = _logsumexp_rows(unary[:, inactive])
+        q = _softmax_restricted(ua, rest, send)
+    else:
+        ua, rest = unary, np.full(n, -np.inf, np.float32)
+    weights = np.asarray(weights, np.float32)
+    w = csr_matrix((weights.ravel(), neighbours.ravel(), np.arange(0, n * k + 1, k)), shape=(n, n))
+    seg_op = None
+    if segments is not None and segment_weight > 0 and (segments >= 0).any():
+        seg_op = _segment_operator(np.asarray(segments), segment_weight)
+    labels = ua.argmax(axis=1)
+    done = 0
+    while True:
+        msg = w @ q
+        if seg_op is not None:
+            ind, scale = seg_op
+            msg += (ind @ (ind.T @ q) - q) * scale
+        logits = np.add(ua, msg, out=q)  # the old Q is not needed any more
+        del msg
+        done += 1
+        if done == iterations:
+            break
+        if tolerance is not None:
+            new = logits.argmax(axis=1)
+            changed = np.count_nonzero(new != labels)
+            labels = new
+            if done > 1 and changed <= tolerance * n:
+                break
+        q = _softmax_restricted(logits, rest, send, out=q)
+    if a == c:
+        return logits, {"active": a, "iterations": done}
+    out = unary.copy()
+    out[:, active] = logits
+    return out, {"active": a, "iterations": done}
 
 
 def crf_regularise(
@@ -326,7 +468,20 @@ def _crf_ordered(points, probs, counts, colors, normals, cfg: CrfConfig):
     weights = pairwise_weights(points, dist, nb, normals, colors, cfg, spacing)
     seen = counts > 0
     unary = per_observation_log(probs, counts) * np.float32(cfg.unary_weight)
-    logq, n_active = mean_field(unary, weights, nb, seen, cfg.iterations, cfg.active_min)
+    segments = None
+    if cfg.w_segment > 0:
+        segments = geometric_segments(dist, nb, normals, colors, seen, spacing, cfg)
+    logq, mf = mean_field(
+        unary,
+        weights,
+        nb,
+        seen,
+        cfg.iterations,
+        cfg.active_min,
+        cfg.tolerance,
+        segments,
+        cfg.w_segment,
+    )
     del unary
     out = from_per_observation(logq, counts)
     out[~seen] = probs[~seen]
@@ -334,6 +489,8 @@ def _crf_ordered(points, probs, counts, colors, normals, cfg: CrfConfig):
     return out, {
         "points": n,
         "spacing": round(spacing, 5),
-        "active_classes": n_active,
+        "active_classes": mf["active"],
+        "iterations": mf["iterations"],
+        "segments": 0 if segments is None else int(segments.max() + 1),
         "changed": changed,
     }

@@ -13,6 +13,7 @@ from semloc.regularise.crf import (
     crf_regularise,
     estimate_normals,
     from_per_observation,
+    geometric_segments,
     knn,
     mean_field,
     per_observation_log,
@@ -144,6 +145,12 @@ def test_knn_of_a_tiny_cloud_pads_with_itself():
         ({"w_app": -1}, "w_app"),
         ({"unary_weight": float("nan")}, "unary_weight"),
         ({"active_min": 1.5}, "active_min"),
+        ({"tolerance": 1.0}, "tolerance"),
+        ({"tolerance": "x"}, "tolerance"),
+        ({"w_segment": -1}, "w_segment"),
+        ({"segment_normal": 1.5}, "segment_normal"),
+        ({"segment_color": 0}, "segment_color"),
+        ({"segment_min_points": 1}, "segment_min_points"),
     ],
 )
 def test_parameter_validation_one_line(kw, word):
@@ -156,3 +163,74 @@ def test_parameter_validation_one_line(kw, word):
 def test_shapes_checked():
     with pytest.raises(ShapeError):
         crf_regularise(np.zeros((4, 3)), np.zeros((3, C)), np.zeros(4))
+
+
+def test_mean_field_segment_term_hand_computed():
+    # three points of one segment, no k-NN weight: one update from Q = softmax(u) gives
+    # log Q_i = u_i + w_s * (sum of the other two Q) / 2
+    u = np.log(np.array([[0.9, 0.1], [0.6, 0.4], [0.2, 0.8]], np.float32))
+    w = np.zeros((3, 1), np.float32)
+    nb = np.array([[1], [2], [0]])
+    seg = np.array([0, 0, 0])
+    got, _ = mean_field(u, w, nb, np.ones(3, bool), 1, 0.0, None, seg, 3.0)
+    q = np.exp(u) / np.exp(u).sum(axis=1, keepdims=True)
+    want = u + 3.0 * (q.sum(axis=0) - q) / 2
+    np.testing.assert_allclose(got, want, rtol=1e-6)
+    # a point outside any segment (-1) gets no segment message
+    got, _ = mean_field(u, w, nb, np.ones(3, bool), 1, 0.0, None, np.array([0, 0, -1]), 3.0)
+    np.testing.assert_allclose(got[2], u[2], rtol=1e-6)
+    np.testing.assert_allclose(got[0], u[0] + 3.0 * q[1], rtol=1e-6)
+
+
+def test_geometric_segments_split_by_colour_and_fold():
+    floor = grid_plane(20)
+    wall = grid_plane(20)[:, [2, 1, 0]] + [0.4, 0, 0.02]
+    pts = np.vstack([floor, wall]).astype(np.float32)
+    colors = np.full((len(pts), 3), 150, np.uint8)
+    colors[: len(floor)][floor[:, 0] < 0.2] = 40  # half of the floor is dark
+    dist, nb = knn(pts, 8)
+    normals = estimate_normals(pts, 0.08)
+    members = np.ones(len(pts), bool)
+    members[-5:] = False
+    seg = geometric_segments(dist, nb, normals, colors, members, 0.02, CrfConfig())
+    dark = np.zeros(len(pts), bool)
+    dark[: len(floor)] = floor[:, 0] < 0.2
+    light = ~dark
+    light[len(floor) :] = False
+    parts = [dark, light, np.r_[np.zeros(len(floor), bool), members[len(floor) :]]]
+    ids = [np.unique(seg[p]) for p in parts]
+    assert all(len(i) == 1 and i[0] >= 0 for i in ids)  # each part is one segment ...
+    assert len({int(i[0]) for i in ids}) == 3  # ... of its own
+    assert (seg[-5:] == -1).all()  # non-members are in none
+
+
+def test_segment_term_corrects_an_unsure_patch_the_neighbours_keep():
+    # a uniform surface; a 10 x 10 patch whose frames slightly prefer chair over wall
+    pts = grid_plane(20)
+    patch = (np.abs(pts[:, 0] - 0.19) < 0.095) & (np.abs(pts[:, 1] - 0.19) < 0.095)
+    per = np.full((len(pts), C), 0.2 / (C - 1))
+    per[:, 0] = 0.8
+    per[patch] = 0.2 / (C - 2)
+    per[patch, 4], per[patch, 0] = 0.45, 0.35
+    probs = from_per_observation(np.log(per), np.full(len(pts), 10))
+    counts = np.full(len(pts), 10, np.int32)
+    colors = np.full((len(pts), 3), 200, np.uint8)
+    assert patch.sum() == 100 and (probs[patch].argmax(axis=1) == 4).all()
+    plain, _ = crf_regularise(pts, probs, counts, colors)
+    assert (plain[patch].argmax(axis=1) == 4).sum() > 25  # the neighbours keep the core
+    out, facts = crf_regularise(pts, probs, counts, colors, config=CrfConfig(w_segment=4.0))
+    assert (out.argmax(axis=1) == 0).all()  # the segment (the whole surface) votes wall
+    assert facts["segments"] == 1
+
+
+def test_early_stop_once_no_label_changes():
+    pts = grid_plane()
+    labels = np.zeros(len(pts), int)
+    labels[210] = 4
+    probs, counts = fused(labels)
+    colors = np.full((len(pts), 3), 200, np.uint8)
+    full, f_full = crf_regularise(pts, probs, counts, colors, config=CrfConfig(tolerance=None))
+    early, f_early = crf_regularise(pts, probs, counts, colors, config=CrfConfig(tolerance=0.0))
+    assert f_full["iterations"] == 8
+    assert 2 <= f_early["iterations"] < 8  # the label flips in the first update, then rests
+    np.testing.assert_array_equal(early.argmax(axis=1), full.argmax(axis=1))

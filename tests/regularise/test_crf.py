@@ -216,9 +216,9 @@ def test_segment_term_corrects_an_unsure_patch_the_neighbours_keep():
     counts = np.full(len(pts), 10, np.int32)
     colors = np.full((len(pts), 3), 200, np.uint8)
     assert patch.sum() == 100 and (probs[patch].argmax(axis=1) == 4).all()
-    plain, _ = crf_regularise(pts, probs, counts, colors)
+    plain, _ = crf_regularise(pts, probs, counts, colors, config=CrfConfig(w_segment=0.0))
     assert (plain[patch].argmax(axis=1) == 4).sum() > 25  # the neighbours keep the core
-    out, facts = crf_regularise(pts, probs, counts, colors, config=CrfConfig(w_segment=4.0))
+    out, facts = crf_regularise(pts, probs, counts, colors)  # w_segment 6 by default
     assert (out.argmax(axis=1) == 0).all()  # the segment (the whole surface) votes wall
     assert facts["segments"] == 1
 

@@ -7,13 +7,16 @@ random, were given a wrong class. Colours come from the class with
 a little noise. The CRF runs on the whole cloud (timed, with its stages), and on a
 random subset of ``reference_points`` both the CRF and a straightforward reference run:
 neighbours from the full distance matrix, a Python loop over the pairs for the kernels,
-the mean field as a dense (n, n) matrix product over all 37 classes. The two must give
-the same labels; the speedup is measured on that subset.
+segments by a union-find over the pairs, the mean field as a dense (n, n) matrix
+product over all 37 classes for every iteration. The two must give the same labels (the
+CRF as configured, which may stop early, and the CRF run for every iteration, whose
+probabilities are compared too); the speedup is measured on that subset.
 """
 
 from __future__ import annotations
 
 import time
+from dataclasses import replace
 from typing import Any
 
 import numpy as np
@@ -71,6 +74,8 @@ def reference_crf(points, probs, counts, colors, config: CrfConfig) -> np.ndarra
             app = np.exp(-dp2 / (2 * theta_p**2) - dc2 / (2 * config.theta_color**2))
             smooth = np.exp(-dp2 / (2 * theta_p**2) - dn2 / (2 * config.theta_normal**2))
             W[i, j] += (config.w_app * app + config.w_smooth * smooth) / config.k
+    if config.w_segment > 0:
+        W += config.w_segment * reference_segments(d2, nb, normals, col, spacing, config)
     u = per_observation_log(probs, counts).astype(np.float64) * config.unary_weight
     q = np.exp(u - u.max(axis=1, keepdims=True))
     q /= q.sum(axis=1, keepdims=True)
@@ -80,6 +85,37 @@ def reference_crf(points, probs, counts, colors, config: CrfConfig) -> np.ndarra
         q = np.exp(logits - logits.max(axis=1, keepdims=True))
         q /= q.sum(axis=1, keepdims=True)
     return from_per_observation(logits.astype(np.float32), counts)
+
+
+def reference_segments(d2, nb, normals, col, spacing, config: CrfConfig) -> np.ndarray:
+    """The segment term's weights done directly: union-find over the k-NN pairs that
+    pass the segment tests, then ``1 / (|S| - 1)`` between every two points of a segment
+    of at least ``segment_min_points``. d2: (n, n) squared distances; nb: (n, k); normals,
+    col: (n, 3). Returns (n, n) float64."""
+    n = len(nb)
+    parent = list(range(n))
+
+    def root(i):
+        while parent[i] != i:
+            parent[i] = parent[parent[i]]
+            i = parent[i]
+        return i
+
+    for i in range(n):
+        for j in nb[i]:
+            near = np.sqrt(d2[i, j]) <= config.segment_distance * spacing
+            flat = abs(float(normals[i] @ normals[j])) >= config.segment_normal
+            same = float(np.sqrt(((col[i] - col[j]) ** 2).sum())) <= config.segment_color
+            if near and flat and same:
+                parent[root(i)] = root(j)
+    roots = np.array([root(i) for i in range(n)])
+    S = np.zeros((n, n))
+    for r in np.unique(roots):
+        members = np.flatnonzero(roots == r)
+        if len(members) >= config.segment_min_points:
+            S[np.ix_(members, members)] = 1.0 / (len(members) - 1)
+    np.fill_diagonal(S, 0.0)
+    return S
 
 
 def run(
@@ -103,6 +139,8 @@ def run(
         "cpu_seconds": round(cpu_s, 3),
         "points_per_second": round(len(points) / seconds),
         "active_classes": facts.get("active_classes"),
+        "iterations": facts.get("iterations"),
+        "segments": facts.get("segments"),
         "accuracy_before": round(float((probs.argmax(1) == truth).mean()), 4),
         "accuracy_after": round(float((out.argmax(1) == truth).mean()), 4),
     }
@@ -112,11 +150,13 @@ def run(
         sub = np.sort(rng.choice(len(points), m, replace=False))
         args = (points[sub], probs[sub], counts[sub], colors[sub])
         t = time.perf_counter()
-        mine, _ = crf_regularise(*args, None, cfg)
+        mine, facts_sub = crf_regularise(*args, None, cfg)
         t_mine = time.perf_counter() - t
         t = time.perf_counter()
         ref = reference_crf(*args, cfg)
         t_ref = time.perf_counter() - t
+        # the reference runs every iteration: so does this comparison of probabilities
+        same, _ = crf_regularise(*args, None, replace(cfg, tolerance=None))
         doc.update(
             {
                 "reference_points": m,
@@ -126,7 +166,13 @@ def run(
                 "labels_agree_with_reference": round(
                     float((mine.argmax(1) == ref.argmax(1)).mean()), 4
                 ),
-                "max_probability_difference": round(float(np.abs(mine - ref).max()), 4),
+                "labels_agree_with_reference_all_iterations": round(
+                    float((same.argmax(1) == ref.argmax(1)).mean()), 4
+                ),
+                "max_probability_difference_all_iterations": round(
+                    float(np.abs(same - ref).max()), 4
+                ),
+                "reference_iterations_run": facts_sub.get("iterations"),
             }
         )
     return doc

@@ -84,7 +84,7 @@ class CrfConfig:
     active_min: float = 1e-3
     normal_cell: float = 4.0
     tolerance: float | None = 1e-4
-    w_segment: float = 0.0
+    w_segment: float = 6.0
     segment_color: float = 20.0
     segment_normal: float = 0.9
     segment_distance: float = 3.0

@@ -179,6 +179,28 @@ def estimate_normals(points: np.ndarray, cell: float) -> np.ndarray:
     return vec[:, :, 0].astype(np.float32)[inv]
 
 
+def pair_features(
+    neighbours: np.ndarray, normals: np.ndarray, colors: np.ndarray | None
+) -> tuple[np.ndarray, np.ndarray | None]:
+    """For each point's neighbours, ``|n_i . n_j|`` clipped to 1 and ``|c_i - c_j|^2``
+    (None without colours): (N, k) float32 each. neighbours: (N, k); normals: (N, 3)
+    unit; colors: (N, 3) or None."""
+    n, k = neighbours.shape
+    cos = np.empty((n, k), np.float32)
+    dc2 = None if colors is None else np.empty((n, k), np.float32)
+    nrm = np.asarray(normals, np.float32)
+    col = None if colors is None else np.asarray(colors, np.float32)
+    step = 262_144
+    for s in range(0, n, step):
+        sl = slice(s, min(n, s + step))
+        nb = neighbours[sl]
+        np.minimum(np.abs(np.einsum("bi,bki->bk", nrm[sl], nrm[nb])), 1.0, out=cos[sl])
+        if col is not None:
+            dc = col[sl, None, :] - col[nb]
+            dc2[sl] = np.einsum("bki,bki->bk", dc, dc)
+    return cos, dc2
+
+
 def pairwise_weights(
     points: np.ndarray,
     dist: np.ndarray,
@@ -187,29 +209,28 @@ def pairwise_weights(
     colors: np.ndarray | None,
     config: CrfConfig,
     spacing: float,
+    features: tuple[np.ndarray, np.ndarray | None] | None = None,
 ) -> np.ndarray:
     """w_ij of the module docstring for each point's neighbours: (N, k) float32.
 
     points: (N, 3); dist, neighbours: (N, k) from :func:`knn`; normals: (N, 3) unit;
     colors: (N, 3) uint8 or None (then the appearance kernel is position only);
-    spacing: metres. A neighbour that is the point itself weighs 0.
+    spacing: metres; features: :func:`pair_features` when already computed. A neighbour
+    that is the point itself weighs 0.
     """
     n, k = neighbours.shape
     theta_p = config.position_scale * max(spacing, 1e-9)
     out = np.empty((n, k), np.float32)
     step = 262_144
-    nrm = np.asarray(normals, np.float32)
-    col = None if colors is None else np.asarray(colors, np.float32)
+    cos_all, dc2_all = features or pair_features(neighbours, normals, colors)
     for s in range(0, n, step):
         sl = slice(s, min(n, s + step))
         nb = neighbours[sl]
         gp = -(dist[sl].astype(np.float32) ** 2) / np.float32(2 * theta_p**2)
-        cos = np.abs(np.einsum("bi,bki->bk", nrm[sl], nrm[nb]))
-        gn = -2.0 * (1.0 - np.minimum(cos, 1.0)) / np.float32(2 * config.theta_normal**2)
+        gn = -2.0 * (1.0 - cos_all[sl]) / np.float32(2 * config.theta_normal**2)
         smooth = np.exp(gp + gn) * np.float32(config.w_smooth)
-        if col is not None:
-            dc = col[sl, None, :] - col[nb]
-            gc = -np.einsum("bki,bki->bk", dc, dc) / np.float32(2 * config.theta_color**2)
+        if dc2_all is not None:
+            gc = -dc2_all[sl] / np.float32(2 * config.theta_color**2)
             app = np.exp(gp + gc)
         else:
             app = np.exp(gp)
@@ -219,31 +240,39 @@ def pairwise_weights(
     return out
 
 
-def _softmax_rows(x: np.ndarray) -> np.ndarray:
-    x = x - x.max(axis=1, keepdims=True)
-    np.exp(x, out=x)
-    x /= x.sum(axis=1, keepdims=True)
-    return x
-
-
 def per_observation_log(probs: np.ndarray, counts: np.ndarray) -> np.ndarray:
     """``log P_i / max(n_i, 1)``, renormalised per row (log-softmax): (N, C) float32."""
-    lp = np.log(np.maximum(np.asarray(probs, np.float32), np.float32(1e-30)))
-    lp /= np.maximum(np.asarray(counts), 1).astype(np.float32)[:, None]
+    lp = np.maximum(np.asarray(probs, np.float32), np.float32(1e-30))
+    np.log(lp, out=lp)
+    lp *= (1 / np.maximum(np.asarray(counts), 1)).astype(np.float32)[:, None]
     lp -= lp.max(axis=1, keepdims=True)
     lp -= np.log(np.exp(lp).sum(axis=1, keepdims=True))
     return lp
 
 
-def from_per_observation(logq: np.ndarray, counts: np.ndarray) -> np.ndarray:
-    """Back to the fused scale: ``P ∝ exp(logq * max(n, 1))``, (N, C) float32."""
-    x = np.asarray(logq, np.float32) * np.maximum(np.asarray(counts), 1).astype(np.float32)[:, None]
-    return _softmax_rows(x)
+def from_per_observation(
+    logq: np.ndarray, counts: np.ndarray, overwrite: bool = False
+) -> np.ndarray:
+    """Back to the fused scale: ``P ∝ exp(logq * max(n, 1))``, (N, C) float32
+    (in ``logq``'s own memory with ``overwrite``, when it is float32)."""
+    n_obs = np.maximum(np.asarray(counts), 1).astype(np.float32)[:, None]
+    logq = np.asarray(logq, np.float32)
+    x = np.multiply(logq, n_obs, out=logq if overwrite else None)
+    x -= x.max(axis=1, keepdims=True)
+    np.exp(x, out=x)
+    x /= x.sum(axis=1, keepdims=True)
+    return x
 
 
 def _softmax_restricted(logits, rest, send, out=None):
     """Q of the columns of ``logits`` (N, A) when the rest of each row's mass is
-    ``exp(rest)`` (N,), times ``send`` (N, 1): (N, A) float32 (in ``out`` when given)."""
+    ``exp(rest)`` (N,) (None: no rest), times ``send`` (N, 1): (N, A) float32 (in
+    ``out`` when given)."""
+    if rest is None:  # every class is a column
+        q = np.subtract(logits, logits.max(axis=1, keepdims=True), out=out)
+        np.exp(q, out=q)
+        q *= send / q.sum(axis=1, keepdims=True)
+        return q
     m = np.maximum(logits.max(axis=1), rest)
     q = np.subtract(logits, m[:, None], out=out)
     np.exp(q, out=q)
@@ -270,6 +299,7 @@ def geometric_segments(
     members: np.ndarray,
     spacing: float,
     config: CrfConfig,
+    features: tuple[np.ndarray, np.ndarray | None] | None = None,
 ) -> np.ndarray:
     """Segments of the cloud, whatever its labels: the connected components of the k-NN
     graph cut to the edges between members closer than ``segment_distance`` spacings,
@@ -277,7 +307,8 @@ def geometric_segments(
     colours) and whose normals meet at ``|n_i . n_j| >= segment_normal``.
 
     dist, neighbours: (N, k) from :func:`knn`; normals: (N, 3) unit; colors: (N, 3) or
-    None; members: (N,) bool, the points that may join a segment. Returns (N,) int64
+    None; members: (N,) bool, the points that may join a segment; features:
+    :func:`pair_features` when already computed. Returns (N,) int64
     segment ids, -1 for points outside any segment of ``segment_min_points`` or more.
     """
     from scipy.sparse import csr_matrix
@@ -287,17 +318,10 @@ def geometric_segments(
     keep = dist <= np.float32(config.segment_distance * spacing)
     keep &= members[:, None] & members[neighbours]
     keep &= neighbours != np.arange(n)[:, None]
-    step = 262_144
-    nrm = np.asarray(normals, np.float32)
-    col = None if colors is None else np.asarray(colors, np.float32)
-    for s in range(0, n, step):
-        sl = slice(s, min(n, s + step))
-        nb = neighbours[sl]
-        cos = np.abs(np.einsum("bi,bki->bk", nrm[sl], nrm[nb]))
-        keep[sl] &= cos >= np.float32(config.segment_normal)
-        if col is not None:
-            dc = col[sl, None, :] - col[nb]
-            keep[sl] &= np.einsum("bki,bki->bk", dc, dc) <= np.float32(config.segment_color**2)
+    cos, dc2 = features or pair_features(neighbours, normals, colors)
+    keep &= cos >= np.float32(config.segment_normal)
+    if dc2 is not None:
+        keep &= dc2 <= np.float32(config.segment_color**2)
     graph = csr_matrix(
         (keep.ravel().astype(np.int8), neighbours.ravel(), np.arange(0, n * k + 1, k)),
         shape=(n, n),
@@ -365,7 +389,7 @@ def mean_field(
     if iterations == 0 or n == 0 or not senders.any():
         return unary.copy(), {"active": 0, "iterations": 0}
     send = senders.astype(np.float32)[:, None]
-    q = _softmax_restricted(unary, np.full(n, -np.inf, np.float32), send)  # softmax(u)
+    q = _softmax_restricted(unary, None, send)  # softmax(u)
     active = np.flatnonzero(q.max(axis=0) >= active_min)
     a = len(active)
     if a < c:
@@ -374,7 +398,7 @@ def mean_field(
         rest = _logsumexp_rows(unary[:, inactive])
         q = _softmax_restricted(ua, rest, send)
     else:
-        ua, rest = unary, np.full(n, -np.inf, np.float32)
+        ua, rest = unary, None
     weights = np.asarray(weights, np.float32)
     w = csr_matrix((weights.ravel(), neighbours.ravel(), np.arange(0, n * k + 1, k)), shape=(n, n))
     seg_op = None
@@ -465,12 +489,14 @@ def _crf_ordered(points, probs, counts, colors, normals, cfg: CrfConfig):
     else:
         normals = np.asarray(normals, np.float32)
         normals = normals / np.maximum(np.linalg.norm(normals, axis=1, keepdims=True), 1e-12)
-    weights = pairwise_weights(points, dist, nb, normals, colors, cfg, spacing)
+    features = pair_features(nb, normals, colors)
+    weights = pairwise_weights(points, dist, nb, normals, colors, cfg, spacing, features)
     seen = counts > 0
     unary = per_observation_log(probs, counts) * np.float32(cfg.unary_weight)
     segments = None
     if cfg.w_segment > 0:
-        segments = geometric_segments(dist, nb, normals, colors, seen, spacing, cfg)
+        segments = geometric_segments(dist, nb, normals, colors, seen, spacing, cfg, features)
+    del features
     logq, mf = mean_field(
         unary,
         weights,
@@ -483,7 +509,7 @@ def _crf_ordered(points, probs, counts, colors, normals, cfg: CrfConfig):
         cfg.w_segment,
     )
     del unary
-    out = from_per_observation(logq, counts)
+    out = from_per_observation(logq, counts, overwrite=True)
     out[~seen] = probs[~seen]
     changed = int((out[seen].argmax(axis=1) != probs[seen].argmax(axis=1)).sum())
     return out, {

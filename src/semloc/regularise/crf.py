@@ -492,7 +492,9 @@ def _crf_ordered(points, probs, counts, colors, normals, cfg: CrfConfig):
     features = pair_features(nb, normals, colors)
     weights = pairwise_weights(points, dist, nb, normals, colors, cfg, spacing, features)
     seen = counts > 0
-    unary = per_observation_log(probs, counts) * np.float32(cfg.unary_weight)
+    unary = per_observation_log(probs, counts)
+    if cfg.unary_weight != 1:
+        unary *= np.float32(cfg.unary_weight)
     segments = None
     if cfg.w_segment > 0:
         segments = geometric_segments(dist, nb, normals, colors, seen, spacing, cfg, features)
@@ -510,8 +512,9 @@ def _crf_ordered(points, probs, counts, colors, normals, cfg: CrfConfig):
     )
     del unary
     out = from_per_observation(logq, counts, overwrite=True)
-    out[~seen] = probs[~seen]
-    changed = int((out[seen].argmax(axis=1) != probs[seen].argmax(axis=1)).sum())
+    if not seen.all():
+        out[~seen] = probs[~seen]
+    changed = int(np.count_nonzero((out.argmax(axis=1) != probs.argmax(axis=1)) & seen))
     return out, {
         "points": n,
         "spacing": round(spacing, 5),

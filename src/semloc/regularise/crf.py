@@ -186,18 +186,24 @@ def pair_features(
     (None without colours): (N, k) float32 each. neighbours: (N, k); normals: (N, 3)
     unit; colors: (N, 3) or None."""
     n, k = neighbours.shape
-    cos = np.empty((n, k), np.float32)
-    dc2 = None if colors is None else np.empty((n, k), np.float32)
-    nrm = np.asarray(normals, np.float32)
-    col = None if colors is None else np.asarray(colors, np.float32)
-    step = 262_144
-    for s in range(0, n, step):
-        sl = slice(s, min(n, s + step))
-        nb = neighbours[sl]
-        np.minimum(np.abs(np.einsum("bi,bki->bk", nrm[sl], nrm[nb])), 1.0, out=cos[sl])
-        if col is not None:
-            dc = col[sl, None, :] - col[nb]
-            dc2[sl] = np.einsum("bki,bki->bk", dc, dc)
+    normals = np.asarray(normals)
+    colors = None if colors is None else np.asarray(colors)
+    nb = neighbours.astype(np.int32) if n < 2**31 else neighbours
+    # one channel at a time: 1-D gathers are much cheaper than gathering (N, k, 3) rows
+    cos = np.zeros((n, k), np.float32)
+    for ch in range(3):
+        v = np.ascontiguousarray(normals[:, ch], np.float32)
+        cos += v.take(nb) * v[:, None]
+    np.abs(cos, out=cos)
+    np.minimum(cos, 1.0, out=cos)
+    dc2 = None
+    if colors is not None:
+        dc2 = np.zeros((n, k), np.float32)
+        for ch in range(3):
+            v = np.ascontiguousarray(colors[:, ch], np.float32)
+            diff = v.take(nb) - v[:, None]
+            diff *= diff
+            dc2 += diff
     return cos, dc2
 
 

@@ -20,11 +20,19 @@ with fused probabilities ``P_i`` (C,) from ``n_i`` observations:
   nearest-neighbour spacing, so the kernels cover the same number of points whatever the
   density; dividing by ``k`` makes the total pull on a point at most ``w_app + w_smooth``
   whatever ``k``.
-* **Mean field.** ``Q_i ∝ exp(u_i + Σ_{j ∈ kNN(i)} w_ij Q_j)``, ``iterations`` times from
-  ``Q = softmax(u)``: the dense update's message ``Σ_j k(f_i, f_j) Q_j`` with the sum cut to
-  the neighbours (the kernels vanish further away), computed as one sparse (N, N) x (N, A)
-  product per iteration (``scipy.sparse``, CSR with exactly k entries a row). Only points
-  that were observed send messages; unobserved points keep their input row.
+* **Segments (a second, coarser scale).** The observed points are cut into geometric
+  segments whatever their labels (:func:`geometric_segments`: k-NN components kept to
+  near neighbours of one colour and one surface), and every two points of a segment
+  ``S`` of at least ``segment_min_points`` are joined by a Potts weight
+  ``w_segment / (|S| - 1)``: each point hears the mean belief of the rest of its segment.
+* **Mean field.** ``Q_i ∝ exp(u_i + Σ_{j ∈ kNN(i)} w_ij Q_j + w_s/(|S_i|-1) Σ_{j ∈ S_i,
+  j != i} Q_j)``, at most ``iterations`` times from ``Q = softmax(u)``, stopping once an
+  update changes at most ``tolerance`` of the labels: the dense update's message
+  ``Σ_j k(f_i, f_j) Q_j`` with the sum cut to the neighbours (the kernels vanish further
+  away), computed as one sparse (N, N) x (N, A) product per iteration (``scipy.sparse``,
+  CSR with exactly k entries a row), plus two thin products with the (N, G) segment
+  indicator. Only points that were observed send messages; unobserved points keep their
+  input row.
 * **Active classes.** Messages are computed for the ``A`` classes that some observed
   point holds with per-observation probability >= ``active_min`` (a room holds 10-20 of the
   37); the others get no message, an error below ``(w_app + w_smooth) * active_min`` nats.

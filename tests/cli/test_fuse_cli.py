@@ -274,6 +274,7 @@ def test_fuse_regularise_crf_keeps_raw_probs(scan, capsys):
         (["--regularise", "dense"], "--regularise"),
         (["--regularise", "crf", "--crf-k", "0"], "k"),
         (["--regularise", "crf", "--crf-iterations", "-2"], "iterations"),
+        (["--regularise", "crf", "--crf-segment-weight", "-1"], "w_segment"),
         (["--confidence-temperature", "0"], "--confidence-temperature"),
         (["--floor", "2"], "--floor"),
     ],

@@ -51,8 +51,16 @@ def fuse(
     ] = False,
     crf_k: Annotated[int, typer.Option("--crf-k", help="CRF neighbours per point.")] = 8,
     crf_iterations: Annotated[
-        int, typer.Option("--crf-iterations", help="CRF mean-field iterations.")
+        int, typer.Option("--crf-iterations", help="CRF mean-field iterations (at most).")
     ] = 8,
+    crf_segment_weight: Annotated[
+        float,
+        typer.Option(
+            "--crf-segment-weight",
+            help="Weight of the CRF's segment term: points of one geometric segment (one "
+            "colour, one surface) pull towards its mean label (0: off).",
+        ),
+    ] = 6.0,
     confidence_temperature: Annotated[
         float | None,
         typer.Option(
@@ -83,7 +91,7 @@ def fuse(
         )
     if not 0 < floor < 1:
         raise InputError(f"--floor must lie in (0, 1), found {floor}")
-    crf = CrfConfig(k=crf_k, iterations=crf_iterations)
+    crf = CrfConfig(k=crf_k, iterations=crf_iterations, w_segment=crf_segment_weight)
     total = len(list((scan / "semantics").glob("*.npz")))
     with progress(total or None, "fusing frames", disable=json_out) as (bar, task):
         doc = fuse_scan(

@@ -13,7 +13,7 @@ from .common import err_console, print_json, progress
 
 # the loop closer's default (semloc.loop.recognise.RecogniseConfig.min_shared; a test
 # keeps the two equal), here so that --help needs no import of the matching stages
-MIN_SHARED = 0.0
+MIN_SHARED = 0.3
 
 JsonOpt = Annotated[
     bool, typer.Option("--json", help="Print one JSON document on stdout (off by default).")

@@ -50,7 +50,7 @@ class RecogniseConfig:
     same_place_m: float = 1.0
     same_place_deg: float = 15.0
     top_k: int = 5
-    min_shared: float = 0.0
+    min_shared: float = 0.3
     shared_voxel: float = 0.2
 
     def __post_init__(self) -> None:

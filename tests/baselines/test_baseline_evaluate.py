@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import contextlib
+import io
 import json
 
 import pytest
@@ -19,12 +21,21 @@ def dataset(tmp_path_factory):
     return out
 
 
-def test_geometry_and_oracle_rows_and_json_keys(dataset, capsys, tmp_path):
-    capsys.readouterr()
-    code = main(["evaluate", str(dataset), "--baselines", "geometry,oracle", "--workers", "1",
-                 "--out", str(tmp_path / "rep"), "--json"])  # fmt: skip
+@pytest.fixture(scope="module")
+def serial_run(dataset, tmp_path_factory):
+    """(the --json document, the --out folder) of `evaluate --baselines geometry,oracle`
+    in this process, once for the tests that read it."""
+    rep = tmp_path_factory.mktemp("bl-rep") / "rep"
+    out = io.StringIO()
+    with contextlib.redirect_stdout(out):
+        code = main(["evaluate", str(dataset), "--baselines", "geometry,oracle",
+                     "--workers", "1", "--out", str(rep), "--json"])  # fmt: skip
     assert code == 0
-    doc = json.loads(capsys.readouterr().out)
+    return json.loads(out.getvalue()), rep
+
+
+def test_geometry_and_oracle_rows_and_json_keys(serial_run):
+    doc, rep = serial_run
     d = doc["descriptors"]
     assert {"bosw", "boswp", "joint", "graph", "default", "geometry", "oracle"} <= d.keys()
     for name in ("default", "geometry", "oracle"):
@@ -43,7 +54,7 @@ def test_geometry_and_oracle_rows_and_json_keys(dataset, capsys, tmp_path):
     assert names[-2:] == ["geometry", "oracle"]
     head, rows = cell_rows(doc)
     assert head[2:] == list(d) and {r[0] for r in rows} <= {"aliased", "unique"}
-    page = (tmp_path / "rep" / "report.html").read_text()
+    page = (rep / "report.html").read_text()
     assert "Every method by twins" in page and "<td>oracle</td>" in page
     assert "By condition" not in page  # the facets replace it
     assert [k for k, _ in report_tables(doc)] == ["by_case", "by_twins"]
@@ -121,18 +132,18 @@ def test_baselines_on_dask_give_the_serial_result(dataset, tmp_path):
     assert sum(o.correct for o in serial["oracle"].outcomes) > 0
 
 
-def test_evaluate_scheduler_runs_the_baselines_on_dask(dataset, capsys):
+def test_evaluate_scheduler_runs_the_baselines_on_dask(dataset, serial_run, capsys):
     """The CLI hands one client to the queries and the baselines: the same summary as
     without --scheduler."""
     distributed = pytest.importorskip("distributed", reason="needs semloc[dask]")
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=False,
                                   protocol="tcp", host="127.0.0.1",
                                   dashboard_address=None) as cluster:  # fmt: skip
-        docs = []
-        for extra in (["--workers", "1"], ["--scheduler", cluster.scheduler_address]):
-            args = ["evaluate", str(dataset), "--baselines", "geometry,oracle", "--json"]
-            assert main([*args, *extra]) == 0
-            docs.append(json.loads(capsys.readouterr().out))
+        docs = [{k: v for k, v in serial_run[0].items() if k != "files"}]  # no --out here
+        capsys.readouterr()
+        args = ["evaluate", str(dataset), "--baselines", "geometry,oracle", "--json"]
+        assert main([*args, "--scheduler", cluster.scheduler_address]) == 0
+        docs.append(json.loads(capsys.readouterr().out))
         with distributed.Client(cluster) as c:
             prefixes = c.run_on_scheduler(
                 lambda dask_scheduler: sorted(dask_scheduler.task_prefixes)

@@ -20,11 +20,13 @@ import time
 from pathlib import Path
 
 import pytest
-from fuzz_support import make_labelled_scan
+from fuzz_support import FUZZ_EXAMPLES, make_labelled_scan
 
 pytestmark = pytest.mark.slow
 
-TRIALS = 20
+# kills per run: 8 under `make test` (4 at COMMIT, 4 at random moments), 40 under
+# `make fuzz` (SEMLOC_FUZZ_EXAMPLES of 100 or more)
+TRIALS = 8 if FUZZ_EXAMPLES < 100 else 40
 
 # The child: `semloc` with, when SEMLOC_TEST_KILL_AT_COMMIT=K, a SIGKILL of itself as the
 # K-th COMMIT statement starts (the transaction is complete, the commit not yet done).

@@ -191,17 +191,6 @@ def relocalise(
         Path,
         typer.Argument(help="A scan folder, or a short sequence folder (fused into one submap)."),
     ],
-    min_shared: Annotated[
-        float | None,
-        typer.Option(
-            "--min-shared",
-            min=0.0,
-            max=1.0,
-            show_default=False,
-            help="Refuse a loop whose two submaps, placed by its pose, share less than "
-            f"this share of the smaller one's 0.2 m voxels (0: no test). Default: {MIN_SHARED}.",
-        ),
-    ] = None,
     model: ModelOpt = "sim",
     seed: Annotated[int, typer.Option("--seed", help="Seed of the simulated segmenter.")] = 0,
     top_k: Annotated[int, typer.Option("--top-k", min=1, help="Candidates listed.")] = 5,

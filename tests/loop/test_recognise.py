@@ -8,7 +8,8 @@ import pytest
 
 from semloc.describe import describe_cloud
 from semloc.geometry import pose_error, rigid, so3_exp, transform
-from semloc.loop.recognise import RecogniseConfig, SubmapStore, recognise
+from semloc.loop.recognise import LOOP_MATCH, RecogniseConfig, SubmapStore, recognise
+from semloc.matching.config import DEFAULT
 
 UP = np.array([0.0, 0.0, 1.0])
 
@@ -71,21 +72,18 @@ def test_shared_space_of_a_revisit_and_the_min_shared_gate(room):
     # (voxel boundaries cut a few surface cells differently after the 0.5 rad turn)
     assert m is not None and 0.8 < m.shared <= 1.0
     assert m.document["shared"] == pytest.approx(m.shared, abs=1e-4)
+
     # the same match, refused when more shared space is asked than the two have
-    strict = RecogniseConfig(min_shared=min(1.0, m.shared + 0.01))
+    def asking(share):
+        return RecogniseConfig(match=LOOP_MATCH.updated({"accept": {"min_shared": share}}))
+
+    strict = asking(min(1.0, m.shared + 0.01))
     assert recognise(query, store.labelled_cloud(q, labs), store, strict) is None
-    loose = RecogniseConfig(min_shared=m.shared - 0.01)
+    loose = asking(m.shared - 0.01)
     assert recognise(query, store.labelled_cloud(q, labs), store, loose) is not None
-
-
-def test_min_shared_is_validated():
-    from semloc.errors import InputError
-
-    with pytest.raises(InputError, match="min_shared"):
-        RecogniseConfig(min_shared=1.5)
 
 
 def test_loop_cli_default_is_the_library_default():
     from semloc.cli.loop import MIN_SHARED
 
-    assert RecogniseConfig().min_shared == MIN_SHARED
+    assert RecogniseConfig().match.accept.min_shared == MIN_SHARED == DEFAULT.accept.min_shared

@@ -14,6 +14,7 @@ from semloc.matching.matcher import (
     ListStore,
     Matcher,
     accept_alignment,
+    shared_space,
     split_shortlist,
     weak_shortlist,
 )
@@ -87,6 +88,44 @@ def test_full_views_decide_alike_on_either_measure():
         assert got["object"] == got["covisible"]
 
 
+def test_accept_alignment_needs_the_shared_space():
+    acc = AcceptConfig(min_covisible=0.28, overlap_ratio=0.6, min_shared=0.3)
+    assert accept_alignment(_r(0.5, 0.5), {}, GROUPS, 0, acc, shared=0.3)
+    assert not accept_alignment(_r(0.5, 0.5), {}, GROUPS, 0, acc, shared=0.29)
+    # 0 (no test) accepts whatever the clouds share
+    assert accept_alignment(_r(0.5, 0.5), {}, GROUPS, 0, AcceptConfig(), shared=0.0)
+
+
+def _cloud(points):
+    from semloc.matching.icp import LabelledCloud
+
+    points = np.asarray(points, float)
+    return LabelledCloud(points, np.full(len(points), 5), 0.05)
+
+
+def test_shared_space_by_hand():
+    # 1 m voxels. target: voxels x = 0, 1, 2, 3 (y = z = 0.5). source: x = 0.5, 1.5 and
+    # 7.5, 8.5, 9.5 before the pose. Moved by +1.5 m in x: voxels 2, 3, 9, 10, 11; two in
+    # common; the smaller set has 4 voxels: 2/4.
+    target = _cloud([[x + 0.5, 0.5, 0.5] for x in range(4)])
+    source = _cloud([[x, 0.5, 0.5] for x in (0.5, 1.5, 7.5, 8.5, 9.5)])
+    pose = np.eye(4)
+    pose[0, 3] = 1.5
+    assert shared_space(source, target, pose, 1.0) == pytest.approx(2 / 4)
+    # at the identity, the source's 0.5 and 1.5 fall in voxels 0 and 1: also 2/4
+    assert shared_space(source, target, np.eye(4), 1.0) == pytest.approx(2 / 4)
+    # moved far away: nothing shared; onto itself: everything
+    pose[0, 3] = 100.0
+    assert shared_space(source, target, pose, 1.0) == 0.0
+    assert shared_space(target, target, np.eye(4), 1.0) == 1.0
+
+
+@pytest.mark.parametrize(("key", "value"), [("min_shared", 1.5), ("shared_voxel", 0.0)])
+def test_shared_options_are_checked(key, value):
+    with pytest.raises(InputError, match=rf"accept\.{key}"):
+        MatchConfig.from_json({"accept": {key: value}})
+
+
 def test_rival_on_is_checked():
     with pytest.raises(InputError, match=r"accept\.rival_on"):
         MatchConfig.from_json({"accept": {"rival_on": "walls"}})
@@ -146,6 +185,7 @@ def _run(places, query, monkeypatch, covisible, **align):
 
     monkeypatch.setattr(Matcher, "align_clouds", fake_align)
     monkeypatch.setattr(matcher_module, "icp", fake_icp)
+    monkeypatch.setattr(matcher_module, "shared_space", lambda *a: 1.0)
     cfg = DEFAULT.updated({"align": {"per_place": 1, **align}})
     index = PlaceIndex.from_places(places)
     store = ListStore(places, lambda i: PLACES[i])  # a "cloud" is the place's name

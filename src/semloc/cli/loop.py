@@ -11,8 +11,9 @@ import typer
 from ..errors import InputError
 from .common import err_console, print_json, progress
 
-# the loop closer's default (semloc.loop.recognise.RecogniseConfig.min_shared; a test
-# keeps the two equal), here so that --help needs no import of the matching stages
+# the decision's default (semloc.matching.config.DEFAULT.accept.min_shared, which the loop
+# closer's LOOP_MATCH keeps; a test keeps the two equal), here so that --help needs no
+# import of the matching stages
 MIN_SHARED = 0.3
 
 JsonOpt = Annotated[
@@ -125,7 +126,7 @@ def loop(
     """
     from ..loop.closer import GateConfig, LoopConfig
     from ..loop.posegraph import GraphConfig, OdometryNoise
-    from ..loop.recognise import RecogniseConfig
+    from ..loop.recognise import LOOP_MATCH, RecogniseConfig
     from ..loop.run import run_sequence
     from ..loop.submaps import SubmapConfig
 
@@ -141,7 +142,9 @@ def loop(
     graph = GraphConfig(kernel=kernel, odometry=OdometryNoise(t0, t1, r0, r1))
     cfg = LoopConfig(
         submap=sub, graph=graph, gate=GateConfig(enabled=gate),
-        recognise=RecogniseConfig(min_shared=MIN_SHARED if min_shared is None else min_shared),
+        recognise=RecogniseConfig() if min_shared is None else RecogniseConfig(
+            match=LOOP_MATCH.updated({"accept": {"min_shared": min_shared}})
+        ),
     )  # fmt: skip
     with progress(None, "loop") as (bar, task):
         doc = run_sequence(

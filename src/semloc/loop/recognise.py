@@ -25,7 +25,6 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..geometry.voxels import shared_fraction, voxel_set
 from ..matching.config import DEFAULT, MatchConfig
 from ..matching.icp import IcpConfig, IcpResult, LabelledCloud
 from ..types import ScanDescription
@@ -43,21 +42,13 @@ class RecogniseConfig:
     alignments put the query's anchor within this distance and angle of each other in
     the odometry frame are the same place (1.0 m, 15 degrees: far more than a true
     alignment's error, far less than a look-alike elsewhere in the building);
-    min_shared, shared_voxel: the share of the smaller submap's voxels (metres) that
-    the two must have in common once aligned (module docstring; 0: no test)."""
+    the share of the smaller submap's voxels the two must have in common once aligned
+    is the decision's own test (``match.accept.min_shared``, 0.3, and ``shared_voxel``)."""
 
     match: MatchConfig = LOOP_MATCH
     same_place_m: float = 1.0
     same_place_deg: float = 15.0
     top_k: int = 5
-    min_shared: float = 0.3
-    shared_voxel: float = 0.2
-
-    def __post_init__(self) -> None:
-        from ..configs import check
-
-        check(0 <= self.min_shared <= 1, "recognise.min_shared must lie in [0, 1]")
-        check(self.shared_voxel > 0, "recognise.shared_voxel must be > 0")
 
 
 @dataclass
@@ -205,15 +196,8 @@ def recognise(
     if rival > cfg.match.accept.overlap_ratio * overlap:
         doc["accepted"], doc["match"] = False, None
         return None
-    target_cloud = store.cloud(best_row)
-    shared = shared_fraction(
-        voxel_set(query_cloud.points, final.pose, cfg.shared_voxel),
-        voxel_set(target_cloud.points, np.eye(4), cfg.shared_voxel),
-    )
+    shared = float(decision.shared)
     doc["shared"] = round(shared, 4)
-    if shared < cfg.min_shared:
-        doc["accepted"], doc["match"] = False, None
-        return None
     return LoopMatch(
         query=query.scan,
         target=store.names[best_row],

@@ -191,6 +191,10 @@ class AcceptConfig:
     rival_on: what that runner-up test compares: ``object`` (the object overlaps) or
       ``covisible`` (the co-visible overlaps: fair to partial views, see
       :func:`semloc.matching.matcher.accept_alignment`).
+    min_shared, shared_voxel: aligned on the clouds, a match needs this share of the
+      smaller cloud's voxels of side ``shared_voxel`` (metres) occupied by both once
+      aligned (:func:`semloc.geometry.voxels.shared_fraction`): a look-alike aligned on a
+      few objects of another room leaves most of its space outside that room.
     """
 
     rule: str = "ratio"
@@ -205,16 +209,19 @@ class AcceptConfig:
     min_covisible: float = 0.0
     overlap_ratio: float = 1.0
     rival_on: str = "object"
+    min_shared: float = 0.0
+    shared_voxel: float = 0.2
 
     def __post_init__(self) -> None:
         check_choice("accept.rule", self.rule, ("ratio", "margin", "probability"))
         check_choice("accept.rival_on", self.rival_on, ("object", "covisible"))
-        for name in ("min_prob", "min_fraction", "min_overlap", "min_covisible"):
+        for name in ("min_prob", "min_fraction", "min_overlap", "min_covisible", "min_shared"):
             v = getattr(self, name)
             check(0 <= v <= 1, f"accept.{name}={v!r} must lie in [0, 1]")
         check(self.max_ratio >= 0, "accept.max_ratio must be >= 0")
         check(self.overlap_ratio >= 0, "accept.overlap_ratio must be >= 0")
         check(self.min_inliers >= 0, "accept.min_inliers must be >= 0")
+        check(self.shared_voxel > 0, "accept.shared_voxel must be > 0")
 
 
 @dataclass(frozen=True)
@@ -273,7 +280,10 @@ PAPER = MatchConfig()
 # by score in turn, 2 scans each, are registered and ICP-refined; the best-overlapping
 # one needs 28% of its co-visible object points to agree, and no other place an object
 # overlap above 0.6 times its own (chosen on the calibration seed and a rendered
-# calibration set, seed 100: docs/graph.md); the pose is the ICP one. Weights and
+# calibration set, seed 100: docs/graph.md), and the two clouds must share 30% of the
+# smaller one's 0.2 m voxels once aligned (the loop closer's test, chosen on the loop
+# walk of seed 1; no true match under 0.38 on the calibration sets: docs/benchmarks.md);
+# the pose is the ICP one. Weights and
 # thresholds come from
 # `semloc sim cal --rooms 80 --scans 3 --seed 100 --once 0.4` then
 # `semloc calibrate cal --verify-tol 0.1 --max-false-accept 0.01`, and are tested on
@@ -295,6 +305,7 @@ DEFAULT = MatchConfig(
         min_inliers=2,
         min_covisible=0.28,
         overlap_ratio=0.6,
+        min_shared=0.3,
     ),
 )
 

@@ -72,6 +72,7 @@ def query_document(match: Any) -> dict[str, Any]:
             "overlap": round(float(r.overlap), 4),
             "object_overlap": _round_or_none(r.object_overlap),  # what the decision uses
             "covisible_overlap": _round_or_none(r.covisible_overlap),
+            "shared": _round_or_none(decision.shared),
             "rmse": float(r.rmse),
             "iterations": int(r.iterations),
             "converged": bool(r.converged),

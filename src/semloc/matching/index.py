@@ -270,6 +270,7 @@ class Decision:
     refinement: Any = None  # IcpResult of ``best`` when its pose was refined
     graph: dict[int, Any] = field(default_factory=dict)  # candidate -> GraphMatch
     screened: dict[int, Any] = field(default_factory=dict)  # candidate -> IcpResult (dense)
+    shared: float = float("nan")  # space shared with ``best`` once aligned (dense)
 
 
 @dataclass

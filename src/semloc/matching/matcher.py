@@ -28,6 +28,7 @@ from typing import Any, Protocol, runtime_checkable
 import numpy as np
 
 from ..geometry import rigid, rotation_between
+from ..geometry.voxels import shared_fraction, voxel_set
 from ..types import ScanDescription
 from .calibrate import sigmoid
 from .config import DEFAULT, AcceptConfig, MatchConfig, get_preset
@@ -300,7 +301,8 @@ class Matcher:
         """Every verified candidate that passed the loose object check is refined from
         its RANSAC pose (the ``align.top`` with the highest inlier fraction); the one
         whose query object points overlap it most wins, and is kept iff that overlap
-        >= ``accept.min_overlap``. No candidate cloud: the strict object check decides."""
+        >= ``accept.min_overlap`` and the space the two share (:func:`shared_space`) >=
+        ``accept.min_shared``. No candidate cloud: the strict object check decides."""
         cfg, acc = self.config, self.config.accept
         v = d.verification
         if not d.accepted or v is None or v.pose is None or d.best is None:
@@ -322,11 +324,13 @@ class Matcher:
         if not tried:
             return replace(d, accepted=bool(v.fraction >= acc.min_fraction))
         overlap, best_i, w, r = max(tried, key=lambda t: (t[0], -t[1]))
+        shared = shared_space(query_cloud, cands.cloud(best_i), r.pose, acc.shared_voxel)
         return replace(
             self._promote(d, best_i, scores, groups, top_k),
-            accepted=bool(overlap >= acc.min_overlap),
+            accepted=bool(overlap >= acc.min_overlap and shared >= acc.min_shared),
             verification=replace(w, pose=r.pose),
             refinement=r,
+            shared=shared,
         )
 
     # -- align: dense (global registration, screen, one full ICP)
@@ -379,7 +383,8 @@ class Matcher:
         final = icp(query_cloud, cands.cloud(best_i), screened[best_i].pose, cfg.align.icp, up=up)
         if not _overlap(final) >= _overlap(screened[best_i]) - cfg.align.max_drop:
             final = screened[best_i]  # the full ICP drifted off: keep the screen
-        accepted = accept_alignment(final, screened, groups, best_i, acc)
+        shared = shared_space(query_cloud, cands.cloud(best_i), final.pose, acc.shared_voxel)
+        accepted = accept_alignment(final, screened, groups, best_i, acc, shared=shared)
         v = d.verified.get(best_i)
         if v is None:
             v = Verification(0, 0.0, final.pose, np.zeros((0, 2), np.int64), float("nan"))
@@ -389,6 +394,7 @@ class Matcher:
             verification=replace(v, pose=final.pose),
             refinement=final,
             screened=screened,
+            shared=shared,
         )
 
     def align_clouds(
@@ -534,15 +540,18 @@ def accept_alignment(
     groups: np.ndarray,
     best: int,
     accept: AcceptConfig,
+    shared: float = 1.0,
 ) -> bool:
     """The accept stage of a dense alignment: candidate ``best``, refined to ``final``,
     against the best screened alignment of every other place (``screened``: candidate
     -> result; groups: place code by candidate).
 
     Accepted iff its object overlap >= ``min_overlap``, its co-visible overlap >=
-    ``min_covisible`` and the runner-up place's best measure <= ``overlap_ratio`` times
-    its own, the measure being ``accept.rival_on``: ``object`` (the object overlap) or
-    ``covisible`` (the co-visible overlap, the share of the object points lying where
+    ``min_covisible``, the space the two clouds share once aligned (``shared``, from
+    :func:`shared_space`) >= ``min_shared``, and the runner-up place's best measure <=
+    ``overlap_ratio`` times its own, the measure being ``accept.rival_on``: ``object``
+    (the object overlap) or ``covisible`` (the co-visible overlap, the share of the
+    object points lying where
     the other side saw the room that agree: it does not fall with how little two
     partial views share, so two partial views of one room are judged against an
     impostor as two full views are; on full views both measures are the same)."""
@@ -555,7 +564,20 @@ def accept_alignment(
     return bool(
         _overlap(final) >= accept.min_overlap
         and _covisible(final) >= accept.min_covisible
+        and shared >= accept.min_shared
         and rival <= accept.overlap_ratio * own
+    )
+
+
+def shared_space(
+    source: LabelledCloud, target: LabelledCloud, pose: np.ndarray, voxel: float
+) -> float:
+    """The share of the smaller cloud's voxels of side ``voxel`` (metres) that both
+    occupy once ``source`` is moved by ``pose`` ((4, 4) source -> target): 1 for two
+    views of one room that saw the same space, near 0 for a look-alike whose few
+    aligned objects leave the rest of it outside the other room."""
+    return shared_fraction(
+        voxel_set(source.points, pose, voxel), voxel_set(target.points, np.eye(4), voxel)
     )
 
 

@@ -95,3 +95,25 @@ def test_fallback_without_numba(monkeypatch):
     assert np.array_equal(np.isfinite(fast[0]), np.isfinite(slow[0]))
     ok = np.isfinite(fast[0])
     np.testing.assert_allclose(fast[0][ok], slow[0][ok], atol=1e-12)
+
+
+@pytest.mark.parametrize("radius", [0.05, 0.1, 0.25])
+def test_ties_and_cube_boundaries_match_brute_force(radius):
+    """Points on a lattice that the cubes' faces pass through, queried from lattice
+    points and midpoints: many partners exactly as far as each other, some across a
+    face. The nearest (and, among equals, the lowest index) is found, whichever cube it
+    lies in, so skipping cubes further than the best partner loses nothing."""
+    rng = np.random.default_rng(7)
+    lattice = np.stack(np.meshgrid(*[np.arange(0, 1.0001, 0.05)] * 3), -1).reshape(-1, 3)
+    pts = lattice[rng.permutation(len(lattice))[:3000]]
+    lab = rng.integers(0, 2, len(pts))
+    x = np.vstack([lattice[:500], lattice[:500] + 0.025, lattice[:500] + [0.025, 0, 0]])
+    xl = rng.integers(0, 2, len(x))
+    d, j = RadiusGrid(pts, lab, radius).query(x, xl)
+    r2 = np.nextafter(radius**2, np.inf)
+    dd = ((x[:, None, :] - pts[None, :, :]) ** 2).sum(-1)
+    dd[(xl[:, None] != lab[None, :]) | (dd > r2)] = np.inf
+    best = dd.min(axis=1)
+    ref_j = np.where(np.isfinite(best), np.argmin(dd, axis=1), len(pts))  # lowest index of ties
+    assert np.array_equal(j, ref_j)
+    np.testing.assert_allclose(d[np.isfinite(best)], np.sqrt(best[np.isfinite(best)]), atol=1e-12)

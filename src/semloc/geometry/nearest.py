@@ -5,9 +5,11 @@ points, the nearest target point *of the same label* within the stage's radius. 
 KD-tree answers it in about 1.6 us per point (docs/benchmarks.md). Here the target's
 points are put into cubes of side ``2 radius``, keyed by (cube, label) in an
 open-addressing hash table; the ball of that radius about a point meets at most 2
-cubes along each axis, so one compiled pass over those (at most 8) is exact. The
-kernel needs numba (the optional ``semloc[fast]`` extra); without it the same answers
-come from a KD-tree.
+cubes along each axis, so one compiled pass over those (at most 8) is exact. The cube
+holding the point is read first, and a further cube only when it lies closer than the
+best partner found so far (most points have one within a centimetre or two, so most
+queries read one cube). The kernel needs numba (the optional ``semloc[fast]`` extra);
+without it the same answers come from a KD-tree.
 
 Pure: arrays in, arrays out.
 """
@@ -53,14 +55,50 @@ def _kernels():
                 tv[s] = u
             return tk, tv
 
+        @numba.njit(nogil=True, cache=True, inline="always")
+        def _gap(x, lo, h):  # pragma: no cover
+            """Distance from x to the interval [lo, lo + h] (0 inside)."""
+            if x < lo:
+                return lo - x
+            if x > lo + h:
+                return x - lo - h
+            return 0.0
+
+        @numba.njit(nogil=True, cache=True, inline="always")
+        def _scan(  # pragma: no cover
+            a, b, c, x0, x1, x2, label, best, bj, n_labels, tk, tv, bits, starts, pts, order
+        ):
+            """The nearest point of cube (a, b, c) and ``label`` closer than ``best``
+            (squared), ties to the lower index: the updated (best, bj)."""
+            side = np.int64(_SIDE)
+            if a < 0 or b < 0 or c < 0 or a >= side or b >= side or c >= side:
+                return best, bj
+            key = ((a * side + b) * side + c) * n_labels + label
+            mask = (1 << bits) - 1
+            s = np.int64((np.uint64(key) * np.uint64(0x9E3779B97F4A7C15)) >> np.uint64(64 - bits))
+            while tk[s] != -1 and tk[s] != key:
+                s = (s + 1) & mask
+            if tk[s] == -1:
+                return best, bj
+            u = tv[s]
+            for p in range(starts[u], starts[u + 1]):
+                d0 = pts[p, 0] - x0
+                d1 = pts[p, 1] - x1
+                d2 = pts[p, 2] - x2
+                dd = d0 * d0 + d1 * d1 + d2 * d2
+                if dd < best or (dd == best and bj >= 0 and order[p] < bj):
+                    best = dd
+                    bj = order[p]
+            return best, bj
+
         @numba.njit(nogil=True, cache=True)
         def query(  # pragma: no cover
             x, lab, origin, inv_h, r, n_labels, tk, tv, bits, starts, pts, order, r2, n
         ):
             m = x.shape[0]
+            h = 1.0 / inv_h
             dist = np.full(m, np.inf)
             idx = np.full(m, n, np.int64)
-            mask = (1 << bits) - 1
             side = np.int64(_SIDE)
             for i in range(m):
                 if lab[i] < 0:
@@ -75,27 +113,25 @@ def _kernels():
                 c1 = np.int64(np.floor((x2 + r - origin[2]) * inv_h))
                 best = r2
                 bj = -1
+                # the cube holding x first: its partner, usually close, lets the other
+                # cubes be skipped when they lie further away (exact: ties are kept)
+                ha = np.int64(np.floor((x0 - origin[0]) * inv_h))
+                hb = np.int64(np.floor((x1 - origin[1]) * inv_h))
+                hc = np.int64(np.floor((x2 - origin[2]) * inv_h))
+                best, bj = _scan(ha, hb, hc, x0, x1, x2, lab[i], best, bj, n_labels,
+                                 tk, tv, bits, starts, pts, order)  # fmt: skip
                 for a in range(max(a0, 0), min(a1, side - 1) + 1):
+                    ga = _gap(x0, origin[0] + a * h, h) ** 2
                     for b in range(max(b0, 0), min(b1, side - 1) + 1):
+                        gb = ga + _gap(x1, origin[1] + b * h, h) ** 2
                         for c in range(max(c0, 0), min(c1, side - 1) + 1):
-                            key = ((a * side + b) * side + c) * n_labels + lab[i]
-                            h = (np.uint64(key) * np.uint64(0x9E3779B97F4A7C15)) >> np.uint64(
-                                64 - bits
-                            )
-                            s = np.int64(h)
-                            while tk[s] != -1 and tk[s] != key:
-                                s = (s + 1) & mask
-                            if tk[s] == -1:
+                            if a == ha and b == hb and c == hc:
                                 continue
-                            u = tv[s]
-                            for p in range(starts[u], starts[u + 1]):
-                                d0 = pts[p, 0] - x0
-                                d1 = pts[p, 1] - x1
-                                d2 = pts[p, 2] - x2
-                                dd = d0 * d0 + d1 * d1 + d2 * d2
-                                if dd < best or (dd == best and bj >= 0 and order[p] < bj):
-                                    best = dd
-                                    bj = order[p]
+                            # (a slack for rounding: pruning less is always exact)
+                            if gb + _gap(x2, origin[2] + c * h, h) ** 2 > best * (1 + 1e-9) + 1e-12:
+                                continue
+                            best, bj = _scan(a, b, c, x0, x1, x2, lab[i], best, bj, n_labels,
+                                             tk, tv, bits, starts, pts, order)  # fmt: skip
                 if bj >= 0:
                     dist[i] = np.sqrt(best)
                     idx[i] = bj

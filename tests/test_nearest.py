@@ -107,7 +107,7 @@ def test_ties_and_cube_boundaries_match_brute_force(radius):
     lattice = np.stack(np.meshgrid(*[np.arange(0, 1.0001, 0.05)] * 3), -1).reshape(-1, 3)
     pts = lattice[rng.permutation(len(lattice))[:3000]]
     lab = rng.integers(0, 2, len(pts))
-    x = np.vstack([lattice[:500], lattice[:500] + 0.025, lattice[:500] + [0.025, 0, 0]])
+    x = np.vstack([lattice[:500], lattice[:500] + 0.025, lattice[:500] + np.array([0.025, 0, 0])])
     xl = rng.integers(0, 2, len(x))
     d, j = RadiusGrid(pts, lab, radius).query(x, xl)
     r2 = np.nextafter(radius**2, np.inf)

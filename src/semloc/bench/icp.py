@@ -124,8 +124,13 @@ def _best_ms(f, calls: int) -> float:
 
 
 def bench_nearest(
-    source: LabelledCloud, target: LabelledCloud, pose: np.ndarray, seed: int = 0,
-    radii: tuple[float, ...] = (0.4, 0.2, 0.1, 0.05), samples: int = 1500, calls: int = 50,
+    source: LabelledCloud,
+    target: LabelledCloud,
+    pose: np.ndarray,
+    seed: int = 0,
+    radii: tuple[float, ...] = (0.4, 0.2, 0.1, 0.05),
+    samples: int = 1500,
+    calls: int = 50,
 ) -> dict[str, Any]:
     """Nearest same-label queries of ``samples`` source points moved by ``pose`` (4, 4),
     per radius: ICP's path against the 4-D KD-tree (module doc)."""

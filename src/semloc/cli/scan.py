@@ -44,13 +44,17 @@ def describe(
     scans: Annotated[list[Path], typer.Argument(help="Scan folder(s) with a labelled cloud.")],
     distance: Annotated[
         float | None,
-        typer.Option(help="Cluster link distance in metres (default: 2.5 x median point "
-                     "spacing, clamped to 0.02-0.10)."),
+        typer.Option(
+            help="Cluster link distance in metres (default: 2.5 x median point "
+            "spacing, clamped to 0.02-0.10)."
+        ),
     ] = None,
     min_points: Annotated[
         int | None,
-        typer.Option(help="Smallest object in points (default: points covering 0.01 m^2 "
-                     "at the cloud's spacing, at least 10)."),
+        typer.Option(
+            help="Smallest object in points (default: points covering 0.01 m^2 "
+            "at the cloud's spacing, at least 10)."
+        ),
     ] = None,
     method: Annotated[
         str, typer.Option(help="Clustering: voxel (fast, default) or kdtree (exact pairs).")

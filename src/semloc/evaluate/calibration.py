@@ -93,9 +93,7 @@ def calibrate_places(
             raise InputError(
                 f"no thresholds accept at most {max_false_accept:.1%} of the new places"
             )
-        cfg = cfg.updated(
-            {"accept": {"min_prob": th["min_prob"], "min_margin": th["min_margin"]}}
-        )
+        cfg = cfg.updated({"accept": {"min_prob": th["min_prob"], "min_margin": th["min_margin"]}})
     report = {
         "queries": len(places),
         "pairs": len(y),

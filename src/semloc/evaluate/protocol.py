@@ -207,9 +207,11 @@ class _LeaveOneOut:
             cand_places = [place_ids[r] for r in rows]
             for name in names:
                 cfg = self.methods[name]
-                d = Matcher(cfg).match(
-                    q, index, store, query_cloud=query_cloud, exclude=i, scores=scores
-                ).decision
+                d = (
+                    Matcher(cfg)
+                    .match(q, index, store, query_cloud=query_cloud, exclude=i, scores=scores)
+                    .decision
+                )
                 o = _outcome(q, case, scores, d, cand_places, cfg)
                 if self.truth_poses is not None and d.best is not None:
                     _pose_errors(o, d, self.truth_poses[i], self.truth_poses[rows[d.best]])
@@ -261,9 +263,7 @@ def _outcome(
         fraction=float(d.verification.fraction) if d.verification is not None else 0.0,
         refined=d.refinement is not None,
         overlap=float(d.refinement.object_overlap) if d.refinement is not None else None,
-        covisible=(
-            float(d.refinement.covisible_overlap) if d.refinement is not None else None
-        ),
+        covisible=(float(d.refinement.covisible_overlap) if d.refinement is not None else None),
     )
 
 

@@ -140,8 +140,11 @@ def condition_rows(summary: dict[str, Any], key: str = "by_condition") -> tuple[
         cells = []
         for c in conds:
             v = e.get(c)
-            cells.append("-" if not v else f"{100 * v['accuracy']:.1f}% ({v['correct']}/"
-                         f"{v['correct'] + v['incorrect']})")
+            cells.append(
+                "-"
+                if not v
+                else f"{100 * v['accuracy']:.1f}% ({v['correct']}/{v['correct'] + v['incorrect']})"
+            )
         rows.append([m, *cells])
     return ["method", *conds], rows
 

@@ -52,6 +52,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import InputError, ShapeError, check_shape
+from . import kernels
 
 
 @dataclass(frozen=True)
@@ -141,24 +142,82 @@ def check_config(cfg: CrfConfig) -> None:
 
 
 def knn(points: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
-    """The k nearest other points of each point: (dist (N, k) float32, index (N, k) int64).
+    """The k nearest other points of each point: (dist (N, k) float32, index (N, k) int64),
+    by increasing distance.
 
     points: (N, 3). With fewer than k + 1 points the missing neighbours are the point
-    itself at distance 0 (they carry no message: see :func:`pairwise_weights`).
+    itself at distance 0 (they carry no message: see :func:`pairwise_weights`). With
+    numba, by the hash grid of :mod:`.kernels` (ties to the lower index); without, by
+    ``scipy.spatial.cKDTree``; both exact.
     """
+    points = np.ascontiguousarray(points, np.float32)
+    n = len(points)
+    kern = kernels.active()
+    if kern is not None and n > k:
+        grid = _knn_grid(points, k)
+        if grid is not None:
+            return kern.grid_knn(points, k, *grid, 4 * max(1, _threads()))
+    return _knn_tree(points, k)
+
+
+def _knn_tree(points: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`knn` by a cKDTree: the k + 1 nearest, less the point itself (or, when
+    duplicates hide it, the furthest)."""
     from scipy.spatial import cKDTree
 
     n = len(points)
     kk = min(k + 1, n)
     tree = cKDTree(points)
     d, idx = tree.query(points, kk, workers=-1)
-    d = np.asarray(d, np.float32).reshape(n, kk)[:, 1:]
-    idx = np.asarray(idx, np.int64).reshape(n, kk)[:, 1:]
+    d = np.asarray(d, np.float32).reshape(n, kk)
+    idx = np.asarray(idx, np.int64).reshape(n, kk)
+    drop = idx == np.arange(n)[:, None]
+    drop[~drop.any(axis=1), -1] = True
+    keep = ~drop
+    d = d[keep].reshape(n, kk - 1)
+    idx = idx[keep].reshape(n, kk - 1)
     if kk < k + 1:
         pad = k + 1 - kk
         d = np.hstack([d, np.zeros((n, pad), np.float32)])
         idx = np.hstack([idx, np.repeat(np.arange(n)[:, None], pad, axis=1)])
     return d, idx
+
+
+def _knn_grid(points: np.ndarray, k: int):
+    """The hash grid of cubes that :func:`knn`'s compiled search runs on (the arguments
+    of ``grid_knn`` after ``points, k``), or None when the cubes cannot be indexed.
+
+    The side of the cubes only sets the speed (the search widens until it is exact): it
+    is ``sqrt(k / 2)`` times a spacing guessed from the points per occupied cube of a
+    coarse 64-cube grid over the cloud's extent, as for surfaces (spacing ~ side /
+    sqrt(count))."""
+    p = points.astype(np.float64)
+    n = len(p)
+    origin = p.min(axis=0)
+    extent = float((p.max(axis=0) - origin).max())
+    if not np.isfinite(extent):
+        return None
+    if extent <= 0:
+        h = 1.0
+    else:
+        coarse = extent / 64
+        cells = np.floor((p - origin) / coarse).astype(np.int64)
+        key = (cells[:, 0] * 65 + cells[:, 1]) * 65 + cells[:, 2]
+        _, inv, cnt = np.unique(key, return_inverse=True, return_counts=True)
+        per_point = np.sort(cnt[inv.ravel()])
+        spacing = coarse / np.sqrt(max(float(per_point[n // 2]), 1.0))
+        h = float(spacing * max(1.0, np.sqrt(k / 2)))
+    cells = np.floor((p - origin) / h).astype(np.int64)
+    dims = cells.max(axis=0) + 1
+    total = float(np.prod(dims.astype(np.float64)))
+    if total > max(16.0 * n, 2.0**22):  # the table of cubes would outweigh the points
+        return None
+    key = (cells[:, 0] * dims[1] + cells[:, 1]) * dims[2] + cells[:, 2]
+    order = np.argsort(key, kind="stable")
+    first = np.zeros(int(total) + 1, np.int64)
+    np.cumsum(np.bincount(key, minlength=int(total)), out=first[1:])
+    spts = np.ascontiguousarray(points[order])
+    return origin, h, dims.astype(np.int64), first, spts, order.astype(np.int64)
 
 
 def estimate_normals(points: np.ndarray, cell: float) -> np.ndarray:
@@ -395,11 +454,8 @@ def mean_field(
     Returns (``u + m`` (N, C) float32, the unnormalised log Q, and facts: ``active``
     classes, ``iterations`` run).
     """
-    from scipy.sparse import csr_matrix
-
     unary = np.asarray(unary, np.float32)
     n, c = unary.shape
-    k = neighbours.shape[1]
     if iterations == 0 or n == 0 or not senders.any():
         return unary.copy(), {"active": 0, "iterations": 0}
     send = senders.astype(np.float32)[:, None]
@@ -414,6 +470,33 @@ def mean_field(
     else:
         ua, rest = unary, None
     weights = np.asarray(weights, np.float32)
+    kern = kernels.active()
+    if kern is not None:
+        logits, done = _mean_field_compiled(
+            kern, ua, rest, q, send, weights, neighbours, iterations, tolerance, segments,
+            segment_weight,
+        )  # fmt: skip
+    else:
+        logits, done = _mean_field_sparse(
+            ua, rest, q, send, weights, neighbours, iterations, tolerance, segments,
+            segment_weight,
+        )  # fmt: skip
+    if a == c:
+        return logits, {"active": a, "iterations": done}
+    out = unary.copy()
+    out[:, active] = logits
+    return out, {"active": a, "iterations": done}
+
+
+def _mean_field_sparse(
+    ua, rest, q, send, weights, neighbours, iterations, tolerance, segments, segment_weight
+):
+    """The iterations of :func:`mean_field` by scipy.sparse products, from ``q`` (N, A),
+    ``send`` (N, 1) times the softmax of ``ua`` (N, A) with ``rest`` (N,) or None (q is
+    overwritten): (logits (N, A) float32, iterations run)."""
+    from scipy.sparse import csr_matrix
+
+    n, k = neighbours.shape
     w = csr_matrix((weights.ravel(), neighbours.ravel(), np.arange(0, n * k + 1, k)), shape=(n, n))
     seg_op = None
     if segments is not None and segment_weight > 0 and (segments >= 0).any():
@@ -437,11 +520,63 @@ def mean_field(
             if done > 1 and changed <= tolerance * n:
                 break
         q = _softmax_restricted(logits, rest, send, out=q)
-    if a == c:
-        return logits, {"active": a, "iterations": done}
-    out = unary.copy()
-    out[:, active] = logits
-    return out, {"active": a, "iterations": done}
+    return logits, done
+
+
+def _mean_field_compiled(
+    kern, ua, rest, q, send, weights, neighbours, iterations, tolerance, segments, segment_weight
+):
+    """:func:`_mean_field_sparse` by the compiled gather of :mod:`.kernels`: one
+    parallel pass an iteration computes the message, the logits, their softmax and the
+    labels that changed."""
+    n = len(ua)
+    ua = np.ascontiguousarray(ua, np.float32)
+    weights = np.ascontiguousarray(weights, np.float32)
+    neighbours = np.ascontiguousarray(neighbours)
+    has_rest = rest is not None
+    rest = np.ascontiguousarray(rest, np.float32) if has_rest else np.zeros(1, np.float32)
+    send1 = np.ascontiguousarray(send[:, 0], np.float32)
+    use_seg = segments is not None and segment_weight > 0 and (segments >= 0).any()
+    if use_seg:
+        seg = np.ascontiguousarray(segments, np.int64)
+        inside = seg >= 0
+        g = int(seg.max()) + 1
+        size = np.bincount(seg[inside], minlength=g)
+        scale = np.zeros(n, np.float32)
+        scale[inside] = np.float32(segment_weight) / np.maximum(size[seg[inside]] - 1, 1)
+    else:
+        seg = np.full(n, -1, np.int64)
+        g = 0
+        scale = np.zeros(n, np.float32)
+    no_sums = np.zeros((1, ua.shape[1]), np.float32)
+    chunks = 4 * max(1, _threads())
+    logits = np.empty_like(q)
+    q_new = np.empty_like(q)
+    labels = ua.argmax(axis=1)
+    done = 0
+    while True:
+        sums = kern.segment_sums(q, seg, g, chunks) if use_seg else no_sums
+        last = done + 1 == iterations
+        changed = kern.mean_field_step(
+            ua, rest, has_rest, send1, weights, neighbours, q, seg, sums, scale, logits,
+            q_new, labels, not last,
+        )  # fmt: skip
+        done += 1
+        if last:
+            break
+        if tolerance is not None and done > 1 and changed <= tolerance * n:
+            break
+        q, q_new = q_new, q
+    return logits, done
+
+
+def _threads() -> int:
+    try:
+        import numba
+
+        return int(numba.get_num_threads())
+    except ImportError:  # pragma: no cover
+        return 1
 
 
 def crf_regularise(

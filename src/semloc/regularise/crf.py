@@ -46,6 +46,7 @@ Normals, when not given, are the smallest principal axis of the points in each c
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass
 from typing import Any
 
@@ -586,12 +587,15 @@ def crf_regularise(
     colors: np.ndarray | None = None,
     normals: np.ndarray | None = None,
     config: CrfConfig | None = None,
+    timings: dict[str, list[float]] | None = None,
 ) -> tuple[np.ndarray, dict[str, Any]]:
     """Regularise fused probabilities with the k-NN CRF (module docstring).
 
     points: (N, 3) float; probs: (N, C) fused probabilities (rows sum to 1); counts: (N,)
     observations per point (0 = never seen); colors: (N, 3) uint8 RGB or None; normals:
-    (N, 3) or None (estimated from the k-NN).
+    (N, 3) or None (estimated from the k-NN); timings: a dict that receives, per stage
+    (order, knn, normals, kernels, unary, segments, mean_field, output), [wall, CPU]
+    seconds (``time.perf_counter``, ``time.process_time``).
     Returns (probs' (N, C) float32, rows summing to 1; rows of unobserved points as given)
     and facts for the summary: spacing, active classes, points whose label changed.
     """
@@ -610,44 +614,70 @@ def crf_regularise(
     counts = np.asarray(counts)
     if n < 2:
         return probs.copy(), {"points": n, "changed": 0}
+    clock = _Stages(timings)
     # work in a spatial order (by 0.25 m cubes): neighbours then sit in nearby rows, which
     # makes the k-NN queries, the gathers and the sparse products cache-friendly
     cube = np.floor(points / np.float32(0.25)).astype(np.int64)
     order = np.lexsort((cube[:, 2], cube[:, 1], cube[:, 0]))
-    out, facts = _crf_ordered(
+    args = (
         points[order],
         probs[order],
         counts[order],
         None if colors is None else np.asarray(colors)[order],
         None if normals is None else np.asarray(normals)[order],
-        cfg,
     )
+    clock.lap("order")
+    out, facts = _crf_ordered(*args, cfg, clock)
+    del args
     result = np.empty_like(out)
     result[order] = out
+    clock.lap("output")
     return result, facts
 
 
-def _crf_ordered(points, probs, counts, colors, normals, cfg: CrfConfig):
+class _Stages:
+    """Adds the wall and CPU seconds since the last lap to ``timings[stage]``."""
+
+    def __init__(self, timings: dict[str, list[float]] | None) -> None:
+        self.timings = timings
+        self.last = (time.perf_counter(), time.process_time())
+
+    def lap(self, stage: str) -> None:
+        if self.timings is None:
+            return
+        now = (time.perf_counter(), time.process_time())
+        acc = self.timings.setdefault(stage, [0.0, 0.0])
+        acc[0] += now[0] - self.last[0]
+        acc[1] += now[1] - self.last[1]
+        self.last = now
+
+
+def _crf_ordered(points, probs, counts, colors, normals, cfg: CrfConfig, clock: _Stages):
     """:func:`crf_regularise` on arrays already in spatial order."""
     n = len(points)
     dist, nb = knn(points, cfg.k)
     first = dist[:, 0]
     spacing = float(np.median(first[first > 0])) if (first > 0).any() else 0.0
+    clock.lap("knn")
     if normals is None:
         normals = estimate_normals(points, cfg.normal_cell * max(spacing, 1e-6))
     else:
         normals = np.asarray(normals, np.float32)
         normals = normals / np.maximum(np.linalg.norm(normals, axis=1, keepdims=True), 1e-12)
+    clock.lap("normals")
     features = pair_features(nb, normals, colors)
     weights = pairwise_weights(points, dist, nb, normals, colors, cfg, spacing, features)
+    clock.lap("kernels")
     seen = counts > 0
     unary = per_observation_log(probs, counts)
     if cfg.unary_weight != 1:
         unary *= np.float32(cfg.unary_weight)
+    clock.lap("unary")
     segments = None
     if cfg.w_segment > 0:
         segments = geometric_segments(dist, nb, normals, colors, seen, spacing, cfg, features)
     del features
+    clock.lap("segments")
     logq, mf = mean_field(
         unary,
         weights,
@@ -660,6 +690,7 @@ def _crf_ordered(points, probs, counts, colors, normals, cfg: CrfConfig):
         cfg.w_segment,
     )
     del unary
+    clock.lap("mean_field")
     out = from_per_observation(logq, counts, overwrite=True)
     if not seen.all():
         out[~seen] = probs[~seen]

@@ -1,0 +1,186 @@
+"""The compiled kernels of :mod:`semloc.regularise.kernels` (imported only when numba
+is; see there). Shapes and dtypes are in each kernel's docstring."""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit, prange
+
+
+@njit(parallel=True, cache=True)
+def mean_field_step(ua, rest, has_rest, send, w, nb, q, seg, seg_sum, seg_scale,
+                    logits, q_new, labels, soft):  # fmt: skip
+    """One mean-field update. ua: (N, A) float32 unary on the active classes; rest:
+    (N,) log of the inactive classes' mass (read when has_rest); send: (N,) float32
+    1/0; w: (N, k) float32; nb: (N, k) int; q: (N, A) float32 current Q (0 on
+    non-senders); seg: (N,) int segment ids (-1: none); seg_sum: (G, A) float32 sums
+    of q per segment; seg_scale: (N,) float32 ``w_s / (|S_i| - 1)``. Writes the
+    logits ``ua + message`` (N, A) into ``logits``, their softmax times ``send``
+    into ``q_new`` (only when ``soft``), the argmax into ``labels`` (N,); returns
+    how many labels changed."""
+    n, a = ua.shape
+    k = nb.shape[1]
+    changed = 0
+    for i in prange(n):
+        row = logits[i]
+        for c in range(a):
+            row[c] = 0.0
+        for t in range(k):
+            wt = w[i, t]
+            if wt != 0.0:
+                qj = q[nb[i, t]]
+                for c in range(a):
+                    row[c] += wt * qj[c]
+        g = seg[i]
+        if g >= 0:
+            s = seg_scale[i]
+            for c in range(a):
+                row[c] += (seg_sum[g, c] - q[i, c]) * s
+        best = 0
+        top = np.float32(-np.inf)
+        for c in range(a):
+            v = ua[i, c] + row[c]
+            row[c] = v
+            if v > top:
+                top = v
+                best = c
+        if best != labels[i]:
+            changed += 1
+            labels[i] = best
+        if not soft:
+            continue
+        out = q_new[i]
+        if send[i] == 0.0:
+            for c in range(a):
+                out[c] = 0.0
+            continue
+        m = top
+        if has_rest and rest[i] > m:
+            m = rest[i]
+        z = np.float32(0.0)
+        for c in range(a):
+            e = np.exp(row[c] - m)
+            out[c] = e
+            z += e
+        if has_rest:
+            z += np.exp(rest[i] - m)
+        inv = np.float32(1.0) / z
+        for c in range(a):
+            out[c] *= inv
+    return changed
+
+
+@njit(parallel=True, cache=True)
+def segment_sums(q, seg, g, chunks):
+    """(G, A) float32 sums of the rows of q (N, A) per segment id of seg (N,)
+    (-1: none), in ``chunks`` parallel pieces."""
+    n, a = q.shape
+    part = np.zeros((chunks, g, a), np.float32)
+    step = (n + chunks - 1) // chunks
+    for p in prange(chunks):
+        acc = part[p]
+        for i in range(p * step, min(n, (p + 1) * step)):
+            s = seg[i]
+            if s >= 0:
+                for c in range(a):
+                    acc[s, c] += q[i, c]
+    out = np.zeros((g, a), np.float32)
+    for p in range(chunks):
+        out += part[p]
+    return out
+
+
+@njit(inline="always")
+def _scan(lo, hi, spts, sidx, x0, x1, x2, i, bd, bi, cnt, k):
+    """Offer the sorted points lo..hi-1 to the top-k (bd, bi) of point i, kept in
+    increasing (squared distance, index) order; returns how many it holds."""
+    for p in range(lo, hi):
+        j = sidx[p]
+        if j == i:
+            continue
+        d0 = np.float64(spts[p, 0]) - x0
+        d1 = np.float64(spts[p, 1]) - x1
+        d2 = np.float64(spts[p, 2]) - x2
+        dd = d0 * d0 + d1 * d1 + d2 * d2
+        if cnt == k and (dd > bd[k - 1] or (dd == bd[k - 1] and j > bi[k - 1])):
+            continue
+        t = cnt if cnt < k else k - 1
+        while t > 0 and (bd[t - 1] > dd or (bd[t - 1] == dd and bi[t - 1] > j)):
+            bd[t] = bd[t - 1]
+            bi[t] = bi[t - 1]
+            t -= 1
+        bd[t] = dd
+        bi[t] = j
+        if cnt < k:
+            cnt += 1
+    return cnt
+
+
+@njit(parallel=True, cache=True)
+def grid_knn(pts, k, origin, h, dims, first, spts, sidx, chunks):
+    """The k nearest other points of each of pts (N, 3) float32: (dist (N, k)
+    float32, index (N, k) int64) by increasing (distance, index); rows of a cloud
+    with fewer than k + 1 points are padded with the point itself at distance 0.
+
+    The grid: cubes of side h from origin (3,), dims (3,) cubes per axis, a cube
+    (a, b, c) keyed ``(a dims[1] + b) dims[2] + c``; first (P + 1,): the number of
+    points of smaller keys; spts (N, 3), sidx (N,): the points sorted by key and
+    their indices. The cubes of one (a, b) column are one run of spts. The search
+    scans the cube of the point, then shells of cubes about it, until the k-th
+    distance is below the distance to the unscanned cubes."""
+    n = pts.shape[0]
+    d1_, d2_ = dims[1], dims[2]
+    dist = np.zeros((n, k), np.float32)
+    idx = np.empty((n, k), np.int64)
+    reach = max(dims[0], max(dims[1], dims[2]))
+    step = (n + chunks - 1) // chunks
+    for ch in prange(chunks):
+        bd = np.empty(k, np.float64)
+        bi = np.empty(k, np.int64)
+        for i in range(ch * step, min(n, (ch + 1) * step)):
+            x0 = np.float64(pts[i, 0])
+            x1 = np.float64(pts[i, 1])
+            x2 = np.float64(pts[i, 2])
+            ca = min(max(np.int64(np.floor((x0 - origin[0]) / h)), 0), dims[0] - 1)
+            cb = min(max(np.int64(np.floor((x1 - origin[1]) / h)), 0), dims[1] - 1)
+            cc = min(max(np.int64(np.floor((x2 - origin[2]) / h)), 0), dims[2] - 1)
+            # distance from x to the faces of its own cube
+            f0 = min(x0 - (origin[0] + ca * h), origin[0] + (ca + 1) * h - x0)
+            f1 = min(x1 - (origin[1] + cb * h), origin[1] + (cb + 1) * h - x1)
+            f2 = min(x2 - (origin[2] + cc * h), origin[2] + (cc + 1) * h - x2)
+            face = max(min(f0, min(f1, f2)), 0.0)
+            base = (ca * d1_ + cb) * d2_
+            cnt = _scan(first[base + cc], first[base + cc + 1], spts, sidx, x0, x1, x2,
+                        i, bd, bi, 0, k)  # fmt: skip
+            r = 0
+            while True:
+                # every point outside the (2r+1)^3 cubes scanned is further than this
+                edge = face + r * h
+                if cnt == k and bd[k - 1] <= edge * edge:
+                    break
+                if r >= reach - 1:  # every cube was scanned
+                    break
+                r += 1
+                c0 = max(cc - r, 0)
+                c1 = min(cc + r, d2_ - 1)
+                for a in range(max(ca - r, 0), min(ca + r, dims[0] - 1) + 1):
+                    for b in range(max(cb - r, 0), min(cb + r, d1_ - 1) + 1):
+                        col = (a * d1_ + b) * d2_
+                        if a == ca - r or a == ca + r or b == cb - r or b == cb + r:
+                            cnt = _scan(first[col + c0], first[col + c1 + 1], spts, sidx,
+                                        x0, x1, x2, i, bd, bi, cnt, k)  # fmt: skip
+                        else:  # inside the shell's square: its top and bottom cubes
+                            if cc - r >= 0:
+                                cnt = _scan(first[col + cc - r], first[col + cc - r + 1],
+                                            spts, sidx, x0, x1, x2, i, bd, bi, cnt,
+                                            k)  # fmt: skip
+                            if cc + r < d2_:
+                                cnt = _scan(first[col + cc + r], first[col + cc + r + 1],
+                                            spts, sidx, x0, x1, x2, i, bd, bi, cnt,
+                                            k)  # fmt: skip
+            for t in range(cnt):
+                dist[i, t] = np.float32(np.sqrt(bd[t]))
+                idx[i, t] = bi[t]
+            for t in range(cnt, k):
+                idx[i, t] = i
+    return dist, idx

@@ -6,10 +6,43 @@ from __future__ import annotations
 import numpy as np
 from numba import njit, prange
 
+# fast-math without the no-NaN/no-inf promises: reductions may be reordered
+_FM = {"contract", "arcp", "nsz", "reassoc", "afn"}
 
-@njit(parallel=True, cache=True)
+
+@njit(inline="always", fastmath=_FM)
+def _exp_shifted(src, shift, dst, bits, fb):
+    """dst[c] = exp(src[c] - shift) for the A values of src (A,) float32, 0 below e^-87,
+    and returns their sum; dst may be src. A polynomial on [-ln2/2, ln2/2] (Cephes'
+    expf, relative error < 2e-7) times 2^n built in the exponent bits, which the
+    compiler vectorises, unlike a call to expf. bits (A,) int32 and fb, its float32
+    view, are scratch. The values must not exceed shift by more than 88."""
+    a = src.shape[0]
+    for c in range(a):
+        v = src[c] - shift
+        x = min(max(v, np.float32(-87.0)), np.float32(88.0))
+        nf = np.floor(x * np.float32(1.4426950408889634) + np.float32(0.5))
+        r = x - nf * np.float32(0.693359375) + nf * np.float32(2.12194440e-4)
+        p = np.float32(1.9875691500e-4)
+        p = p * r + np.float32(1.3981999507e-3)
+        p = p * r + np.float32(8.3334519073e-3)
+        p = p * r + np.float32(4.1665795894e-2)
+        p = p * r + np.float32(1.6666665459e-1)
+        p = p * r + np.float32(5.0000001201e-1)
+        dst[c] = p * r * r + r + np.float32(1.0)
+        e2 = (np.int32(nf) + np.int32(127)) << np.int32(23)
+        bits[c] = e2 if v >= np.float32(-87.0) else np.int32(0)
+    z = np.float32(0.0)
+    for c in range(a):
+        e = dst[c] * fb[c]
+        dst[c] = e
+        z += e
+    return z
+
+
+@njit(parallel=True, cache=True, fastmath=_FM)
 def mean_field_step(ua, rest, has_rest, send, w, nb, q, seg, seg_sum, seg_scale,
-                    logits, q_new, labels, soft):  # fmt: skip
+                    logits, q_new, labels, soft, chunks):  # fmt: skip
     """One mean-field update. ua: (N, A) float32 unary on the active classes; rest:
     (N,) log of the inactive classes' mass (read when has_rest); send: (N,) float32
     1/0; w: (N, k) float32; nb: (N, k) int; q: (N, A) float32 current Q (0 on
@@ -17,77 +50,173 @@ def mean_field_step(ua, rest, has_rest, send, w, nb, q, seg, seg_sum, seg_scale,
     of q per segment; seg_scale: (N,) float32 ``w_s / (|S_i| - 1)``. Writes the
     logits ``ua + message`` (N, A) into ``logits``, their softmax times ``send``
     into ``q_new`` (only when ``soft``), the argmax into ``labels`` (N,); returns
-    how many labels changed."""
+    how many labels changed. The rows go in ``chunks`` parallel pieces."""
     n, a = ua.shape
     k = nb.shape[1]
     changed = 0
-    for i in prange(n):
-        row = logits[i]
-        for c in range(a):
-            row[c] = 0.0
-        for t in range(k):
-            wt = w[i, t]
-            if wt != 0.0:
-                qj = q[nb[i, t]]
+    step = (n + chunks - 1) // chunks
+    for ch in prange(chunks):
+        bits = np.empty(a, np.int32)
+        fb = bits.view(np.float32)
+        for i in range(ch * step, min(n, (ch + 1) * step)):
+            row = logits[i]
+            for c in range(a):
+                row[c] = 0.0
+            for t in range(k):
+                wt = w[i, t]
+                if wt != 0.0:
+                    qj = q[nb[i, t]]
+                    for c in range(a):
+                        row[c] += wt * qj[c]
+            g = seg[i]
+            if g >= 0:
+                s = seg_scale[i]
                 for c in range(a):
-                    row[c] += wt * qj[c]
-        g = seg[i]
-        if g >= 0:
-            s = seg_scale[i]
+                    row[c] += (seg_sum[g, c] - q[i, c]) * s
             for c in range(a):
-                row[c] += (seg_sum[g, c] - q[i, c]) * s
-        best = 0
-        top = np.float32(-np.inf)
-        for c in range(a):
-            v = ua[i, c] + row[c]
-            row[c] = v
-            if v > top:
-                top = v
-                best = c
-        if best != labels[i]:
-            changed += 1
-            labels[i] = best
-        if not soft:
-            continue
-        out = q_new[i]
-        if send[i] == 0.0:
+                row[c] += ua[i, c]
+            best = 0
+            top = row[0]
+            for c in range(1, a):
+                if row[c] > top:
+                    top = row[c]
+                    best = c
+            if best != labels[i]:
+                changed += 1
+                labels[i] = best
+            if not soft:
+                continue
+            out = q_new[i]
+            if send[i] == 0.0:
+                for c in range(a):
+                    out[c] = 0.0
+                continue
+            m = top
+            if has_rest and rest[i] > m:
+                m = rest[i]
+            z = _exp_shifted(row, m, out, bits, fb)
+            if has_rest:
+                z += np.exp(rest[i] - m)
+            inv = np.float32(1.0) / z
             for c in range(a):
-                out[c] = 0.0
-            continue
-        m = top
-        if has_rest and rest[i] > m:
-            m = rest[i]
-        z = np.float32(0.0)
-        for c in range(a):
-            e = np.exp(row[c] - m)
-            out[c] = e
-            z += e
-        if has_rest:
-            z += np.exp(rest[i] - m)
-        inv = np.float32(1.0) / z
-        for c in range(a):
-            out[c] *= inv
+                out[c] *= inv
     return changed
 
 
-@njit(parallel=True, cache=True)
-def segment_sums(q, seg, g, chunks):
-    """(G, A) float32 sums of the rows of q (N, A) per segment id of seg (N,)
-    (-1: none), in ``chunks`` parallel pieces."""
+@njit(cache=True)
+def segment_sums(q, seg, g):
+    """(G, A) float32 sums of the rows of q (N, A) per segment id of seg (N,) (-1: none).
+    One pass; it is memory-bound, and two threads gain nothing on it."""
     n, a = q.shape
-    part = np.zeros((chunks, g, a), np.float32)
-    step = (n + chunks - 1) // chunks
-    for p in prange(chunks):
-        acc = part[p]
-        for i in range(p * step, min(n, (p + 1) * step)):
-            s = seg[i]
-            if s >= 0:
-                for c in range(a):
-                    acc[s, c] += q[i, c]
     out = np.zeros((g, a), np.float32)
-    for p in range(chunks):
-        out += part[p]
+    for i in range(n):
+        s = seg[i]
+        if s >= 0:
+            for c in range(a):
+                out[s, c] += q[i, c]
     return out
+
+
+@njit(parallel=True, cache=True, fastmath=_FM)
+def per_observation_log(probs, counts, weight, out, chunks):
+    """``weight * log-softmax(log max(P, 1e-30) / max(n, 1))`` of each row of probs (N, C)
+    float32 with counts (N,), into out (N, C) float32."""
+    n, c = probs.shape
+    step = (n + chunks - 1) // chunks
+    for ch in prange(chunks):
+        bits = np.empty(c, np.int32)
+        fb = bits.view(np.float32)
+        tmp = np.empty(c, np.float32)
+        for i in range(ch * step, min(n, (ch + 1) * step)):
+            row = out[i]
+            inv = np.float32(1.0) / np.float32(max(counts[i], 1))
+            for j in range(c):
+                row[j] = np.log(max(probs[i, j], np.float32(1e-30))) * inv
+            top = row[0]
+            for j in range(1, c):
+                top = max(top, row[j])
+            lz = np.log(_exp_shifted(row, top, tmp, bits, fb)) + top
+            for j in range(c):
+                row[j] = (row[j] - lz) * weight
+    return out
+
+
+@njit(parallel=True, cache=True, fastmath=_FM)
+def softmax_rows(logits, rest, has_rest, send, out, chunks):
+    """``send`` (N,) times the softmax of each row of logits (N, A) float32, with
+    ``exp(rest)`` (N,) more mass when has_rest, into out (N, A); returns the largest
+    value of each column (A,)."""
+    n, a = logits.shape
+    part = np.zeros((chunks, a), np.float32)
+    step = (n + chunks - 1) // chunks
+    for ch in prange(chunks):
+        top = part[ch]
+        bits = np.empty(a, np.int32)
+        fb = bits.view(np.float32)
+        for i in range(ch * step, min(n, (ch + 1) * step)):
+            row = out[i]
+            if send[i] == 0.0:
+                for c in range(a):
+                    row[c] = 0.0
+                continue
+            m = logits[i, 0]
+            for c in range(1, a):
+                m = max(m, logits[i, c])
+            if has_rest:
+                m = max(m, rest[i])
+            z = _exp_shifted(logits[i], m, row, bits, fb)
+            if has_rest:
+                z += np.exp(rest[i] - m)
+            inv = send[i] / z
+            for c in range(a):
+                row[c] *= inv
+                top[c] = max(top[c], row[c])
+    cols = np.zeros(a, np.float32)
+    for ch in range(chunks):
+        for c in range(a):
+            cols[c] = max(cols[c], part[ch, c])
+    return cols
+
+
+@njit(parallel=True, cache=True, fastmath=_FM)
+def finish(logq, counts, probs, seen, order, out, chunks):
+    """The output of the CRF: for each row i of logq (N, C) float32 (in spatial order),
+    ``softmax(logq_i * max(n_i, 1))`` into ``out[order[i]]`` (N, C), or probs[order[i]]
+    (N, C) for a point not seen; returns the number of seen points whose argmax
+    changed from probs'."""
+    n, c = logq.shape
+    changed = 0
+    step = (n + chunks - 1) // chunks
+    for ch in prange(chunks):
+        bits = np.empty(c, np.int32)
+        fb = bits.view(np.float32)
+        for i in range(ch * step, min(n, (ch + 1) * step)):
+            dst = out[order[i]]
+            src = probs[order[i]]
+            if not seen[i]:
+                for j in range(c):
+                    dst[j] = src[j]
+                continue
+            w = np.float32(max(counts[i], 1))
+            for j in range(c):
+                dst[j] = logq[i, j] * w
+            top = dst[0]
+            for j in range(1, c):
+                top = max(top, dst[j])
+            inv = np.float32(1.0) / _exp_shifted(dst, top, dst, bits, fb)
+            best = 0
+            for j in range(c):
+                dst[j] *= inv
+            for j in range(1, c):
+                if dst[j] > dst[best]:
+                    best = j
+            old = 0
+            for j in range(1, c):
+                if src[j] > src[old]:
+                    old = j
+            if best != old:
+                changed += 1
+    return changed
 
 
 @njit(inline="always")

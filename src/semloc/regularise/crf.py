@@ -316,6 +316,13 @@ def pairwise_weights(
 
 def per_observation_log(probs: np.ndarray, counts: np.ndarray) -> np.ndarray:
     """``log P_i / max(n_i, 1)``, renormalised per row (log-softmax): (N, C) float32."""
+    kern = kernels.active()
+    if kern is not None:
+        probs = np.ascontiguousarray(probs, np.float32)
+        out = np.empty(probs.shape, np.float32)
+        return kern.per_observation_log(
+            probs, np.asarray(counts), np.float32(1.0), out, 4 * max(1, _threads())
+        )
     lp = np.maximum(np.asarray(probs, np.float32), np.float32(1e-30))
     np.log(lp, out=lp)
     lp *= (1 / np.maximum(np.asarray(counts), 1)).astype(np.float32)[:, None]
@@ -460,18 +467,31 @@ def mean_field(
     if iterations == 0 or n == 0 or not senders.any():
         return unary.copy(), {"active": 0, "iterations": 0}
     send = senders.astype(np.float32)[:, None]
-    q = _softmax_restricted(unary, None, send)  # softmax(u)
-    active = np.flatnonzero(q.max(axis=0) >= active_min)
+    kern = kernels.active()
+    if kern is not None:
+        unary = np.ascontiguousarray(unary)
+        send1 = np.ascontiguousarray(send[:, 0])
+        chunks = 4 * max(1, _threads())
+        q = np.empty_like(unary)
+        top = kern.softmax_rows(unary, send1[:1], False, send1, q, chunks)  # softmax(u)
+    else:
+        q = _softmax_restricted(unary, None, send)  # softmax(u)
+        top = q.max(axis=0)
+    active = np.flatnonzero(top >= active_min)
     a = len(active)
     if a < c:
         inactive = np.setdiff1d(np.arange(c), active)
         ua = np.ascontiguousarray(unary[:, active])
         rest = _logsumexp_rows(unary[:, inactive])
-        q = _softmax_restricted(ua, rest, send)
+        if kern is not None:
+            rest = np.ascontiguousarray(rest, np.float32)
+            q = np.empty_like(ua)
+            kern.softmax_rows(ua, rest, True, send1, q, chunks)
+        else:
+            q = _softmax_restricted(ua, rest, send)
     else:
         ua, rest = unary, None
     weights = np.asarray(weights, np.float32)
-    kern = kernels.active()
     if kern is not None:
         logits, done = _mean_field_compiled(
             kern, ua, rest, q, send, weights, neighbours, iterations, tolerance, segments,
@@ -556,11 +576,11 @@ def _mean_field_compiled(
     labels = ua.argmax(axis=1)
     done = 0
     while True:
-        sums = kern.segment_sums(q, seg, g, chunks) if use_seg else no_sums
+        sums = kern.segment_sums(q, seg, g) if use_seg else no_sums
         last = done + 1 == iterations
         changed = kern.mean_field_step(
             ua, rest, has_rest, send1, weights, neighbours, q, seg, sums, scale, logits,
-            q_new, labels, not last,
+            q_new, labels, not last, chunks,
         )  # fmt: skip
         done += 1
         if last:
@@ -618,7 +638,14 @@ def crf_regularise(
     # work in a spatial order (by 0.25 m cubes): neighbours then sit in nearby rows, which
     # makes the k-NN queries, the gathers and the sparse products cache-friendly
     cube = np.floor(points / np.float32(0.25)).astype(np.int64)
-    order = np.lexsort((cube[:, 2], cube[:, 1], cube[:, 0]))
+    cube -= cube.min(axis=0)
+    span = cube.max(axis=0) + 1
+    if float(np.prod(span.astype(np.float64))) < 2.0**62:  # one key: a cheaper sort
+        key = (cube[:, 0] * span[1] + cube[:, 1]) * span[2] + cube[:, 2]
+        order = np.argsort(key, kind="stable")
+    else:
+        order = np.lexsort((cube[:, 2], cube[:, 1], cube[:, 0]))
+    del cube
     args = (
         points[order],
         probs[order],
@@ -627,11 +654,26 @@ def crf_regularise(
         None if normals is None else np.asarray(normals)[order],
     )
     clock.lap("order")
-    out, facts = _crf_ordered(*args, cfg, clock)
-    del args
-    result = np.empty_like(out)
-    result[order] = out
+    logq, seen, facts = _crf_ordered(*args, cfg, clock)
+    kern = kernels.active()
+    if kern is not None:  # one pass: the output rows, in the caller's order
+        del args
+        result = np.empty(logq.shape, np.float32)
+        probs = np.ascontiguousarray(probs)
+        changed = kern.finish(
+            logq, np.ascontiguousarray(counts[order]), probs, seen, order, result,
+            4 * max(1, _threads()),
+        )  # fmt: skip
+    else:
+        out = from_per_observation(logq, args[2], overwrite=True)
+        if not seen.all():
+            out[~seen] = args[1][~seen]
+        changed = int(np.count_nonzero((out.argmax(axis=1) != args[1].argmax(axis=1)) & seen))
+        del args
+        result = np.empty_like(out)
+        result[order] = out
     clock.lap("output")
+    facts["changed"] = int(changed)
     return result, facts
 
 
@@ -653,7 +695,8 @@ class _Stages:
 
 
 def _crf_ordered(points, probs, counts, colors, normals, cfg: CrfConfig, clock: _Stages):
-    """:func:`crf_regularise` on arrays already in spatial order."""
+    """:func:`crf_regularise` on arrays already in spatial order, up to the output:
+    (the mean field's log Q (N, C), the observed points (N,) bool, facts)."""
     n = len(points)
     dist, nb = knn(points, cfg.k)
     first = dist[:, 0]
@@ -691,15 +734,14 @@ def _crf_ordered(points, probs, counts, colors, normals, cfg: CrfConfig, clock: 
     )
     del unary
     clock.lap("mean_field")
-    out = from_per_observation(logq, counts, overwrite=True)
-    if not seen.all():
-        out[~seen] = probs[~seen]
-    changed = int(np.count_nonzero((out.argmax(axis=1) != probs.argmax(axis=1)) & seen))
-    return out, {
-        "points": n,
-        "spacing": round(spacing, 5),
-        "active_classes": mf["active"],
-        "iterations": mf["iterations"],
-        "segments": 0 if segments is None else int(segments.max() + 1),
-        "changed": changed,
-    }
+    return (
+        logq,
+        seen,
+        {
+            "points": n,
+            "spacing": round(spacing, 5),
+            "active_classes": mf["active"],
+            "iterations": mf["iterations"],
+            "segments": 0 if segments is None else int(segments.max() + 1),
+        },
+    )

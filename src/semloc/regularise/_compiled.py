@@ -313,3 +313,98 @@ def grid_knn(pts, k, origin, h, dims, first, spts, sidx, chunks):
             for t in range(cnt, k):
                 idx[i, t] = i
     return dist, idx
+
+
+@njit(parallel=True, cache=True)
+def pair_terms(dist, nb, normals, colors, has_colors, members, den_p, den_c, den_n,
+               w_app, w_smooth, seg_dist, seg_normal, seg_color2, chunks):  # fmt: skip
+    """The pairwise weights and the segment edges of each point's neighbours in one
+    pass: (w (N, k) float32 as :func:`semloc.regularise.crf.pairwise_weights`, edges
+    (N, k) bool as the edges :func:`semloc.regularise.crf.geometric_segments` keeps).
+
+    dist, nb: (N, k); normals: (N, 3) float32 unit; colors: (N, 3) float32 (read when
+    has_colors); members: (N,) bool; the rest are float32 scalars: the kernels'
+    denominators ``2 θ^2`` (position, colour, normal), their weights and the segment
+    thresholds (metres, squared RGB distance, ``|n_i . n_j|``)."""
+    n, k = nb.shape
+    w = np.empty((n, k), np.float32)
+    edges = np.zeros((n, k), np.bool_)
+    fk = np.float32(k)
+    step = (n + chunks - 1) // chunks
+    for ch in prange(chunks):
+        for i in range(ch * step, min(n, (ch + 1) * step)):
+            for t in range(k):
+                j = nb[i, t]
+                cos = normals[j, 0] * normals[i, 0]
+                cos += normals[j, 1] * normals[i, 1]
+                cos += normals[j, 2] * normals[i, 2]
+                cos = min(abs(cos), np.float32(1.0))
+                d = dist[i, t]
+                gp = -(d * d) / den_p
+                gn = np.float32(-2.0) * (np.float32(1.0) - cos) / den_n
+                smooth = np.exp(gp + gn) * w_smooth
+                dc2 = np.float32(0.0)
+                if has_colors:
+                    for ch3 in range(3):
+                        diff = colors[j, ch3] - colors[i, ch3]
+                        dc2 += diff * diff
+                    app = np.exp(gp + -dc2 / den_c)
+                else:
+                    app = np.exp(gp)
+                wt = app * w_app + smooth
+                if j == i:
+                    wt = np.float32(0.0)
+                w[i, t] = wt / fk
+                edges[i, t] = (
+                    j != i
+                    and members[i]
+                    and members[j]
+                    and d <= seg_dist
+                    and cos >= seg_normal
+                    and (not has_colors or dc2 <= seg_color2)
+                )
+    return w, edges
+
+
+@njit(cache=True)
+def union_segments(nb, edges, members, min_points):
+    """Segment ids (N,) int64 of the components the edges (N, k) bool between each point
+    and its neighbours nb (N, k) join (a union-find), numbered in the order of their
+    first point; -1 for non-members and components of fewer than min_points."""
+    n, k = nb.shape
+    parent = np.arange(n)
+    for i in range(n):
+        for t in range(k):
+            if edges[i, t]:
+                a = i
+                while parent[a] != a:
+                    parent[a] = parent[parent[a]]
+                    a = parent[a]
+                b = nb[i, t]
+                while parent[b] != b:
+                    parent[b] = parent[parent[b]]
+                    b = parent[b]
+                if a != b:
+                    if a < b:
+                        parent[b] = a
+                    else:
+                        parent[a] = b
+    size = np.zeros(n, np.int64)
+    for i in range(n):
+        a = i
+        while parent[a] != a:
+            a = parent[a]
+        parent[i] = a
+        size[a] += 1
+    ids = np.full(n, -1, np.int64)
+    seg = np.full(n, -1, np.int64)
+    g = 0
+    for i in range(n):
+        r = parent[i]
+        if not members[i] or size[r] < min_points:
+            continue
+        if ids[r] < 0:
+            ids[r] = g
+            g += 1
+        seg[i] = ids[r]
+    return seg

@@ -677,6 +677,23 @@ def crf_regularise(
     return result, facts
 
 
+def _pair_terms_compiled(kern, dist, nb, normals, colors, seen, spacing, cfg: CrfConfig):
+    """:func:`pairwise_weights` and the edges :func:`geometric_segments` keeps, in one
+    compiled pass: (weights (N, k) float32, edges (N, k) bool)."""
+    has_colors = colors is not None
+    col = np.ascontiguousarray(colors, np.float32) if has_colors else np.zeros((1, 3), np.float32)
+    theta_p = cfg.position_scale * max(spacing, 1e-9)
+    f = np.float32
+    return kern.pair_terms(
+        np.ascontiguousarray(dist, np.float32), np.ascontiguousarray(nb),
+        np.ascontiguousarray(normals, np.float32), col, has_colors,
+        np.ascontiguousarray(seen), f(2 * theta_p**2), f(2 * cfg.theta_color**2),
+        f(2 * cfg.theta_normal**2), f(cfg.w_app), f(cfg.w_smooth),
+        f(cfg.segment_distance * spacing), f(cfg.segment_normal), f(cfg.segment_color**2),
+        4 * max(1, _threads()),
+    )  # fmt: skip
+
+
 class _Stages:
     """Adds the wall and CPU seconds since the last lap to ``timings[stage]``."""
 
@@ -708,18 +725,27 @@ def _crf_ordered(points, probs, counts, colors, normals, cfg: CrfConfig, clock: 
         normals = np.asarray(normals, np.float32)
         normals = normals / np.maximum(np.linalg.norm(normals, axis=1, keepdims=True), 1e-12)
     clock.lap("normals")
-    features = pair_features(nb, normals, colors)
-    weights = pairwise_weights(points, dist, nb, normals, colors, cfg, spacing, features)
-    clock.lap("kernels")
     seen = counts > 0
+    kern = kernels.active()
+    if kern is not None:
+        weights, edges = _pair_terms_compiled(kern, dist, nb, normals, colors, seen, spacing, cfg)
+    else:
+        features = pair_features(nb, normals, colors)
+        weights = pairwise_weights(points, dist, nb, normals, colors, cfg, spacing, features)
+    clock.lap("kernels")
     unary = per_observation_log(probs, counts)
     if cfg.unary_weight != 1:
         unary *= np.float32(cfg.unary_weight)
     clock.lap("unary")
     segments = None
-    if cfg.w_segment > 0:
-        segments = geometric_segments(dist, nb, normals, colors, seen, spacing, cfg, features)
-    del features
+    if kern is not None:
+        if cfg.w_segment > 0:
+            segments = kern.union_segments(nb, edges, seen, cfg.segment_min_points)
+        del edges
+    else:
+        if cfg.w_segment > 0:
+            segments = geometric_segments(dist, nb, normals, colors, seen, spacing, cfg, features)
+        del features
     clock.lap("segments")
     logq, mf = mean_field(
         unary,

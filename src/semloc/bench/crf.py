@@ -10,7 +10,9 @@ neighbours from the full distance matrix, a Python loop over the pairs for the k
 segments by a union-find over the pairs, the mean field as a dense (n, n) matrix
 product over all 37 classes for every iteration. The two must give the same labels (the
 CRF as configured, which may stop early, and the CRF run for every iteration, whose
-probabilities are compared too); the speedup is measured on that subset.
+probabilities are compared too); the speedup is measured on that subset. With numba
+the CRF runs on its compiled kernels; the whole cloud is then also run on the
+numpy/scipy path (the CRF without numba), and the two are compared.
 """
 
 from __future__ import annotations
@@ -21,6 +23,7 @@ from typing import Any
 
 import numpy as np
 
+from ..regularise import kernels
 from ..regularise.crf import (
     CrfConfig,
     crf_regularise,
@@ -123,14 +126,24 @@ def run(
     reference_points: int = 2000,
     seed: int = 0,
     config: CrfConfig | None = None,
+    fallback: bool = True,
 ) -> dict[str, Any]:
-    """The benchmark document: seconds for the whole cloud, label accuracy before and
-    after, and the speedup over the reference on ``reference_points`` points."""
+    """The benchmark document: seconds for the whole cloud (and per stage, after a
+    warm-up on 2,000 points that loads the compiled kernels), label accuracy before and
+    after, the agreement with the numpy/scipy path on the whole cloud (``fallback``,
+    when the compiled kernels are in use) and the speedup over the reference on
+    ``reference_points`` points."""
     cfg = config or CrfConfig()
     points, probs, counts, colors, truth = bench_inputs(n_points, seed)
+    # once per process: import numba and load (or, the first time, compile) the kernels
+    t = time.perf_counter()
+    warm = bench_inputs(2000, seed + 2)
+    crf_regularise(warm[0], warm[1], warm[2], warm[3], None, cfg)
+    warmup = time.perf_counter() - t
+    stages: dict[str, list[float]] = {}
     t = time.perf_counter()
     cpu = time.process_time()
-    out, facts = crf_regularise(points, probs, counts, colors, None, cfg)
+    out, facts = crf_regularise(points, probs, counts, colors, None, cfg, stages)
     seconds = time.perf_counter() - t
     cpu_s = time.process_time() - cpu
     doc: dict[str, Any] = {
@@ -138,12 +151,33 @@ def run(
         "seconds": round(seconds, 3),
         "cpu_seconds": round(cpu_s, 3),
         "points_per_second": round(len(points) / seconds),
+        "compiled_kernels": kernels.compiled(),
+        "warmup_seconds": round(warmup, 3),
+        "stage_seconds": {k: round(v[0], 3) for k, v in stages.items()},
+        "stage_cpu_seconds": {k: round(v[1], 3) for k, v in stages.items()},
         "active_classes": facts.get("active_classes"),
         "iterations": facts.get("iterations"),
         "segments": facts.get("segments"),
         "accuracy_before": round(float((probs.argmax(1) == truth).mean()), 4),
         "accuracy_after": round(float((out.argmax(1) == truth).mean()), 4),
     }
+    if fallback and kernels.compiled():
+        # the same CRF on the numpy/scipy path (what runs without numba)
+        t = time.perf_counter()
+        cpu = time.process_time()
+        with kernels.numpy_only():
+            slow, _ = crf_regularise(points, probs, counts, colors, None, cfg)
+        doc.update(
+            {
+                "fallback_seconds": round(time.perf_counter() - t, 3),
+                "fallback_cpu_seconds": round(time.process_time() - cpu, 3),
+                "labels_agree_with_fallback": round(
+                    float((slow.argmax(1) == out.argmax(1)).mean()), 6
+                ),
+                "max_probability_difference_fallback": round(float(np.abs(slow - out).max()), 4),
+            }
+        )
+        del slow
     if reference_points:
         rng = np.random.default_rng(seed + 1)
         m = min(reference_points, len(points))

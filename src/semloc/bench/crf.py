@@ -25,6 +25,7 @@ import numpy as np
 
 from ..regularise import kernels
 from ..regularise.crf import (
+    COMPILED_MIN_POINTS,
     CrfConfig,
     crf_regularise,
     estimate_normals,
@@ -129,7 +130,7 @@ def run(
     fallback: bool = True,
 ) -> dict[str, Any]:
     """The benchmark document: seconds for the whole cloud (and per stage, after a
-    warm-up on 2,000 points that loads the compiled kernels), label accuracy before and
+    warm-up on 20,000 points that loads the compiled kernels), label accuracy before and
     after, the agreement with the numpy/scipy path on the whole cloud (``fallback``,
     when the compiled kernels are in use) and the speedup over the reference on
     ``reference_points`` points."""
@@ -137,7 +138,7 @@ def run(
     points, probs, counts, colors, truth = bench_inputs(n_points, seed)
     # once per process: import numba and load (or, the first time, compile) the kernels
     t = time.perf_counter()
-    warm = bench_inputs(2000, seed + 2)
+    warm = bench_inputs(2 * COMPILED_MIN_POINTS, seed + 2)
     crf_regularise(warm[0], warm[1], warm[2], warm[3], None, cfg)
     warmup = time.perf_counter() - t
     stages: dict[str, list[float]] = {}

@@ -55,6 +55,8 @@ import numpy as np
 from ..errors import InputError, ShapeError, check_shape
 from . import kernels
 
+COMPILED_MIN_POINTS = 10_000  # smaller clouds take the numpy/scipy path
+
 
 @dataclass(frozen=True)
 class CrfConfig:
@@ -186,39 +188,48 @@ def _knn_tree(points: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
 
 def _knn_grid(points: np.ndarray, k: int):
     """The hash grid of cubes that :func:`knn`'s compiled search runs on (the arguments
-    of ``grid_knn`` after ``points, k``), or None when the cubes cannot be indexed.
+    of ``grid_knn`` after ``points, k``), or None when the table of cubes would outweigh
+    the points (then the KD-tree answers).
 
-    The side of the cubes only sets the speed (the search widens until it is exact): it
-    is ``sqrt(k / 2)`` times a spacing guessed from the points per occupied cube of a
-    coarse 64-cube grid over the cloud's extent, as for surfaces (spacing ~ side /
-    sqrt(count))."""
+    The side of the cubes only sets the speed (the search widens until it is exact). It
+    starts at ``4 e / sqrt(N)`` for the extent ``e`` between the 1st and 99th
+    percentiles (a surface's spacing is about ``e / sqrt(N)``) and is rescaled, a few
+    times at most, until the median point shares its cube with 4 to 32 points."""
     p = points.astype(np.float64)
     n = len(p)
+    if not np.isfinite(p).all():
+        return None
+    budget = max(16.0 * n, 2.0**22)
+    stride = max(1, n // 100_000)  # the side is chosen on a sample of the points
+    sample = p[::stride]
+    m = len(sample)
+    lo, hi = np.percentile(sample, [1, 99], axis=0)
+    extent = float((hi - lo).max())
+    h = 4 * extent / np.sqrt(n) if extent > 0 else 1.0
     origin = p.min(axis=0)
-    extent = float((p.max(axis=0) - origin).max())
-    if not np.isfinite(extent):
-        return None
-    if extent <= 0:
-        h = 1.0
-    else:
-        coarse = extent / 64
-        cells = np.floor((p - origin) / coarse).astype(np.int64)
-        key = (cells[:, 0] * 65 + cells[:, 1]) * 65 + cells[:, 2]
+    span = p.max(axis=0) - origin
+    for attempt in range(8):
+        dims = np.floor(span / h).astype(np.int64) + 1
+        total = float(np.prod(dims.astype(np.float64)))
+        if total > budget:
+            return None
+        if attempt == 7:
+            break
+        cells = np.minimum(np.floor((sample - origin) / h).astype(np.int64), dims - 1)
+        key = (cells[:, 0] * dims[1] + cells[:, 1]) * dims[2] + cells[:, 2]
         _, inv, cnt = np.unique(key, return_inverse=True, return_counts=True)
-        per_point = np.sort(cnt[inv.ravel()])
-        spacing = coarse / np.sqrt(max(float(per_point[n // 2]), 1.0))
-        h = float(spacing * max(1.0, np.sqrt(k / 2)))
-    cells = np.floor((p - origin) / h).astype(np.int64)
-    dims = cells.max(axis=0) + 1
-    total = float(np.prod(dims.astype(np.float64)))
-    if total > max(16.0 * n, 2.0**22):  # the table of cubes would outweigh the points
-        return None
+        median = float(np.partition(cnt[inv.ravel()], m // 2)[m // 2]) * stride
+        if 4 <= median <= 32:
+            break
+        h *= np.sqrt(16 / median)
+    cells = np.minimum(np.floor((p - origin) / h).astype(np.int64), dims - 1)
     key = (cells[:, 0] * dims[1] + cells[:, 1]) * dims[2] + cells[:, 2]
+    count = np.bincount(key, minlength=int(total))
     order = np.argsort(key, kind="stable")
     first = np.zeros(int(total) + 1, np.int64)
-    np.cumsum(np.bincount(key, minlength=int(total)), out=first[1:])
+    np.cumsum(count, out=first[1:])
     spts = np.ascontiguousarray(points[order])
-    return origin, h, dims.astype(np.int64), first, spts, order.astype(np.int64)
+    return origin, float(h), dims.astype(np.int64), first, spts, order.astype(np.int64)
 
 
 def estimate_normals(points: np.ndarray, cell: float) -> np.ndarray:
@@ -634,6 +645,10 @@ def crf_regularise(
     counts = np.asarray(counts)
     if n < 2:
         return probs.copy(), {"points": n, "changed": 0}
+    if n < COMPILED_MIN_POINTS and kernels.compiled():
+        # starting the kernels' threads costs more than a small cloud's whole CRF
+        with kernels.numpy_only():
+            return crf_regularise(points, probs, counts, colors, normals, cfg, timings)
     clock = _Stages(timings)
     # work in a spatial order (by 0.25 m cubes): neighbours then sit in nearby rows, which
     # makes the k-NN queries, the gathers and the sparse products cache-friendly

@@ -29,9 +29,7 @@ with fused probabilities ``P_i`` (C,) from ``n_i`` observations:
   j != i} Q_j)``, at most ``iterations`` times from ``Q = softmax(u)``, stopping once an
   update changes at most ``tolerance`` of the labels: the dense update's message
   ``Σ_j k(f_i, f_j) Q_j`` with the sum cut to the neighbours (the kernels vanish further
-  away), computed as one sparse (N, N) x (N, A) product per iteration (``scipy.sparse``,
-  CSR with exactly k entries a row), plus two thin products with the (N, G) segment
-  indicator. Only points that were observed send messages; unobserved points keep their
+  away). Only points that were observed send messages; unobserved points keep their
   input row.
 * **Active classes.** Messages are computed for the ``A`` classes that some observed
   point holds with per-observation probability >= ``active_min`` (a room holds 10-20 of the
@@ -42,6 +40,18 @@ with fused probabilities ``P_i`` (C,) from ``n_i`` observations:
 
 Normals, when not given, are the smallest principal axis of the points in each cube of
 ``normal_cell`` spacings (:func:`estimate_normals`).
+
+**Two implementations of the same CRF.** With numba (the ``semloc[fast]`` extra) and at
+least ``COMPILED_MIN_POINTS`` points, the work runs on the compiled kernels of
+:mod:`.kernels`: the k-NN by a grid of cubes (exact, ties to the lower index), the pair
+weights and segment edges in one pass, the segments by a union-find, and each
+mean-field iteration as one parallel pass over the rows (the gather ``Σ_t w[i, t]
+Q[nb[i, t]]`` of exactly k neighbours, the segment sums, the softmax and the count of
+changed labels; float32). Otherwise, the numpy/scipy path: ``scipy.spatial.cKDTree``
+neighbours, ``scipy.sparse.csgraph`` segments, and one sparse (N, N) x (N, A) product
+per iteration (CSR, k entries a row) plus two thin products with the (N, G) segment
+indicator. The two agree up to float32 rounding (``semloc bench crf`` compares them
+on the whole cloud).
 """
 
 from __future__ import annotations

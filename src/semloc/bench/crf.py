@@ -175,7 +175,7 @@ def run(
                 "labels_agree_with_fallback": round(
                     float((slow.argmax(1) == out.argmax(1)).mean()), 6
                 ),
-                "max_probability_difference_fallback": round(float(np.abs(slow - out).max()), 4),
+                "max_probability_difference_fallback": float(f"{np.abs(slow - out).max():.2g}"),
             }
         )
         del slow

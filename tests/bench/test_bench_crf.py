@@ -18,6 +18,11 @@ def test_bench_crf_agrees_with_reference_and_corrects(capsys):
     # 10% of the points carry a wrong label at random; the CRF corrects most of them
     assert doc["accuracy_before"] < 0.92
     assert doc["accuracy_after"] > doc["accuracy_before"] + 0.05
+    stages = {"order", "knn", "normals", "kernels", "unary", "segments", "mean_field", "output"}
+    assert set(doc["stage_seconds"]) == stages == set(doc["stage_cpu_seconds"])
+    if doc["compiled_kernels"]:  # the whole cloud also ran on the numpy/scipy path
+        assert doc["labels_agree_with_fallback"] == 1.0
+        assert doc["max_probability_difference_fallback"] < 1e-4
 
 
 def test_bench_crf_reference_size_is_bounded(capsys):

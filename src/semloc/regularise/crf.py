@@ -158,12 +158,16 @@ def knn(points: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
     """The k nearest other points of each point: (dist (N, k) float32, index (N, k) int64),
     by increasing distance.
 
-    points: (N, 3). With fewer than k + 1 points the missing neighbours are the point
-    itself at distance 0 (they carry no message: see :func:`pairwise_weights`). With
-    numba, by the hash grid of :mod:`.kernels` (ties to the lower index); without, by
-    ``scipy.spatial.cKDTree``; both exact.
+    points: (N, 3), float32 or float64 (distances in float64 either way). With fewer than
+    k + 1 points the missing neighbours are the point itself at distance 0 (they carry
+    no message: see :func:`pairwise_weights`). With numba, by the grid of cubes of
+    :mod:`.kernels` (ties to the lower index); without, by ``scipy.spatial.cKDTree``;
+    both exact.
     """
-    points = np.ascontiguousarray(points, np.float32)
+    points = np.asarray(points)
+    if points.dtype not in (np.float32, np.float64):
+        points = points.astype(np.float64)
+    points = np.ascontiguousarray(points)
     n = len(points)
     kern = kernels.active()
     if kern is not None and n > k:

@@ -201,7 +201,7 @@ def _knn_tree(points: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _knn_grid(points: np.ndarray, k: int):
-    """The hash grid of cubes that :func:`knn`'s compiled search runs on (the arguments
+    """The grid of cubes that :func:`knn`'s compiled search runs on (the arguments
     of ``grid_knn`` after ``points, k``), or None when the table of cubes would outweigh
     the points (then the KD-tree answers).
 

@@ -2,12 +2,15 @@
 
 Every row of the CRF's graph has exactly ``k`` neighbours, so a mean-field message is a
 gather ``Σ_t w[i, t] Q[nb[i, t]]`` rather than a general sparse product. The kernels
-here do that gather, the segment sums, the softmax and the label-change count of one
-iteration in one parallel pass over the rows (both cores, float32, no allocation per
-iteration), and the k-NN search by a hash grid of cubes (exact: the search widens until
-the k-th distance is inside the cubes searched). They need numba (the optional
-``semloc[fast]`` extra); without it :mod:`.crf` takes its numpy/scipy path, which gives
-the same answers up to float32 rounding.
+(:mod:`._compiled`) do that gather, the segment message, the softmax and the
+label-change count of one iteration in one parallel pass over the rows (float32, into
+buffers allocated once); the k-NN search by a grid of cubes (exact: the search widens
+until the k-th distance is shorter than the way out of the cubes searched); the pair
+weights and segment edges in one pass; the segments by a union-find; the unary and the
+output row by row. They need numba (the optional ``semloc[fast]`` extra); without it
+:mod:`.crf` takes its numpy/scipy path, which agrees with them up to float32 rounding
+(every label the same on the 1M-point cloud of ``semloc bench crf``). This module only
+says which path runs.
 
 Pure: arrays in, arrays out (some kernels write into arrays they are given, as named).
 """

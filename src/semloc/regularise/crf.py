@@ -29,9 +29,7 @@ with fused probabilities ``P_i`` (C,) from ``n_i`` observations:
   j != i} Q_j)``, at most ``iterations`` times from ``Q = softmax(u)``, stopping once an
   update changes at most ``tolerance`` of the labels: the dense update's message
   ``Σ_j k(f_i, f_j) Q_j`` with the sum cut to the neighbours (the kernels vanish further
-  away), computed as one sparse (N, N) x (N, A) product per iteration (``scipy.sparse``,
-  CSR with exactly k entries a row), plus two thin products with the (N, G) segment
-  indicator. Only points that were observed send messages; unobserved points keep their
+  away). Only points that were observed send messages; unobserved points keep their
   input row.
 * **Active classes.** Messages are computed for the ``A`` classes that some observed
   point holds with per-observation probability >= ``active_min`` (a room holds 10-20 of the
@@ -42,16 +40,32 @@ with fused probabilities ``P_i`` (C,) from ``n_i`` observations:
 
 Normals, when not given, are the smallest principal axis of the points in each cube of
 ``normal_cell`` spacings (:func:`estimate_normals`).
+
+**Two implementations of the same CRF.** With numba (the ``semloc[fast]`` extra) and at
+least ``COMPILED_MIN_POINTS`` points, the work runs on the compiled kernels of
+:mod:`.kernels`: the k-NN by a grid of cubes (exact, ties to the lower index), the pair
+weights and segment edges in one pass, the segments by a union-find, and each
+mean-field iteration as one parallel pass over the rows (the gather ``Σ_t w[i, t]
+Q[nb[i, t]]`` of exactly k neighbours, the segment sums, the softmax and the count of
+changed labels; float32). Otherwise, the numpy/scipy path: ``scipy.spatial.cKDTree``
+neighbours, ``scipy.sparse.csgraph`` segments, and one sparse (N, N) x (N, A) product
+per iteration (CSR, k entries a row) plus two thin products with the (N, G) segment
+indicator. The two agree up to float32 rounding (``semloc bench crf`` compares them
+on the whole cloud).
 """
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
 from ..errors import InputError, ShapeError, check_shape
+from . import kernels
+
+COMPILED_MIN_POINTS = 10_000  # smaller clouds take the numpy/scipy path
 
 
 @dataclass(frozen=True)
@@ -141,24 +155,95 @@ def check_config(cfg: CrfConfig) -> None:
 
 
 def knn(points: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
-    """The k nearest other points of each point: (dist (N, k) float32, index (N, k) int64).
+    """The k nearest other points of each point: (dist (N, k) float32, index (N, k) int64),
+    by increasing distance.
 
-    points: (N, 3). With fewer than k + 1 points the missing neighbours are the point
-    itself at distance 0 (they carry no message: see :func:`pairwise_weights`).
+    points: (N, 3), float32 or float64 (distances in float64 either way). With fewer than
+    k + 1 points the missing neighbours are the point itself at distance 0 (they carry
+    no message: see :func:`pairwise_weights`). With numba, by the grid of cubes of
+    :mod:`.kernels` (ties to the lower index); without, by ``scipy.spatial.cKDTree``;
+    both exact.
     """
+    points = np.asarray(points)
+    if points.dtype not in (np.float32, np.float64):
+        points = points.astype(np.float64)
+    points = np.ascontiguousarray(points)
+    n = len(points)
+    kern = kernels.active()
+    if kern is not None and n > k:
+        grid = _knn_grid(points, k)
+        if grid is not None:
+            return kern.grid_knn(points, k, *grid, 4 * max(1, _threads()))
+    return _knn_tree(points, k)
+
+
+def _knn_tree(points: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`knn` by a cKDTree: the k + 1 nearest, less the point itself (or, when
+    duplicates hide it, the furthest)."""
     from scipy.spatial import cKDTree
 
     n = len(points)
     kk = min(k + 1, n)
     tree = cKDTree(points)
     d, idx = tree.query(points, kk, workers=-1)
-    d = np.asarray(d, np.float32).reshape(n, kk)[:, 1:]
-    idx = np.asarray(idx, np.int64).reshape(n, kk)[:, 1:]
+    d = np.asarray(d, np.float32).reshape(n, kk)
+    idx = np.asarray(idx, np.int64).reshape(n, kk)
+    drop = idx == np.arange(n)[:, None]
+    drop[~drop.any(axis=1), -1] = True
+    keep = ~drop
+    d = d[keep].reshape(n, kk - 1)
+    idx = idx[keep].reshape(n, kk - 1)
     if kk < k + 1:
         pad = k + 1 - kk
         d = np.hstack([d, np.zeros((n, pad), np.float32)])
         idx = np.hstack([idx, np.repeat(np.arange(n)[:, None], pad, axis=1)])
     return d, idx
+
+
+def _knn_grid(points: np.ndarray, k: int):
+    """The grid of cubes that :func:`knn`'s compiled search runs on (the arguments
+    of ``grid_knn`` after ``points, k``), or None when the table of cubes would outweigh
+    the points (then the KD-tree answers).
+
+    The side of the cubes only sets the speed (the search widens until it is exact). It
+    starts at ``4 e / sqrt(N)`` for the extent ``e`` between the 1st and 99th
+    percentiles (a surface's spacing is about ``e / sqrt(N)``) and is rescaled, a few
+    times at most, until the median point shares its cube with 4 to 32 points."""
+    p = points.astype(np.float64)
+    n = len(p)
+    if not np.isfinite(p).all():
+        return None
+    budget = max(16.0 * n, 2.0**22)
+    stride = max(1, n // 100_000)  # the side is chosen on a sample of the points
+    sample = p[::stride]
+    m = len(sample)
+    lo, hi = np.percentile(sample, [1, 99], axis=0)
+    extent = float((hi - lo).max())
+    h = 4 * extent / np.sqrt(n) if extent > 0 else 1.0
+    origin = p.min(axis=0)
+    span = p.max(axis=0) - origin
+    for attempt in range(8):
+        dims = np.floor(span / h).astype(np.int64) + 1
+        total = float(np.prod(dims.astype(np.float64)))
+        if total > budget:
+            return None
+        if attempt == 7:
+            break
+        cells = np.minimum(np.floor((sample - origin) / h).astype(np.int64), dims - 1)
+        key = (cells[:, 0] * dims[1] + cells[:, 1]) * dims[2] + cells[:, 2]
+        _, inv, cnt = np.unique(key, return_inverse=True, return_counts=True)
+        median = float(np.partition(cnt[inv.ravel()], m // 2)[m // 2]) * stride
+        if 4 <= median <= 32:
+            break
+        h *= np.sqrt(16 / median)
+    cells = np.minimum(np.floor((p - origin) / h).astype(np.int64), dims - 1)
+    key = (cells[:, 0] * dims[1] + cells[:, 1]) * dims[2] + cells[:, 2]
+    count = np.bincount(key, minlength=int(total))
+    order = np.argsort(key, kind="stable")
+    first = np.zeros(int(total) + 1, np.int64)
+    np.cumsum(count, out=first[1:])
+    spts = np.ascontiguousarray(points[order])
+    return origin, float(h), dims.astype(np.int64), first, spts, order.astype(np.int64)
 
 
 def estimate_normals(points: np.ndarray, cell: float) -> np.ndarray:
@@ -256,6 +341,13 @@ def pairwise_weights(
 
 def per_observation_log(probs: np.ndarray, counts: np.ndarray) -> np.ndarray:
     """``log P_i / max(n_i, 1)``, renormalised per row (log-softmax): (N, C) float32."""
+    kern = kernels.active()
+    if kern is not None:
+        probs = np.ascontiguousarray(probs, np.float32)
+        out = np.empty(probs.shape, np.float32)
+        return kern.per_observation_log(
+            probs, np.asarray(counts), np.float32(1.0), out, 4 * max(1, _threads())
+        )
     lp = np.maximum(np.asarray(probs, np.float32), np.float32(1e-30))
     np.log(lp, out=lp)
     lp *= (1 / np.maximum(np.asarray(counts), 1)).astype(np.float32)[:, None]
@@ -395,25 +487,62 @@ def mean_field(
     Returns (``u + m`` (N, C) float32, the unnormalised log Q, and facts: ``active``
     classes, ``iterations`` run).
     """
-    from scipy.sparse import csr_matrix
-
     unary = np.asarray(unary, np.float32)
     n, c = unary.shape
-    k = neighbours.shape[1]
     if iterations == 0 or n == 0 or not senders.any():
         return unary.copy(), {"active": 0, "iterations": 0}
     send = senders.astype(np.float32)[:, None]
-    q = _softmax_restricted(unary, None, send)  # softmax(u)
-    active = np.flatnonzero(q.max(axis=0) >= active_min)
+    kern = kernels.active()
+    if kern is not None:
+        unary = np.ascontiguousarray(unary)
+        send1 = np.ascontiguousarray(send[:, 0])
+        chunks = 4 * max(1, _threads())
+        q = np.empty_like(unary)
+        top = kern.softmax_rows(unary, send1[:1], False, send1, q, chunks)  # softmax(u)
+    else:
+        q = _softmax_restricted(unary, None, send)  # softmax(u)
+        top = q.max(axis=0)
+    active = np.flatnonzero(top >= active_min)
     a = len(active)
     if a < c:
         inactive = np.setdiff1d(np.arange(c), active)
         ua = np.ascontiguousarray(unary[:, active])
         rest = _logsumexp_rows(unary[:, inactive])
-        q = _softmax_restricted(ua, rest, send)
+        if kern is not None:
+            rest = np.ascontiguousarray(rest, np.float32)
+            q = np.empty_like(ua)
+            kern.softmax_rows(ua, rest, True, send1, q, chunks)
+        else:
+            q = _softmax_restricted(ua, rest, send)
     else:
         ua, rest = unary, None
     weights = np.asarray(weights, np.float32)
+    if kern is not None:
+        logits, done = _mean_field_compiled(
+            kern, ua, rest, q, send, weights, neighbours, iterations, tolerance, segments,
+            segment_weight,
+        )  # fmt: skip
+    else:
+        logits, done = _mean_field_sparse(
+            ua, rest, q, send, weights, neighbours, iterations, tolerance, segments,
+            segment_weight,
+        )  # fmt: skip
+    if a == c:
+        return logits, {"active": a, "iterations": done}
+    out = unary.copy()
+    out[:, active] = logits
+    return out, {"active": a, "iterations": done}
+
+
+def _mean_field_sparse(
+    ua, rest, q, send, weights, neighbours, iterations, tolerance, segments, segment_weight
+):
+    """The iterations of :func:`mean_field` by scipy.sparse products, from ``q`` (N, A),
+    ``send`` (N, 1) times the softmax of ``ua`` (N, A) with ``rest`` (N,) or None (q is
+    overwritten): (logits (N, A) float32, iterations run)."""
+    from scipy.sparse import csr_matrix
+
+    n, k = neighbours.shape
     w = csr_matrix((weights.ravel(), neighbours.ravel(), np.arange(0, n * k + 1, k)), shape=(n, n))
     seg_op = None
     if segments is not None and segment_weight > 0 and (segments >= 0).any():
@@ -437,11 +566,63 @@ def mean_field(
             if done > 1 and changed <= tolerance * n:
                 break
         q = _softmax_restricted(logits, rest, send, out=q)
-    if a == c:
-        return logits, {"active": a, "iterations": done}
-    out = unary.copy()
-    out[:, active] = logits
-    return out, {"active": a, "iterations": done}
+    return logits, done
+
+
+def _mean_field_compiled(
+    kern, ua, rest, q, send, weights, neighbours, iterations, tolerance, segments, segment_weight
+):
+    """:func:`_mean_field_sparse` by the compiled gather of :mod:`.kernels`: one
+    parallel pass an iteration computes the message, the logits, their softmax and the
+    labels that changed."""
+    n = len(ua)
+    ua = np.ascontiguousarray(ua, np.float32)
+    weights = np.ascontiguousarray(weights, np.float32)
+    neighbours = np.ascontiguousarray(neighbours)
+    has_rest = rest is not None
+    rest = np.ascontiguousarray(rest, np.float32) if has_rest else np.zeros(1, np.float32)
+    send1 = np.ascontiguousarray(send[:, 0], np.float32)
+    use_seg = segments is not None and segment_weight > 0 and (segments >= 0).any()
+    if use_seg:
+        seg = np.ascontiguousarray(segments, np.int64)
+        inside = seg >= 0
+        g = int(seg.max()) + 1
+        size = np.bincount(seg[inside], minlength=g)
+        scale = np.zeros(n, np.float32)
+        scale[inside] = np.float32(segment_weight) / np.maximum(size[seg[inside]] - 1, 1)
+    else:
+        seg = np.full(n, -1, np.int64)
+        g = 0
+        scale = np.zeros(n, np.float32)
+    no_sums = np.zeros((1, ua.shape[1]), np.float32)
+    chunks = 4 * max(1, _threads())
+    logits = np.empty_like(q)
+    q_new = np.empty_like(q)
+    labels = ua.argmax(axis=1)
+    done = 0
+    while True:
+        sums = kern.segment_sums(q, seg, g) if use_seg else no_sums
+        last = done + 1 == iterations
+        changed = kern.mean_field_step(
+            ua, rest, has_rest, send1, weights, neighbours, q, seg, sums, scale, logits,
+            q_new, labels, not last, chunks,
+        )  # fmt: skip
+        done += 1
+        if last:
+            break
+        if tolerance is not None and done > 1 and changed <= tolerance * n:
+            break
+        q, q_new = q_new, q
+    return logits, done
+
+
+def _threads() -> int:
+    try:
+        import numba
+
+        return int(numba.get_num_threads())
+    except ImportError:  # pragma: no cover
+        return 1
 
 
 def crf_regularise(
@@ -451,12 +632,15 @@ def crf_regularise(
     colors: np.ndarray | None = None,
     normals: np.ndarray | None = None,
     config: CrfConfig | None = None,
+    timings: dict[str, list[float]] | None = None,
 ) -> tuple[np.ndarray, dict[str, Any]]:
     """Regularise fused probabilities with the k-NN CRF (module docstring).
 
     points: (N, 3) float; probs: (N, C) fused probabilities (rows sum to 1); counts: (N,)
     observations per point (0 = never seen); colors: (N, 3) uint8 RGB or None; normals:
-    (N, 3) or None (estimated from the k-NN).
+    (N, 3) or None (estimated from the k-NN); timings: a dict that receives, per stage
+    (order, knn, normals, kernels, unary, segments, mean_field, output), [wall, CPU]
+    seconds (``time.perf_counter``, ``time.process_time``).
     Returns (probs' (N, C) float32, rows summing to 1; rows of unobserved points as given)
     and facts for the summary: spacing, active classes, points whose label changed.
     """
@@ -475,44 +659,123 @@ def crf_regularise(
     counts = np.asarray(counts)
     if n < 2:
         return probs.copy(), {"points": n, "changed": 0}
+    if n < COMPILED_MIN_POINTS and kernels.compiled():
+        # starting the kernels' threads costs more than a small cloud's whole CRF
+        with kernels.numpy_only():
+            return crf_regularise(points, probs, counts, colors, normals, cfg, timings)
+    clock = _Stages(timings)
     # work in a spatial order (by 0.25 m cubes): neighbours then sit in nearby rows, which
     # makes the k-NN queries, the gathers and the sparse products cache-friendly
     cube = np.floor(points / np.float32(0.25)).astype(np.int64)
-    order = np.lexsort((cube[:, 2], cube[:, 1], cube[:, 0]))
-    out, facts = _crf_ordered(
+    cube -= cube.min(axis=0)
+    span = cube.max(axis=0) + 1
+    if float(np.prod(span.astype(np.float64))) < 2.0**62:  # one key: a cheaper sort
+        key = (cube[:, 0] * span[1] + cube[:, 1]) * span[2] + cube[:, 2]
+        order = np.argsort(key, kind="stable")
+    else:
+        order = np.lexsort((cube[:, 2], cube[:, 1], cube[:, 0]))
+    del cube
+    args = (
         points[order],
         probs[order],
         counts[order],
         None if colors is None else np.asarray(colors)[order],
         None if normals is None else np.asarray(normals)[order],
-        cfg,
     )
-    result = np.empty_like(out)
-    result[order] = out
+    clock.lap("order")
+    logq, seen, facts = _crf_ordered(*args, cfg, clock)
+    kern = kernels.active()
+    if kern is not None:  # one pass: the output rows, in the caller's order
+        del args
+        result = np.empty(logq.shape, np.float32)
+        probs = np.ascontiguousarray(probs)
+        changed = kern.finish(
+            logq, np.ascontiguousarray(counts[order]), probs, seen, order, result,
+            4 * max(1, _threads()),
+        )  # fmt: skip
+    else:
+        out = from_per_observation(logq, args[2], overwrite=True)
+        if not seen.all():
+            out[~seen] = args[1][~seen]
+        changed = int(np.count_nonzero((out.argmax(axis=1) != args[1].argmax(axis=1)) & seen))
+        del args
+        result = np.empty_like(out)
+        result[order] = out
+    clock.lap("output")
+    facts["changed"] = int(changed)
     return result, facts
 
 
-def _crf_ordered(points, probs, counts, colors, normals, cfg: CrfConfig):
-    """:func:`crf_regularise` on arrays already in spatial order."""
+def _pair_terms_compiled(kern, dist, nb, normals, colors, seen, spacing, cfg: CrfConfig):
+    """:func:`pairwise_weights` and the edges :func:`geometric_segments` keeps, in one
+    compiled pass: (weights (N, k) float32, edges (N, k) bool)."""
+    has_colors = colors is not None
+    col = np.ascontiguousarray(colors, np.float32) if has_colors else np.zeros((1, 3), np.float32)
+    theta_p = cfg.position_scale * max(spacing, 1e-9)
+    f = np.float32
+    return kern.pair_terms(
+        np.ascontiguousarray(dist, np.float32), np.ascontiguousarray(nb),
+        np.ascontiguousarray(normals, np.float32), col, has_colors,
+        np.ascontiguousarray(seen), f(2 * theta_p**2), f(2 * cfg.theta_color**2),
+        f(2 * cfg.theta_normal**2), f(cfg.w_app), f(cfg.w_smooth),
+        f(cfg.segment_distance * spacing), f(cfg.segment_normal), f(cfg.segment_color**2),
+        4 * max(1, _threads()),
+    )  # fmt: skip
+
+
+class _Stages:
+    """Adds the wall and CPU seconds since the last lap to ``timings[stage]``."""
+
+    def __init__(self, timings: dict[str, list[float]] | None) -> None:
+        self.timings = timings
+        self.last = (time.perf_counter(), time.process_time())
+
+    def lap(self, stage: str) -> None:
+        if self.timings is None:
+            return
+        now = (time.perf_counter(), time.process_time())
+        acc = self.timings.setdefault(stage, [0.0, 0.0])
+        acc[0] += now[0] - self.last[0]
+        acc[1] += now[1] - self.last[1]
+        self.last = now
+
+
+def _crf_ordered(points, probs, counts, colors, normals, cfg: CrfConfig, clock: _Stages):
+    """:func:`crf_regularise` on arrays already in spatial order, up to the output:
+    (the mean field's log Q (N, C), the observed points (N,) bool, facts)."""
     n = len(points)
     dist, nb = knn(points, cfg.k)
     first = dist[:, 0]
     spacing = float(np.median(first[first > 0])) if (first > 0).any() else 0.0
+    clock.lap("knn")
     if normals is None:
         normals = estimate_normals(points, cfg.normal_cell * max(spacing, 1e-6))
     else:
         normals = np.asarray(normals, np.float32)
         normals = normals / np.maximum(np.linalg.norm(normals, axis=1, keepdims=True), 1e-12)
-    features = pair_features(nb, normals, colors)
-    weights = pairwise_weights(points, dist, nb, normals, colors, cfg, spacing, features)
+    clock.lap("normals")
     seen = counts > 0
+    kern = kernels.active()
+    if kern is not None:
+        weights, edges = _pair_terms_compiled(kern, dist, nb, normals, colors, seen, spacing, cfg)
+    else:
+        features = pair_features(nb, normals, colors)
+        weights = pairwise_weights(points, dist, nb, normals, colors, cfg, spacing, features)
+    clock.lap("kernels")
     unary = per_observation_log(probs, counts)
     if cfg.unary_weight != 1:
         unary *= np.float32(cfg.unary_weight)
+    clock.lap("unary")
     segments = None
-    if cfg.w_segment > 0:
-        segments = geometric_segments(dist, nb, normals, colors, seen, spacing, cfg, features)
-    del features
+    if kern is not None:
+        if cfg.w_segment > 0:
+            segments = kern.union_segments(nb, edges, seen, cfg.segment_min_points)
+        del edges
+    else:
+        if cfg.w_segment > 0:
+            segments = geometric_segments(dist, nb, normals, colors, seen, spacing, cfg, features)
+        del features
+    clock.lap("segments")
     logq, mf = mean_field(
         unary,
         weights,
@@ -525,15 +788,15 @@ def _crf_ordered(points, probs, counts, colors, normals, cfg: CrfConfig):
         cfg.w_segment,
     )
     del unary
-    out = from_per_observation(logq, counts, overwrite=True)
-    if not seen.all():
-        out[~seen] = probs[~seen]
-    changed = int(np.count_nonzero((out.argmax(axis=1) != probs.argmax(axis=1)) & seen))
-    return out, {
-        "points": n,
-        "spacing": round(spacing, 5),
-        "active_classes": mf["active"],
-        "iterations": mf["iterations"],
-        "segments": 0 if segments is None else int(segments.max() + 1),
-        "changed": changed,
-    }
+    clock.lap("mean_field")
+    return (
+        logq,
+        seen,
+        {
+            "points": n,
+            "spacing": round(spacing, 5),
+            "active_classes": mf["active"],
+            "iterations": mf["iterations"],
+            "segments": 0 if segments is None else int(segments.max() + 1),
+        },
+    )

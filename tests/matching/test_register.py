@@ -150,6 +150,60 @@ def test_dense_decision_accepts_the_room_and_rejects_another(box_room, make_plac
     assert not alone.accepted
 
 
+def test_threads_do_not_change_the_dense_decision(box_room, make_place):
+    """Four candidates screened on 1 and on 3 threads: the same screened alignments, in
+    the same order, and the same decision."""
+    from semloc.matching.index import PlaceIndex
+
+    pts, labs = box_room()
+    truth = rigid(_yaw(30.0), np.array([0.5, 0.2, 0.0]))
+    q_pts = transform(np.linalg.inv(truth), pts)
+    bosw = np.zeros(34, np.int64)
+    bosw[[2, 4]] = 10
+    swaps = [(5, 7), (7, 5), (5, 5), (7, 7)]  # the room, and rooms with furniture relabelled
+    db = [make_place(bosw, scan=f"s{k}", place=f"P{k}") for k in range(4)]
+    clouds = [LabelledCloud(pts, np.select([labs == 5, labs == 7], [a, b], labs)) for a, b in swaps]
+    query = make_place(bosw, scan="q", place="P0")
+    cfg = DEFAULT.updated({"align": {"method": "dense", "top": 4, "per_place": 1}})
+    index = PlaceIndex.from_places(db)
+    decisions = []
+    for threads in (1, 3):
+        store = ListStore(db, lambda c: clouds[c])
+        m = Matcher(cfg, threads=threads)
+        decisions.append(m.match(query, index, store, query_cloud=LabelledCloud(q_pts, labs)))
+    one, three = (d.decision for d in decisions)
+    assert len(one.screened) == 4 and list(one.screened) == list(three.screened)
+    for i in one.screened:
+        assert np.array_equal(one.screened[i].pose, three.screened[i].pose)
+        assert one.screened[i].object_overlap == three.screened[i].object_overlap
+    assert (one.accepted, one.best, one.shared) == (three.accepted, three.best, three.shared)
+    assert np.array_equal(one.refinement.pose, three.refinement.pose)
+    assert decisions[0].place == "P0"
+
+
+def test_threads_are_checked():
+    from semloc.errors import InputError
+
+    with pytest.raises(InputError, match="threads"):
+        Matcher(threads=0)
+    assert Matcher(threads=2).threads == 2 and Matcher().threads >= 1
+
+
+def test_final_icp_resumes_at_the_screens_last_radius():
+    from semloc.matching.config import AlignConfig
+    from semloc.matching.icp import IcpConfig
+    from semloc.matching.matcher import final_icp
+
+    icp = IcpConfig(radii=(0.4, 0.2, 0.1, 0.05))
+    screen = IcpConfig(radii=(0.4, 0.2, 0.1))
+    assert final_icp(AlignConfig(icp=icp, screen=screen)).radii == (0.1, 0.05)
+    assert final_icp(AlignConfig(icp=icp, screen=screen, resume=False)).radii == icp.radii
+    # a screen finer than every stage of the full ICP: no stage to start at, all run
+    fine = IcpConfig(radii=(0.02,))
+    assert final_icp(AlignConfig(icp=icp, screen=fine)).radii == icp.radii
+    assert final_icp(AlignConfig(icp=icp, screen=IcpConfig(radii=(0.05,)))).radii == (0.05,)
+
+
 def test_interleaved_places_hand_case():
     groups = np.array([0, 0, 1, 2, 2, 3])
     score = np.array([0.9, 0.5, 0.8, 0.1, 0.3, 0.7])

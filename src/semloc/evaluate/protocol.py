@@ -116,6 +116,8 @@ def evaluate_places(
     """
     methods = dict(methods or METHODS)
     job = _LeaveOneOut(places, methods, clouds, truth_poses, facets)
+    if scheduler is not None or client is not None or (workers > 1 and len(places) >= 4):
+        job.threads = 1  # the queries run in parallel already: one thread each
     result = Evaluation(outcomes={m: [] for m in methods}, configs=methods)
     n = len(places)
     if scheduler is not None or client is not None:
@@ -186,6 +188,7 @@ class _LeaveOneOut:
         for name, cfg in methods.items():
             self.by_scoring[(cfg.rank.weighting, cfg.rank.tf, cfg.needed)].append(name)
         self._index: PlaceIndex | None = None
+        self.threads: int | None = None  # the align stage's (None: the matcher's default)
 
     def __getstate__(self) -> dict[str, Any]:
         return {**self.__dict__, "_index": None}
@@ -201,14 +204,14 @@ class _LeaveOneOut:
         case = "revisit" if self.scans_per_place[q.place_id] > 1 else "new"
         out: dict[str, QueryOutcome] = {}
         for names in self.by_scoring.values():
-            matcher = Matcher(self.methods[names[0]])
+            matcher = Matcher(self.methods[names[0]], threads=self.threads)
             scores = matcher.rank(q, index, exclude=i)
             rows = scores.rows
             cand_places = [place_ids[r] for r in rows]
             for name in names:
                 cfg = self.methods[name]
                 d = (
-                    Matcher(cfg)
+                    Matcher(cfg, threads=self.threads)
                     .match(q, index, store, query_cloud=query_cloud, exclude=i, scores=scores)
                     .decision
                 )

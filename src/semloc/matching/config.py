@@ -141,6 +141,9 @@ class AlignConfig:
       and the RANSAC pose are screened by a coarse ICP (``screen``), and the
       best-overlapping candidate gets a full ICP (``icp``); the full ICP is kept unless
       its object overlap falls more than ``max_drop`` below the screen's.
+    resume: with ``dense``, the full ICP starts at the first of its stages whose radius
+      is no larger than the screen's last (the screen has converged there already; its
+      larger stages would only repeat it); False: every stage of ``icp``.
     wide_top, widen_below: the adaptive shortlist of ``dense``: when the screened
       alignments of the first ``top`` places are weak (the best co-visible overlap is
       below ``widen_below``, or another place comes within half of it; see
@@ -157,6 +160,7 @@ class AlignConfig:
     widen_below: float = 0.0
     admit_fraction: float = 0.15
     max_drop: float = 0.05
+    resume: bool = True
     icp: IcpConfig = field(default_factory=IcpConfig)
     screen: IcpConfig = _SCREEN_ICP
     register: RegisterConfig = field(default_factory=RegisterConfig)

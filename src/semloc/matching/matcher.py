@@ -21,19 +21,23 @@ candidate is its position in ``scores.rows`` (the rows left after an excluded on
 
 from __future__ import annotations
 
+import os
+import threading
 from collections.abc import Callable, Sequence
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, replace
 from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
+from ..errors import InputError
 from ..geometry import rigid, rotation_between
 from ..geometry.voxels import shared_fraction, voxel_set
 from ..types import ScanDescription
 from .calibrate import sigmoid
-from .config import DEFAULT, AcceptConfig, MatchConfig, get_preset
+from .config import DEFAULT, AcceptConfig, AlignConfig, MatchConfig, get_preset
 from .graph import match_graphs
-from .icp import IcpResult, LabelledCloud, icp
+from .icp import IcpConfig, IcpResult, LabelledCloud, icp
 from .index import Decision, PlaceIndex, Scores, decide, missing_runner_up, top_k_order
 from .likelihood import best_two_by_group
 from .register import Source, register_source
@@ -136,8 +140,15 @@ class Matcher:
     'dense'
     """
 
-    def __init__(self, config: MatchConfig | str = DEFAULT) -> None:
+    def __init__(self, config: MatchConfig | str = DEFAULT, *, threads: int | None = None) -> None:
+        """threads: candidates the align stage registers and screens at once (None:
+        the machine's cores, at most 4; 1: one after the other). The decision does not
+        depend on it: each candidate's alignment is computed alone, and the results are
+        gathered in the shortlist's order."""
         self.config = get_preset(config) if isinstance(config, str) else config
+        if threads is not None and threads < 1:
+            raise InputError(f"threads={threads!r} must be >= 1")
+        self.threads = default_threads() if threads is None else int(threads)
 
     def match(
         self,
@@ -359,15 +370,22 @@ class Matcher:
         prepared: dict = {}  # the query's registration maps, shared by the candidates
 
         def screen(batch: list[int]) -> None:
+            jobs = []  # read from the store here: a store need not be thread-safe
             for i in batch:
                 target = cands.cloud(i)
                 if target is None:
                     continue
                 v = d.verified.get(i)
                 seeds = [v.pose] if v is not None and v.pose is not None else []
-                r = self.align_clouds(
-                    query_cloud, target, query.up, cands.place(i).up, seeds, prepared=prepared
+                jobs.append((i, target, cands.place(i).up, seeds))
+
+            def one(job):
+                _, target, up, seeds = job
+                return self.align_clouds(
+                    query_cloud, target, query.up, up, seeds, prepared=prepared
                 )
+
+            for (i, *_), r in zip(jobs, _run_all(one, jobs, self.threads), strict=True):
                 if r is not None:
                     screened[i] = r
 
@@ -380,7 +398,9 @@ class Matcher:
             return replace(d, accepted=bool(d.accepted and ok))
         best_i = max(screened, key=lambda i: (_overlap(screened[i]), -i))
         up = cands.place(best_i).up
-        final = icp(query_cloud, cands.cloud(best_i), screened[best_i].pose, cfg.align.icp, up=up)
+        final = icp(
+            query_cloud, cands.cloud(best_i), screened[best_i].pose, final_icp(cfg.align), up=up
+        )
         if not _overlap(final) >= _overlap(screened[best_i]) - cfg.align.max_drop:
             final = screened[best_i]  # the full ICP drifted off: keep the screen
         shared = shared_space(query_cloud, cands.cloud(best_i), final.pose, acc.shared_voxel)
@@ -495,6 +515,46 @@ class _Candidates:
 
     def cloud(self, i: int) -> LabelledCloud | None:
         return self.store.cloud(int(self.rows[i]))
+
+
+def final_icp(align: AlignConfig) -> IcpConfig:
+    """The full ICP of the dense decision's best screened candidate: ``align.icp``, from
+    its first stage whose radius is no larger than the screen's last when
+    ``align.resume`` (all of them when none is)."""
+    radii = align.icp.radii
+    if align.resume:
+        last = align.screen.radii[-1]
+        kept = tuple(r for r in radii if r <= last)
+        if kept:
+            radii = kept
+    return replace(align.icp, radii=radii) if radii != align.icp.radii else align.icp
+
+
+def default_threads() -> int:
+    """The align stage's threads by default: the machine's cores, at most 4."""
+    return max(1, min(4, os.cpu_count() or 1))
+
+
+_POOLS: dict[int, ThreadPoolExecutor] = {}
+_POOLS_LOCK = threading.Lock()
+
+
+def _run_all(fn: Callable, jobs: list, threads: int) -> list:
+    """``[fn(j) for j in jobs]``, on up to ``threads`` threads (the compiled searches
+    and numpy release the GIL). The first job runs here, so that what it prepares for
+    the rest (the query's registration maps) is made once; jobs that share a target
+    cloud run one after the other, on this thread (its lazily built parts are not
+    guarded)."""
+    if threads <= 1 or len(jobs) <= 1:
+        return [fn(j) for j in jobs]
+    if len({id(j[1]) for j in jobs}) < len(jobs):
+        return [fn(j) for j in jobs]
+    first = fn(jobs[0])
+    with _POOLS_LOCK:
+        pool = _POOLS.get(threads)
+        if pool is None:
+            pool = _POOLS[threads] = ThreadPoolExecutor(threads, thread_name_prefix="semloc-align")
+    return [first, *pool.map(fn, jobs[1:])]
 
 
 def _positions(d: Decision) -> list[int]:

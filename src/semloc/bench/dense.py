@@ -8,12 +8,14 @@ twice in the same process:
 
 - **this path**: the database's prepared-cloud cache (each stored cloud decoded and
   prepared for ICP once per process, least recently used out, with what the global
-  registration derives from it), and ICP's nearest-neighbour search by hashed cubes
-  (:mod:`semloc.geometry.nearest`, with numba);
+  registration derives from it), ICP's nearest-neighbour search by hashed cubes
+  (:mod:`semloc.geometry.nearest`, with numba), the candidates screened on the
+  matcher's threads, and the full ICP resumed at the screen's last radius
+  (``align.resume``);
 - **the reference**: the earlier path, every candidate's cloud decoded and prepared
-  again for each query (as it was read again from its scan folder), and every
-  nearest-neighbour search by the 4-D KD-tree. The decision is the same
-  (``same_decisions``).
+  again for each query (as it was read again from its scan folder), every
+  nearest-neighbour search by the 4-D KD-tree, one candidate after the other, and the
+  full ICP through all its stages.
 
 Both decisions are compared query by query (``same_decisions``). Times are wall and
 process CPU (``*_cpu_ms``: other jobs on the machine inflate the wall time); this path
@@ -45,8 +47,9 @@ from .synth import synthetic_places
 
 log = logging.getLogger(__name__)
 
-# the reference makes the default decision (with the KD-tree and no cloud kept)
-REFERENCE = DEFAULT
+# the reference makes the default decision (with the KD-tree, no cloud kept, one thread,
+# every stage of the full ICP)
+REFERENCE = DEFAULT.updated({"align": {"resume": False}})
 
 
 def _sim_places(rooms: int, seed: int):
@@ -91,7 +94,7 @@ def bench_dense_size(
     with PlaceDatabase.open(path) as db:
         db.index()
         for label, config, keep_cache in runs:
-            matcher = Matcher(config)
+            matcher = Matcher(config, threads=1 if label == "reference_" else None)
             times, cpu, out = [], [], []
             for i in queries:
                 if not keep_cache:

@@ -186,10 +186,11 @@ def _run(places, query, monkeypatch, covisible, **align):
     monkeypatch.setattr(Matcher, "align_clouds", fake_align)
     monkeypatch.setattr(matcher_module, "icp", fake_icp)
     monkeypatch.setattr(matcher_module, "shared_space", lambda *a: 1.0)
+    monkeypatch.setattr(Matcher, "source_maps", lambda self, *a: None)
     cfg = DEFAULT.updated({"align": {"per_place": 1, **align}})
     index = PlaceIndex.from_places(places)
     store = ListStore(places, lambda i: PLACES[i])  # a "cloud" is the place's name
-    d = Matcher(cfg).match(query, index, store, query_cloud=object()).decision
+    d = Matcher(cfg, threads=1).match(query, index, store, query_cloud=object()).decision
     return calls, d
 
 

@@ -378,6 +378,8 @@ class Matcher:
                 v = d.verified.get(i)
                 seeds = [v.pose] if v is not None and v.pose is not None else []
                 jobs.append((i, target, cands.place(i).up, seeds))
+            for _, _, up, _ in jobs:  # the query's maps, before the threads share them
+                self.source_maps(query_cloud, query.up, up, prepared)
 
             def one(job):
                 _, target, up, seeds = job
@@ -434,14 +436,8 @@ class Matcher:
         align). prepared: a dict kept across calls with one source (its registration
         maps, one per target up)."""
         cfg = self.config.align
-        ut = np.array([0.0, 0.0, 1.0]) if up_target is None else np.asarray(up_target, float)
-        us = ut if up_source is None else np.asarray(up_source, float)
-        R0 = rotation_between(us, ut)
-        key = tuple(np.round(ut / np.linalg.norm(ut), 9))
-        cache = prepared if prepared is not None else {}
-        if key not in cache:
-            cache[key] = Source(source.points @ R0.T, source.labels, ut, cfg.register)
-        hyps = register_source(cache[key], target.points, target.labels, memo=target.memo)
+        ut, R0, maps = self.source_maps(source, up_source, up_target, prepared)
+        hyps = register_source(maps, target.points, target.labels, memo=target.memo)
         inits = [h.pose @ rigid(R0, np.zeros(3)) for h in hyps]
         inits.extend(np.asarray(T, float) for T in seeds)
         best: IcpResult | None = None
@@ -450,6 +446,26 @@ class Matcher:
             if best is None or _overlap(r) > _overlap(best):
                 best = r
         return best
+
+    def source_maps(
+        self,
+        source: LabelledCloud,
+        up_source: np.ndarray | None,
+        up_target: np.ndarray | None,
+        prepared: dict | None = None,
+    ) -> tuple[np.ndarray, np.ndarray, Source]:
+        """(the target's unit up (3,), the rotation (3, 3) turning the source's up onto
+        it, the source's registration maps in that frame), the maps made once per target
+        up and kept in ``prepared``."""
+        ut = np.array([0.0, 0.0, 1.0]) if up_target is None else np.asarray(up_target, float)
+        us = ut if up_source is None else np.asarray(up_source, float)
+        R0 = rotation_between(us, ut)
+        key = tuple(np.round(ut / np.linalg.norm(ut), 9))
+        cache = prepared if prepared is not None else {}
+        if key not in cache:
+            reg = self.config.align.register
+            cache[key] = Source(source.points @ R0.T, source.labels, ut, reg)
+        return ut, R0, cache[key]
 
     # -- helpers
 
@@ -541,20 +557,16 @@ _POOLS_LOCK = threading.Lock()
 
 def _run_all(fn: Callable, jobs: list, threads: int) -> list:
     """``[fn(j) for j in jobs]``, on up to ``threads`` threads (the compiled searches
-    and numpy release the GIL). The first job runs here, so that what it prepares for
-    the rest (the query's registration maps) is made once; jobs that share a target
-    cloud run one after the other, on this thread (its lazily built parts are not
-    guarded)."""
-    if threads <= 1 or len(jobs) <= 1:
+    and numpy release the GIL); ``jobs[k][1]`` is job k's target cloud. Jobs that share
+    a target cloud run one after the other, on this thread (its lazily built parts are
+    not guarded)."""
+    if threads <= 1 or len(jobs) <= 1 or len({id(j[1]) for j in jobs}) < len(jobs):
         return [fn(j) for j in jobs]
-    if len({id(j[1]) for j in jobs}) < len(jobs):
-        return [fn(j) for j in jobs]
-    first = fn(jobs[0])
     with _POOLS_LOCK:
         pool = _POOLS.get(threads)
         if pool is None:
             pool = _POOLS[threads] = ThreadPoolExecutor(threads, thread_name_prefix="semloc-align")
-    return [first, *pool.map(fn, jobs[1:])]
+    return list(pool.map(fn, jobs))
 
 
 def _positions(d: Decision) -> list[int]:

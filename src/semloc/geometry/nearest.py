@@ -16,149 +16,142 @@ Pure: arrays in, arrays out.
 
 from __future__ import annotations
 
-from collections.abc import Iterator
-from contextlib import contextmanager
-
 import numpy as np
 from scipy.spatial import cKDTree
 
+from .._optional import OptionalKernels
 from ..errors import check_shape
 
 _SIDE = 1 << 16  # cubes per axis a grid can index (65 km at 1 m, 3.2 km at 5 cm)
-_KERNELS: list = []  # (build_table, query) once compiled; [None] when numba is missing
+
+
+def _build():
+    """The compiled (table builder, query), or None without numba."""
+    try:
+        import numba
+    except ImportError:
+        return None
+
+    @numba.njit(nogil=True, cache=True)
+    def build_table(keys, bits):  # pragma: no cover
+        """Open-addressing table (2**bits slots) of the distinct sorted ``keys``:
+        slot -> key (-1 empty) and slot -> position in ``keys``."""
+        size = 1 << bits
+        tk = np.full(size, -1, np.int64)
+        tv = np.zeros(size, np.int64)
+        mask = size - 1
+        for u in range(keys.shape[0]):
+            k = keys[u]
+            h = (np.uint64(k) * np.uint64(0x9E3779B97F4A7C15)) >> np.uint64(64 - bits)
+            s = np.int64(h)
+            while tk[s] != -1:
+                s = (s + 1) & mask
+            tk[s] = k
+            tv[s] = u
+        return tk, tv
+
+    @numba.njit(nogil=True, cache=True, inline="always")
+    def _gap(x, lo, h):  # pragma: no cover
+        """Distance from x to the interval [lo, lo + h] (0 inside)."""
+        if x < lo:
+            return lo - x
+        if x > lo + h:
+            return x - lo - h
+        return 0.0
+
+    @numba.njit(nogil=True, cache=True, inline="always")
+    def _scan(  # pragma: no cover
+        a, b, c, x0, x1, x2, label, best, bj, n_labels, tk, tv, bits, starts, pts, order
+    ):
+        """The nearest point of cube (a, b, c) and ``label`` closer than ``best``
+        (squared), ties to the lower index: the updated (best, bj)."""
+        side = np.int64(_SIDE)
+        if a < 0 or b < 0 or c < 0 or a >= side or b >= side or c >= side:
+            return best, bj
+        key = ((a * side + b) * side + c) * n_labels + label
+        mask = (1 << bits) - 1
+        s = np.int64((np.uint64(key) * np.uint64(0x9E3779B97F4A7C15)) >> np.uint64(64 - bits))
+        while tk[s] != -1 and tk[s] != key:
+            s = (s + 1) & mask
+        if tk[s] == -1:
+            return best, bj
+        u = tv[s]
+        for p in range(starts[u], starts[u + 1]):
+            d0 = pts[p, 0] - x0
+            d1 = pts[p, 1] - x1
+            d2 = pts[p, 2] - x2
+            dd = d0 * d0 + d1 * d1 + d2 * d2
+            if dd < best or (dd == best and bj >= 0 and order[p] < bj):
+                best = dd
+                bj = order[p]
+        return best, bj
+
+    @numba.njit(nogil=True, cache=True)
+    def query(  # pragma: no cover
+        x, lab, origin, inv_h, r, n_labels, tk, tv, bits, starts, pts, order, r2, n
+    ):
+        m = x.shape[0]
+        h = 1.0 / inv_h
+        dist = np.full(m, np.inf)
+        idx = np.full(m, n, np.int64)
+        side = np.int64(_SIDE)
+        for i in range(m):
+            if lab[i] < 0:
+                continue  # a label the grid holds no point of
+            x0, x1, x2 = x[i, 0], x[i, 1], x[i, 2]
+            # the cubes (side 2 r) the ball of radius r about x meets: 1-2 per axis
+            a0 = np.int64(np.floor((x0 - r - origin[0]) * inv_h))
+            a1 = np.int64(np.floor((x0 + r - origin[0]) * inv_h))
+            b0 = np.int64(np.floor((x1 - r - origin[1]) * inv_h))
+            b1 = np.int64(np.floor((x1 + r - origin[1]) * inv_h))
+            c0 = np.int64(np.floor((x2 - r - origin[2]) * inv_h))
+            c1 = np.int64(np.floor((x2 + r - origin[2]) * inv_h))
+            best = r2
+            bj = -1
+            # the cube holding x first: its partner, usually close, lets the other
+            # cubes be skipped when they lie further away (exact: ties are kept)
+            ha = np.int64(np.floor((x0 - origin[0]) * inv_h))
+            hb = np.int64(np.floor((x1 - origin[1]) * inv_h))
+            hc = np.int64(np.floor((x2 - origin[2]) * inv_h))
+            best, bj = _scan(ha, hb, hc, x0, x1, x2, lab[i], best, bj, n_labels,
+                             tk, tv, bits, starts, pts, order)  # fmt: skip
+            for a in range(max(a0, 0), min(a1, side - 1) + 1):
+                ga = _gap(x0, origin[0] + a * h, h) ** 2
+                for b in range(max(b0, 0), min(b1, side - 1) + 1):
+                    gb = ga + _gap(x1, origin[1] + b * h, h) ** 2
+                    for c in range(max(c0, 0), min(c1, side - 1) + 1):
+                        if a == ha and b == hb and c == hc:
+                            continue
+                        # (a slack for rounding: pruning less is always exact)
+                        if gb + _gap(x2, origin[2] + c * h, h) ** 2 > best * (1 + 1e-9) + 1e-12:
+                            continue
+                        best, bj = _scan(a, b, c, x0, x1, x2, lab[i], best, bj, n_labels,
+                                         tk, tv, bits, starts, pts, order)  # fmt: skip
+            if bj >= 0:
+                dist[i] = np.sqrt(best)
+                idx[i] = bj
+        return dist, idx
+
+    return build_table, query
+
+
+_KERNELS = OptionalKernels(_build)
 
 
 def _kernels():
     """The compiled table builder and query, or None without numba."""
-    if not _KERNELS:
-        try:
-            import numba
-        except ImportError:
-            _KERNELS.append(None)
-            return None
-
-        @numba.njit(nogil=True, cache=True)
-        def build_table(keys, bits):  # pragma: no cover
-            """Open-addressing table (2**bits slots) of the distinct sorted ``keys``:
-            slot -> key (-1 empty) and slot -> position in ``keys``."""
-            size = 1 << bits
-            tk = np.full(size, -1, np.int64)
-            tv = np.zeros(size, np.int64)
-            mask = size - 1
-            for u in range(keys.shape[0]):
-                k = keys[u]
-                h = (np.uint64(k) * np.uint64(0x9E3779B97F4A7C15)) >> np.uint64(64 - bits)
-                s = np.int64(h)
-                while tk[s] != -1:
-                    s = (s + 1) & mask
-                tk[s] = k
-                tv[s] = u
-            return tk, tv
-
-        @numba.njit(nogil=True, cache=True, inline="always")
-        def _gap(x, lo, h):  # pragma: no cover
-            """Distance from x to the interval [lo, lo + h] (0 inside)."""
-            if x < lo:
-                return lo - x
-            if x > lo + h:
-                return x - lo - h
-            return 0.0
-
-        @numba.njit(nogil=True, cache=True, inline="always")
-        def _scan(  # pragma: no cover
-            a, b, c, x0, x1, x2, label, best, bj, n_labels, tk, tv, bits, starts, pts, order
-        ):
-            """The nearest point of cube (a, b, c) and ``label`` closer than ``best``
-            (squared), ties to the lower index: the updated (best, bj)."""
-            side = np.int64(_SIDE)
-            if a < 0 or b < 0 or c < 0 or a >= side or b >= side or c >= side:
-                return best, bj
-            key = ((a * side + b) * side + c) * n_labels + label
-            mask = (1 << bits) - 1
-            s = np.int64((np.uint64(key) * np.uint64(0x9E3779B97F4A7C15)) >> np.uint64(64 - bits))
-            while tk[s] != -1 and tk[s] != key:
-                s = (s + 1) & mask
-            if tk[s] == -1:
-                return best, bj
-            u = tv[s]
-            for p in range(starts[u], starts[u + 1]):
-                d0 = pts[p, 0] - x0
-                d1 = pts[p, 1] - x1
-                d2 = pts[p, 2] - x2
-                dd = d0 * d0 + d1 * d1 + d2 * d2
-                if dd < best or (dd == best and bj >= 0 and order[p] < bj):
-                    best = dd
-                    bj = order[p]
-            return best, bj
-
-        @numba.njit(nogil=True, cache=True)
-        def query(  # pragma: no cover
-            x, lab, origin, inv_h, r, n_labels, tk, tv, bits, starts, pts, order, r2, n
-        ):
-            m = x.shape[0]
-            h = 1.0 / inv_h
-            dist = np.full(m, np.inf)
-            idx = np.full(m, n, np.int64)
-            side = np.int64(_SIDE)
-            for i in range(m):
-                if lab[i] < 0:
-                    continue  # a label the grid holds no point of
-                x0, x1, x2 = x[i, 0], x[i, 1], x[i, 2]
-                # the cubes (side 2 r) the ball of radius r about x meets: 1-2 per axis
-                a0 = np.int64(np.floor((x0 - r - origin[0]) * inv_h))
-                a1 = np.int64(np.floor((x0 + r - origin[0]) * inv_h))
-                b0 = np.int64(np.floor((x1 - r - origin[1]) * inv_h))
-                b1 = np.int64(np.floor((x1 + r - origin[1]) * inv_h))
-                c0 = np.int64(np.floor((x2 - r - origin[2]) * inv_h))
-                c1 = np.int64(np.floor((x2 + r - origin[2]) * inv_h))
-                best = r2
-                bj = -1
-                # the cube holding x first: its partner, usually close, lets the other
-                # cubes be skipped when they lie further away (exact: ties are kept)
-                ha = np.int64(np.floor((x0 - origin[0]) * inv_h))
-                hb = np.int64(np.floor((x1 - origin[1]) * inv_h))
-                hc = np.int64(np.floor((x2 - origin[2]) * inv_h))
-                best, bj = _scan(ha, hb, hc, x0, x1, x2, lab[i], best, bj, n_labels,
-                                 tk, tv, bits, starts, pts, order)  # fmt: skip
-                for a in range(max(a0, 0), min(a1, side - 1) + 1):
-                    ga = _gap(x0, origin[0] + a * h, h) ** 2
-                    for b in range(max(b0, 0), min(b1, side - 1) + 1):
-                        gb = ga + _gap(x1, origin[1] + b * h, h) ** 2
-                        for c in range(max(c0, 0), min(c1, side - 1) + 1):
-                            if a == ha and b == hb and c == hc:
-                                continue
-                            # (a slack for rounding: pruning less is always exact)
-                            if gb + _gap(x2, origin[2] + c * h, h) ** 2 > best * (1 + 1e-9) + 1e-12:
-                                continue
-                            best, bj = _scan(a, b, c, x0, x1, x2, lab[i], best, bj, n_labels,
-                                             tk, tv, bits, starts, pts, order)  # fmt: skip
-                if bj >= 0:
-                    dist[i] = np.sqrt(best)
-                    idx[i] = bj
-            return dist, idx
-
-        _KERNELS.append((build_table, query))
-    return _KERNELS[0]
+    return _KERNELS.get()
 
 
 def compiled() -> bool:
     """Whether the compiled kernel is in use (numba imports, and no
     :func:`kdtree_only` block is open)."""
-    return not _KDTREE_ONLY and _kernels() is not None
+    return not _KERNELS.switched_off and _kernels() is not None
 
 
-_KDTREE_ONLY: list[bool] = []
-
-
-@contextmanager
-def kdtree_only() -> Iterator[None]:
-    """Within the block, searches that would use the kernel take the KD-tree instead
-    (benchmarks time the two in one process)."""
-    _KDTREE_ONLY.append(True)
-    try:
-        yield
-    finally:
-        _KDTREE_ONLY.pop()
+#: within the block, searches that would use the kernel take the KD-tree instead
+#: (benchmarks time the two in one process)
+kdtree_only = _KERNELS.off
 
 
 class RadiusGrid:

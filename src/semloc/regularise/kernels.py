@@ -17,31 +17,30 @@ Pure: arrays in, arrays out (some kernels write into arrays they are given, as n
 
 from __future__ import annotations
 
-from collections.abc import Iterator
-from contextlib import contextmanager
 from types import ModuleType
 
-_KERNELS: list = []  # [the module of compiled kernels] once imported; [None] without numba
-_NUMPY_ONLY: list[bool] = []
+from .._optional import OptionalKernels
 
 
-def _kernels():
+def _load() -> ModuleType | None:
+    try:
+        from . import _compiled
+    except ImportError:
+        return None
+    return _compiled
+
+
+_KERNELS = OptionalKernels(_load)
+
+
+def _kernels() -> ModuleType | None:
     """The compiled kernels (the module :mod:`._compiled`), or None without numba."""
-    if not _KERNELS:
-        try:
-            from . import _compiled
-        except ImportError:
-            _KERNELS.append(None)
-            return None
-        _KERNELS.append(_compiled)
-    return _KERNELS[0]
+    return _KERNELS.get()
 
 
 def active() -> ModuleType | None:
     """The kernels to use: None without numba or inside :func:`numpy_only`."""
-    if _NUMPY_ONLY:
-        return None
-    return _kernels()
+    return None if _KERNELS.switched_off else _kernels()
 
 
 def compiled() -> bool:
@@ -49,15 +48,9 @@ def compiled() -> bool:
     return active() is not None
 
 
-@contextmanager
-def numpy_only() -> Iterator[None]:
-    """Within the block the CRF takes its numpy/scipy path even when numba is present
-    (benchmarks and tests compare the two in one process)."""
-    _NUMPY_ONLY.append(True)
-    try:
-        yield
-    finally:
-        _NUMPY_ONLY.pop()
+#: within the block the CRF takes its numpy/scipy path even when numba is present
+#: (benchmarks and tests compare the two in one process)
+numpy_only = _KERNELS.off
 
 
 __all__ = ["active", "compiled", "numpy_only"]

@@ -57,19 +57,19 @@ GROUPS = np.array([0, 0, 1])
 def test_accept_alignment_hand_cases(rival_on, min_covisible, expected):
     acc = AcceptConfig(min_covisible=min_covisible, overlap_ratio=0.6, rival_on=rival_on)
     screened = {0: _r(0.2, 0.5), 1: _r(0.9, 0.9), 2: _r(0.15, 0.2)}  # 1: the same place
-    assert accept_alignment(_r(0.2, 0.5), screened, GROUPS, 0, acc) is expected
+    assert accept_alignment(_r(0.2, 0.5), screened, GROUPS, 0, acc, shared=1.0) is expected
 
 
 def test_accept_alignment_boundaries():
     acc = AcceptConfig(min_covisible=0.28, overlap_ratio=0.6, rival_on="covisible")
     # rival exactly at 0.6 * 0.5 = 0.3: accepted; just above: rejected
-    assert accept_alignment(_r(0.2, 0.5), {2: _r(0.1, 0.3)}, GROUPS, 0, acc)
-    assert not accept_alignment(_r(0.2, 0.5), {2: _r(0.1, 0.31)}, GROUPS, 0, acc)
+    assert accept_alignment(_r(0.2, 0.5), {2: _r(0.1, 0.3)}, GROUPS, 0, acc, shared=1.0)
+    assert not accept_alignment(_r(0.2, 0.5), {2: _r(0.1, 0.31)}, GROUPS, 0, acc, shared=1.0)
     # no rival: the thresholds alone
-    assert accept_alignment(_r(0.2, 0.28), {}, GROUPS, 0, acc)
-    assert not accept_alignment(_r(0.2, 0.27), {}, GROUPS, 0, acc)
+    assert accept_alignment(_r(0.2, 0.28), {}, GROUPS, 0, acc, shared=1.0)
+    assert not accept_alignment(_r(0.2, 0.27), {}, GROUPS, 0, acc, shared=1.0)
     # a NaN co-visible overlap falls back to the object overlap (0.3 >= 0.28)
-    assert accept_alignment(_r(0.3, float("nan")), {2: _r(0.1, 0.15)}, GROUPS, 0, acc)
+    assert accept_alignment(_r(0.3, float("nan")), {2: _r(0.1, 0.15)}, GROUPS, 0, acc, shared=1.0)
 
 
 def test_full_views_decide_alike_on_either_measure():
@@ -82,6 +82,7 @@ def test_full_views_decide_alike_on_either_measure():
                 GROUPS,
                 0,
                 AcceptConfig(min_covisible=0.28, overlap_ratio=0.6, rival_on=on),
+                shared=1.0,
             )
             for on in ("object", "covisible")
         }

@@ -612,7 +612,8 @@ def accept_alignment(
     groups: np.ndarray,
     best: int,
     accept: AcceptConfig,
-    shared: float = 1.0,
+    *,
+    shared: float,
 ) -> bool:
     """The accept stage of a dense alignment: candidate ``best``, refined to ``final``,
     against the best screened alignment of every other place (``screened``: candidate

@@ -17,25 +17,48 @@ METHOD_KEYS = {"correct", "incorrect", "accuracy", "by_condition", "by_case", "c
 @pytest.fixture(scope="module")
 def dataset(tmp_path_factory):
     out = tmp_path_factory.mktemp("bl") / "ds"
-    assert main(["sim", str(out), "--rooms", "4", "--scans", "2", "--seed", "3"]) == 0
+    assert main(["sim", str(out), "--rooms", "3", "--scans", "2", "--seed", "3"]) == 0
     return out
+
+
+class _Recorder:
+    """Wraps ``run_baselines`` to keep what each call returned and the progress steps it
+    reported, so that a test can compare the CLI's own results exactly."""
+
+    def __init__(self, run):
+        self.run, self.calls, self.steps = run, [], []
+
+    def __call__(self, *args, on_step=None, **kw):
+        def step(what, done, n):
+            self.steps.append((what, n))
+            if on_step is not None:
+                on_step(what, done, n)
+
+        out = self.run(*args, on_step=step, **kw)
+        self.calls.append(out)
+        return out
 
 
 @pytest.fixture(scope="module")
 def serial_run(dataset, tmp_path_factory):
-    """(the --json document, the --out folder) of `evaluate --baselines geometry,oracle`
-    in this process, once for the tests that read it."""
+    """(the --json document, the --out folder, the baselines' results) of `evaluate
+    --baselines geometry,oracle` in this process, once for the tests that read it."""
+    import semloc.baselines.evaluate as be
+
     rep = tmp_path_factory.mktemp("bl-rep") / "rep"
     out = io.StringIO()
-    with contextlib.redirect_stdout(out):
-        code = main(["evaluate", str(dataset), "--baselines", "geometry,oracle",
-                     "--workers", "1", "--out", str(rep), "--json"])  # fmt: skip
-    assert code == 0
-    return json.loads(out.getvalue()), rep
+    with pytest.MonkeyPatch.context() as mp:
+        rec = _Recorder(be.run_baselines)
+        mp.setattr(be, "run_baselines", rec)
+        with contextlib.redirect_stdout(out):
+            code = main(["evaluate", str(dataset), "--baselines", "geometry,oracle",
+                         "--workers", "1", "--out", str(rep), "--json"])  # fmt: skip
+    assert code == 0 and len(rec.calls) == 1
+    return json.loads(out.getvalue()), rep, rec.calls[0]
 
 
 def test_geometry_and_oracle_rows_and_json_keys(serial_run):
-    doc, rep = serial_run
+    doc, rep, _ = serial_run
     d = doc["descriptors"]
     assert {"bosw", "boswp", "joint", "graph", "default", "geometry", "oracle"} <= d.keys()
     for name in ("default", "geometry", "oracle"):
@@ -75,12 +98,21 @@ def test_appearance_needs_rgb_images(dataset, capsys):
     assert len(err) == 1 and "rgb" in err[0]
 
 
+@pytest.fixture(scope="module")
+def rendered(tmp_path_factory):
+    """Two rendered rooms, each scanned twice (the rescans under another lighting and
+    viewpoint)."""
+    ds = tmp_path_factory.mktemp("bl-render") / "r"
+    with contextlib.redirect_stdout(io.StringIO()):
+        assert main(["sim", str(ds), "--render", "--rooms", "2", "--scans", "2",
+                     "--frames", "4", "--seed", "5", "--workers", "1"]) == 0  # fmt: skip
+    return ds
+
+
 @pytest.mark.slow
-def test_appearance_on_rendered_scans(tmp_path, capsys):
+def test_appearance_on_rendered_scans(rendered, capsys):
     pytest.importorskip("cv2")
-    ds = tmp_path / "r"
-    assert main(["sim", str(ds), "--render", "--rooms", "3", "--scans", "2", "--frames", "6",
-                 "--seed", "5", "--workers", "1"]) == 0  # fmt: skip
+    ds = rendered
     capsys.readouterr()
     code = main(["evaluate", str(ds), "--baselines", "appearance,geometry,oracle",
                  "--workers", "1", "--json"])  # fmt: skip
@@ -95,51 +127,26 @@ def test_appearance_on_rendered_scans(tmp_path, capsys):
     assert "lighting" in next(iter(a["cells"])) or " / " in next(iter(a["cells"]))
 
 
-def test_baselines_on_dask_give_the_serial_result(dataset, tmp_path):
-    """`evaluate --baselines ... --scheduler`: the per-scan work and the oracle's queries
-    as Dask tasks on a LocalCluster in this process give what the serial path gives."""
+def test_evaluate_scheduler_runs_the_baselines_on_dask(dataset, serial_run, capsys):
+    """`evaluate --scheduler`: the CLI hands one client to the queries and the
+    baselines; the per-scan work and the oracle's queries run as Dask tasks and give
+    exactly what the serial path gives (each query's outcome, what each baseline
+    measured, and the summary)."""
     distributed = pytest.importorskip("distributed", reason="needs semloc[dask]")
-    from semloc.baselines.evaluate import add_to_summary, map_scans, run_baselines
+    import semloc.baselines.evaluate as be
+    from semloc.baselines.evaluate import add_to_summary, map_scans
     from semloc.evaluate.run import dataset_scans
 
-    scans = dataset_scans(dataset)
-    names = ["geometry", "oracle"]
-    serial = run_baselines(names, scans, workers=1)
+    doc0, _, serial = serial_run
     with (
         distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=False,
+                                 protocol="tcp", host="127.0.0.1",
                                  dashboard_address=None) as cluster,
-        distributed.Client(cluster) as client,
+        pytest.MonkeyPatch.context() as mp,
     ):  # fmt: skip
-        steps = []
-        on_dask = run_baselines(names, scans, client=client,
-                                on_step=lambda what, done, n: steps.append((what, n)))  # fmt: skip
-        prefixes = client.run_on_scheduler(
-            lambda dask_scheduler: sorted(dask_scheduler.task_prefixes)
-        )
-        # tasks in the order they finish, results in the order of the scans
-        assert map_scans(str, scans[::-1], client=client) == list(map(str, scans[::-1]))
-    assert {"geometry_descriptor", "truth_place", "call_job"} <= set(prefixes)  # the queries
-    assert ("oracle: describe", len(scans)) in steps
-    for name in names:
-        assert on_dask[name].outcomes == serial[name].outcomes, name
-        assert on_dask[name].info == serial[name].info
-    docs = []
-    for results in (serial, on_dask):
-        doc = {"descriptors": {}}
-        add_to_summary(doc, results)
-        docs.append(json.dumps(doc, sort_keys=True, default=str))
-    assert docs[0] == docs[1]
-    assert sum(o.correct for o in serial["oracle"].outcomes) > 0
-
-
-def test_evaluate_scheduler_runs_the_baselines_on_dask(dataset, serial_run, capsys):
-    """The CLI hands one client to the queries and the baselines: the same summary as
-    without --scheduler."""
-    distributed = pytest.importorskip("distributed", reason="needs semloc[dask]")
-    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=False,
-                                  protocol="tcp", host="127.0.0.1",
-                                  dashboard_address=None) as cluster:  # fmt: skip
-        docs = [{k: v for k, v in serial_run[0].items() if k != "files"}]  # no --out here
+        rec = _Recorder(be.run_baselines)
+        mp.setattr(be, "run_baselines", rec)
+        docs = [{k: v for k, v in doc0.items() if k != "files"}]  # no --out here
         capsys.readouterr()
         args = ["evaluate", str(dataset), "--baselines", "geometry,oracle", "--json"]
         assert main([*args, "--scheduler", cluster.scheduler_address]) == 0
@@ -148,21 +155,33 @@ def test_evaluate_scheduler_runs_the_baselines_on_dask(dataset, serial_run, caps
             prefixes = c.run_on_scheduler(
                 lambda dask_scheduler: sorted(dask_scheduler.task_prefixes)
             )
-    assert {"geometry_descriptor", "truth_place"} <= set(prefixes)
+            scans = dataset_scans(dataset)
+            # tasks in the order they finish, results in the order of the scans
+            assert map_scans(str, scans[::-1], client=c) == list(map(str, scans[::-1]))
+    assert {"geometry_descriptor", "truth_place", "call_job"} <= set(prefixes)  # the queries
     assert docs[0]["descriptors"]["oracle"] and docs[0] == docs[1]
+    (on_dask,) = rec.calls
+    assert ("oracle: describe", len(scans)) in rec.steps
+    for name in ("geometry", "oracle"):
+        assert on_dask[name].outcomes == serial[name].outcomes, name
+        assert on_dask[name].info == serial[name].info
+    sums = []
+    for results in (serial, on_dask):
+        doc = {"descriptors": {}}
+        add_to_summary(doc, results)
+        sums.append(json.dumps(doc, sort_keys=True, default=str))
+    assert sums[0] == sums[1]
+    assert sum(o.correct for o in serial["oracle"].outcomes) > 0
 
 
 @pytest.mark.slow
-def test_appearance_features_on_dask_give_the_serial_result(tmp_path):
+def test_appearance_features_on_dask_give_the_serial_result(rendered):
     pytest.importorskip("cv2")
     distributed = pytest.importorskip("distributed", reason="needs semloc[dask]")
     from semloc.baselines.evaluate import run_appearance
     from semloc.evaluate.run import dataset_scans, scan_facets
 
-    ds = tmp_path / "r"
-    assert main(["sim", str(ds), "--render", "--rooms", "2", "--scans", "2", "--frames", "4",
-                 "--seed", "5", "--workers", "1"]) == 0  # fmt: skip
-    scans = dataset_scans(ds)
+    scans = dataset_scans(rendered)
     facets = scan_facets(scans)
     serial = run_appearance(scans, facets)
     with (

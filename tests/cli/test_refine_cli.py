@@ -90,19 +90,21 @@ def test_answers_are_the_same_after_the_folders_are_deleted(tmp_path, dataset, c
 def test_evaluate_decides_as_db_query_does(tmp_path, dataset, capsys):
     """The leave-one-out evaluation and a database without the query run one code path:
     the same candidate, acceptance and pose for every query."""
-    from semloc.evaluate.protocol import evaluate_places
+    from semloc.evaluate.protocol import _LeaveOneOut
     from semloc.evaluate.run import cloud_source, load_places
     from semloc.matching.config import DEFAULT
 
-    places = load_places(dataset)
-    ev = evaluate_places(places, {"default": DEFAULT}, clouds=cloud_source(dataset))
+    # evaluate_places's own query: its job for query i, without the other queries
+    job = _LeaveOneOut(
+        load_places(dataset), {"default": DEFAULT}, cloud_source(dataset), None, None
+    )
     for i in (1, 4):
         db = tmp_path / f"without-{i}.db"
         others = [str(s) for k, s in enumerate(dataset) if k != i]
         assert main(["db", "add", str(db), *others]) == 0
         capsys.readouterr()
         doc = _query(capsys, db, dataset[i])
-        o = ev.outcomes["default"][i]
+        o = job(i)["default"]
         assert doc["accepted"] == o.accepted and doc["candidates"][0]["place"] == o.best_place
         assert doc["refinement"]["covisible_overlap"] == pytest.approx(o.covisible, abs=1e-4)
 

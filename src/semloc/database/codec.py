@@ -250,27 +250,12 @@ _MAX_CLOUD_COORD = 1e6  # metres from the origin, as the readers of clouds requi
 _SUBCELL = 8  # a point's place inside its voxel, per axis, in 1/8 of the voxel
 
 
-#: (level, strategy) of each plane of a cloud record: the voxel gaps and the labels at
-#: level 6, the places inside the voxels (3 bits of near-uniform noise in a byte) by run
-#: lengths and Huffman codes only, which is what shrinks them. Against level 9 for every
-#: plane, on 8 point-sampled rooms at 4 cm: 774 KB against 818 KB, in 0.09 s against
-#: 0.63 s (docs/benchmarks.md, "Cloud records"). Any DEFLATE stream reads back the same.
-_CLOUD_DEFLATE = ((6, zlib.Z_DEFAULT_STRATEGY), (9, zlib.Z_RLE), (6, zlib.Z_DEFAULT_STRATEGY))
-
-
-def _deflate(data: bytes, level: int, strategy: int) -> bytes:
-    """``data`` as a zlib stream (:func:`zlib.decompress` reads it) at ``level`` with
-    ``strategy``."""
-    c = zlib.compressobj(level, zlib.DEFLATED, 15, 9, strategy)
-    return c.compress(data) + c.flush()
-
-
 def encode_cloud(points: np.ndarray, labels: np.ndarray, voxel: float) -> bytes:
     """One labelled cloud as a compact record: one point per occupied voxel of side
     ``voxel`` (the first in input order, as ICP reduces a cloud), its voxel as the gap to
     the previous one in raster order (8 byte planes, DEFLATEd: surfaces make the gaps
     small), its place inside the voxel in eighths per axis (so within voxel / 16 of the
-    original) and its label (uint8); each plane DEFLATEd as :data:`_CLOUD_DEFLATE` says.
+    original) and its label (uint8).
 
     points: (N, 3) float, finite; labels: (N,) ints in 0..255. A rendered room at 4 cm
     takes about 20 KB (docs/benchmarks.md).
@@ -303,10 +288,7 @@ def encode_cloud(points: np.ndarray, labels: np.ndarray, voxel: float) -> bytes:
         np.ascontiguousarray(sub.astype(np.uint8).T).tobytes(),
         lab.tobytes(),
     ]
-    body = b"".join(
-        struct.pack("<I", len(c)) + c
-        for c in (_deflate(x, *how) for x, how in zip(parts, _CLOUD_DEFLATE, strict=True))
-    )
+    body = b"".join(struct.pack("<I", len(c)) + c for c in (zlib.compress(x, 9) for x in parts))
     head = _CLOUD_HEADER.pack(_CLOUD_MAGIC, voxel, len(p), *(int(v) for v in origin))
     return head + struct.pack("<3q", *(int(v) for v in span)) + body
 

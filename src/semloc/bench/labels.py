@@ -77,6 +77,7 @@ def run(
     from ..evaluate.protocol import METHODS
     from ..evaluate.run import evaluate_dataset
     from ..pipeline import fuse_scan_arrays, regularise_fused, write_fused
+    from ..regularise import SizePriorConfig
 
     tmp = None
     if data is None:
@@ -93,6 +94,7 @@ def run(
             "scans": len(dirs),
             "points": int(sum(len(f.cloud) for f in fused)),
             "fusion_seconds": round(fusion_s, 3),
+            "size_prior_config": (size_config or SizePriorConfig()).to_json(),
             "variants": {},
         }
         for name in variants:

@@ -45,10 +45,19 @@ def fuse(
         bool,
         typer.Option(
             "--size-prior/--no-size-prior",
-            help="Down-weight labels whose segments are implausibly long or short for the "
-            "class (the table in docs/segmentation.md), then cluster again (off).",
+            help="Re-weight each segment's two most likely classes by how well its "
+            "dimensions (length, width, height, height above the floor) fit real-world "
+            "object sizes (the table in docs/segmentation.md), then cluster again (off).",
         ),
     ] = False,
+    size_prior_weight: Annotated[
+        float,
+        typer.Option(
+            "--size-prior-weight",
+            help="Weight of the size prior: nats of per-observation log-probability per "
+            "nat of dimension log-likelihood.",
+        ),
+    ] = 0.3,
     crf_k: Annotated[int, typer.Option("--crf-k", help="CRF neighbours per point.")] = 8,
     crf_iterations: Annotated[
         int, typer.Option("--crf-iterations", help="CRF mean-field iterations (at most).")
@@ -81,7 +90,7 @@ def fuse(
     from ..errors import InputError
     from ..fusion import FusionConfig
     from ..pipeline import fuse_scan
-    from ..regularise import CrfConfig
+    from ..regularise import CrfConfig, SizePriorConfig
 
     if regularise not in ("none", "crf"):
         raise InputError(f"--regularise must be none or crf, found {regularise!r}")
@@ -92,6 +101,7 @@ def fuse(
     if not 0 < floor < 1:
         raise InputError(f"--floor must lie in (0, 1), found {floor}")
     crf = CrfConfig(k=crf_k, iterations=crf_iterations, w_segment=crf_segment_weight)
+    size = SizePriorConfig(weight=size_prior_weight)
     total = len(list((scan / "semantics").glob("*.npz")))
     with progress(total or None, "fusing frames", disable=json_out) as (bar, task):
         doc = fuse_scan(
@@ -102,6 +112,7 @@ def fuse(
             regularise=None if regularise == "none" else regularise,
             size_prior=size_prior,
             crf_config=crf,
+            size_config=size,
         )
     used, skipped = doc["frames_used"], doc["frames_skipped"]
     if json_out:

@@ -225,6 +225,7 @@ class SizePriorConfig:
             "max_penalty": self.max_penalty,
             "measure_floor": self.measure_floor,
             "bottom": self.bottom,
+            "normalise": self.normalise,
             "priors": "default" if self.priors is None else "custom",
         }
 

@@ -245,3 +245,16 @@ def test_class_dimensions_validation_one_line(kw, name):
     with pytest.raises(InputError) as exc:
         ClassDimensions(**args)
     assert "\n" not in str(exc.value) and name in str(exc.value)
+
+
+def test_given_segments_are_weighed_as_units():
+    # two 3 m wall stretches labelled chair, given as segments 7 and 3 (ids need not be
+    # contiguous); the points of neither are clustered
+    a = wall_segment()
+    b = wall_segment() + np.array([0.0, 5.0, 0.0])
+    pts = np.vstack([a, b])
+    probs, counts = probs_for(len(pts), CHAIR, WALL)
+    seg = np.r_[np.full(len(a), 7), np.full(len(b), 3)]
+    out, facts = size_prior_weighting(pts, probs, counts, segments=seg)
+    assert facts["rounds"] == [{"segments": 2, "reweighted": 2}]
+    assert (out.argmax(axis=1) == WALL).all()

@@ -430,8 +430,11 @@ def size_prior_weighting(
             objects, point_object = cluster_objects(points, words, distance, min_points)
             m = len(objects)
         else:
+            check_shape("segments", np.asarray(segments), (len(points),))
             point_object = np.where(seen, np.asarray(segments, np.int64), -1)
-            m = int(point_object.max()) + 1
+            inside = point_object >= 0
+            ids, point_object[inside] = np.unique(point_object[inside], return_inverse=True)
+            m = len(ids)
         if m == 0:
             rounds.append({"segments": 0, "reweighted": 0})
             break

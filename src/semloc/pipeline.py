@@ -225,8 +225,9 @@ def regularise_fused(
     """The fused probabilities after the size prior (``size_prior``) and then the CRF
     (``crf``): ((N, 37) float32, {"crf": facts, "size_prior": facts} of the steps that
     ran, each with its seconds). Neither: ``fused.probs`` itself and {}. The size prior
-    goes first: the CRF's output is sharper than fusion's per observation, so a size
-    penalty applied after it rarely changes a label, while applied before, the CRF
+    goes first: the CRF's output is sharper than fusion's per observation, so the
+    dimension weighting applied after it rarely changes a label (measured: +0.08 mIoU
+    points over the CRF alone, docs/benchmarks.md), while applied before, the CRF
     spreads it over the segment."""
     import time
 

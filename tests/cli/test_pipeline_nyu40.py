@@ -11,7 +11,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from plyfile import PlyData, PlyElement
 
 from semloc.cli.app import main
 
@@ -56,6 +55,21 @@ def _box_points(rng, centre, size, spacing=0.02):
     return p + rng.normal(0, 0.002, p.shape)
 
 
+def _write_ascii_ply(path: Path, points: np.ndarray, labels: np.ndarray) -> None:
+    """An ascii PLY as ScanNet-style tools write it: float xyz, uchar colours (grey),
+    ushort label (one ``savetxt`` for all rows: plyfile writes ascii row by row)."""
+    head = [
+        "ply", "format ascii 1.0", f"element vertex {len(points)}",
+        "property float x", "property float y", "property float z",
+        "property uchar red", "property uchar green", "property uchar blue",
+        "property ushort label", "end_header",
+    ]  # fmt: skip
+    with open(path, "w") as f:
+        f.write("\n".join(head) + "\n")
+        rows = np.column_stack([points, np.full((len(points), 3), 128), labels])
+        np.savetxt(f, rows, fmt=["%.7g"] * 3 + ["%d"] * 4)
+
+
 def _write_scan(folder: Path, name: str, place: str, layout, yaw: float, shift, seed: int):
     rng = np.random.default_rng(seed)
     pts, labs = [], []
@@ -71,16 +85,8 @@ def _write_scan(folder: Path, name: str, place: str, layout, yaw: float, shift, 
     lab[rng.random(len(lab)) < 0.005] = 0  # unannotated points
     c, s = np.cos(yaw), np.sin(yaw)
     p = p @ np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]]).T + np.asarray(shift)
-    v = np.empty(
-        len(p),
-        dtype=[("x", "f4"), ("y", "f4"), ("z", "f4"), ("red", "u1"), ("green", "u1"),
-               ("blue", "u1"), ("label", "u2")],
-    )  # fmt: skip
-    v["x"], v["y"], v["z"] = p.T
-    v["red"] = v["green"] = v["blue"] = 128
-    v["label"] = lab
     folder.mkdir(parents=True)
-    PlyData([PlyElement.describe(v, "vertex")], text=True).write(str(folder / "cloud.ply"))
+    _write_ascii_ply(folder / "cloud.ply", p.astype(np.float32), lab)
     doc = {"format": "semloc-scan/1", "name": name, "place": place, "label_set": "nyu40"}
     (folder / "scan.json").write_text(json.dumps(doc))
 

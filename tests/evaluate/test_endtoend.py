@@ -39,8 +39,9 @@ def test_fused_label_image_nearest_point_and_depth():
 @pytest.mark.slow
 def test_demo_end_to_end_small(tmp_path, capsys):
     out = tmp_path / "demo"
+    # one cheap baseline: the oracle and appearance have tests of their own
     code = main(["demo", "--out", str(out), "--rooms", "3", "--scans", "2", "--frames", "4",
-                 "--workers", "1", "--json"])  # fmt: skip
+                 "--workers", "1", "--baselines", "geometry", "--json"])  # fmt: skip
     assert code == 0
     doc = json.loads(capsys.readouterr().out)
     seg = doc["segmentation"]
@@ -51,7 +52,7 @@ def test_demo_end_to_end_small(tmp_path, capsys):
     assert seg["fused_miou"] > seg["single_frame_miou"]
     assert seg["fused_accuracy"] > seg["single_frame_accuracy"] and seg["fused_accuracy"] > 0.6
     assert doc["descriptors"]["default"]["accuracy"] >= 0.5
-    assert {"bosw", "boswp", "joint", "graph", "default"} <= doc["descriptors"].keys()
+    assert {"bosw", "boswp", "joint", "graph", "default", "geometry"} <= doc["descriptors"].keys()
     assert "by_lighting" in doc["descriptors"]["default"]
     page = (out / "report.html").read_text()
     assert "simulated segmentation" in page and "Confusion of the fused labels" in page

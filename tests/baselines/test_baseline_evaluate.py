@@ -57,6 +57,7 @@ def serial_run(dataset, tmp_path_factory):
     return json.loads(out.getvalue()), rep, rec.calls[0]
 
 
+@pytest.mark.slow
 def test_geometry_and_oracle_rows_and_json_keys(serial_run):
     doc, rep, _ = serial_run
     d = doc["descriptors"]
@@ -127,6 +128,7 @@ def test_appearance_on_rendered_scans(rendered, capsys):
     assert "lighting" in next(iter(a["cells"])) or " / " in next(iter(a["cells"]))
 
 
+@pytest.mark.slow
 def test_evaluate_scheduler_runs_the_baselines_on_dask(dataset, serial_run, capsys):
     """`evaluate --scheduler`: the CLI hands one client to the queries and the
     baselines; the per-scan work and the oracle's queries run as Dask tasks and give

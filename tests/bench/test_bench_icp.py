@@ -4,10 +4,13 @@ from __future__ import annotations
 
 import json
 
+import pytest
+
 from semloc.bench.icp import run
 from semloc.cli.app import main
 
 
+@pytest.mark.slow
 def test_bench_icp_refines_and_reports(capsys):
     assert main(["bench", "icp", "--repeats", "1", "--json"]) == 0
     doc = json.loads(capsys.readouterr().out)
@@ -18,11 +21,13 @@ def test_bench_icp_refines_and_reports(capsys):
     assert doc["start_error"]["translation_m_max"] > doc["error"]["translation_m_max"]
 
 
+@pytest.mark.slow
 def test_bench_icp_is_deterministic():
     a, b = run(1, seed=3), run(1, seed=3)
     assert a["error"] == b["error"] and a["points"] == b["points"]
 
 
+@pytest.mark.slow
 def test_bench_icp_nearest_gives_the_kdtree_answers(capsys):
     assert main(["bench", "icp", "--repeats", "1", "--json"]) == 0
     near = json.loads(capsys.readouterr().out)["nearest"]

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import json
 
+import pytest
+
 from semloc.bench.query import run_query_bench
 from semloc.cli.app import main
 
@@ -12,6 +14,7 @@ KEYS = {"places", "p50_ms", "p99_ms", "p50_ms_paper", "p99_ms_paper", "bytes_per
         "speedup_vs_reference"}  # fmt: skip
 
 
+@pytest.mark.slow
 def test_run_query_bench_small(tmp_path):
     doc = run_query_bench([300], queries=6, seed=1, reference_queries=2, workdir=tmp_path)
     assert doc["bench"] == "query" and len(doc["results"]) == 1
@@ -22,6 +25,7 @@ def test_run_query_bench_small(tmp_path):
     assert list(tmp_path.iterdir()) == []  # the temporary databases are gone
 
 
+@pytest.mark.slow
 def test_bench_query_cli_json(capsys):
     code = main(["bench", "query", "--sizes", "200", "--queries", "3",
                  "--reference-queries", "1", "--json"])  # fmt: skip

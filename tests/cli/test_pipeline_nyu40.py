@@ -127,6 +127,7 @@ def test_check_and_describe(nyu_dataset, capsys):
     assert sum(place["bosw"]) == sum(o["points"] for o in place["objects"])
 
 
+@pytest.mark.slow
 def test_db_add_and_query(nyu_dataset, tmp_path, capsys):
     db = tmp_path / "places.db"
     code, _, err = _run(
@@ -147,6 +148,7 @@ def test_db_add_and_query(nyu_dataset, tmp_path, capsys):
     np.testing.assert_allclose(pose[:2, :2], [[c, -s], [s, c]], atol=0.03)
 
 
+@pytest.mark.slow
 def test_evaluate(nyu_dataset, tmp_path, capsys):
     code, out, err = _run(capsys, "evaluate", nyu_dataset, "--json", "--out", tmp_path / "ev")
     assert code == 0, err

@@ -37,6 +37,7 @@ def _query(capsys, db, scan):
     return json.loads(capsys.readouterr().out, parse_constant=_strict)  # no NaN
 
 
+@pytest.mark.slow
 def test_query_refines_the_pose_on_the_added_folder(tmp_path, dataset, capsys):
     firsts = [s for s in dataset if s.name.endswith("-a")]
     seconds = [s for s in dataset if s.name.endswith("-b")]
@@ -87,6 +88,7 @@ def test_answers_are_the_same_after_the_folders_are_deleted(tmp_path, dataset, c
     assert after == before
 
 
+@pytest.mark.slow
 def test_evaluate_decides_as_db_query_does(tmp_path, dataset, capsys):
     """The leave-one-out evaluation and a database without the query run one code path:
     the same candidate, acceptance and pose for every query."""
@@ -109,6 +111,7 @@ def test_evaluate_decides_as_db_query_does(tmp_path, dataset, capsys):
         assert doc["refinement"]["covisible_overlap"] == pytest.approx(o.covisible, abs=1e-4)
 
 
+@pytest.mark.slow
 def test_evaluate_reports_pose_errors(dataset, capsys):
     root = dataset[0].parent
     assert main(["evaluate", str(root), "--json"]) == 0

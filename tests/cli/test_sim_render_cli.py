@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 
+import pytest
 from typer.testing import CliRunner
 
 from semloc.cli.app import app, main
@@ -12,6 +13,7 @@ from semloc.io.scan import find_scans
 runner = CliRunner()
 
 
+@pytest.mark.slow
 def test_sim_render_check_and_describe(tmp_path):
     out = tmp_path / "ds"
     args = ["sim", str(out), "--render", "--rooms", "2", "--scans", "2", "--frames", "3"]

@@ -79,6 +79,7 @@ def test_no_outcomes():
     assert doc["queries"] == 0 and doc["accuracy"] is None and doc["misses"] == []
 
 
+@pytest.mark.slow
 def test_evaluate_json_reports_the_default_decisions_misses(tmp_path, capsys):
     import json
 

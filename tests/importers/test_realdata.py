@@ -27,7 +27,14 @@ from semloc.io.scan import check_scan, read_scan_info
 
 REPO = Path(__file__).resolve().parents[2]
 
-needs_tum = pytest.mark.skipif(not TUM.is_dir(), reason=f"real TUM sample not found at {TUM}")
+_has_tum = pytest.mark.skipif(not TUM.is_dir(), reason=f"real TUM sample not found at {TUM}")
+
+
+def needs_tum(test):
+    """The real TUM sample, imported once for the module (90 frames fused: slow)."""
+    return pytest.mark.slow(_has_tum(test))
+
+
 needs_rtab = pytest.mark.skipif(
     not RTAB.is_dir(), reason=f"real RTAB-Map sample not found at {RTAB}"
 )

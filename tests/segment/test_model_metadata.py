@@ -455,6 +455,7 @@ REAL = ADE20K_TFLITE
 
 @pytest.mark.skipif(not REAL.is_file(), reason=f"ADE20K TFLite model not found at {REAL}")
 @pytest.mark.skipif(not TUM.is_dir(), reason=f"real TUM frames not found at {TUM}")
+@pytest.mark.slow
 def test_real_model_configured_by_its_own_metadata(tmp_path, frames_scan, capsys):
     """The real DeepLab model given TFLite metadata (normalisation, size, ADE20K labels)
     and no sidecar (its hash is no longer the shipped one's) segments real frames exactly

@@ -48,6 +48,7 @@ def indoor_image(width=640, height=480) -> np.ndarray:
 
 
 @needs_model
+@pytest.mark.slow
 def test_real_model_through_the_cli(tmp_path, frames_scan, model, capsys):
     scan = frames_scan(tmp_path / "s", [indoor_image()] * 2, cloud=False)
     code = main(["segment", str(scan), "--model", f"tflite:{model}", "--json"])
@@ -103,6 +104,7 @@ def test_not_a_tflite_model(tmp_path, frames_scan, capsys):
 
 @needs_model
 @pytest.mark.skipif(not TUM.is_dir(), reason=f"real TUM frames not found at {TUM}")
+@pytest.mark.slow
 def test_no_sidecar_gives_the_sidecars_maps_on_real_frames(tmp_path, frames_scan, capsys):
     """The shipped sidecar is found by the model's hash: the bare model file segments
     real TUM frames exactly as the model with the sidecar beside it."""

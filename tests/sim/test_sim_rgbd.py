@@ -127,6 +127,7 @@ def test_rerendering_a_folder_replaces_its_frames(tmp_path):
     assert check_scan(tmp_path / "s") == []
 
 
+@pytest.mark.slow
 def test_workers_write_the_same_bytes(tmp_path):
     config = SimConfig(rooms=2, scans=1, seed=3, render=True, frames=2, once=0.0)
     one = generate_rgbd_dataset(tmp_path / "one", config)

@@ -143,3 +143,17 @@ def test_truth_poses_read_truth_or_sim(tmp_path):
     np.testing.assert_array_equal(got[0], T)
     np.testing.assert_array_equal(got[1], 2 * np.eye(4))
     assert got[2] is None and got[3] is None and got[4] is None
+
+
+def test_threads_give_the_same_answer(tmp_path, dataset, capsys):
+    """`db query --threads N`: the candidates aligned on 1 or 3 threads, one answer."""
+    db = tmp_path / "p.db"
+    assert main(["db", "add", str(db), *map(str, dataset[:3])]) == 0
+    capsys.readouterr()
+    docs = []
+    for n in ("1", "3"):
+        assert main(["db", "query", str(db), str(dataset[3]), "--threads", n, "--json"]) == 0
+        docs.append(json.loads(capsys.readouterr().out))
+    assert docs[0]["refinement"] is not None and len(docs[0]["candidates"]) >= 2
+    assert docs[0] == docs[1]
+    assert main(["db", "query", str(db), str(dataset[3]), "--threads", "0"]) == 2  # usage

@@ -4,11 +4,23 @@ from __future__ import annotations
 
 import json
 import sys
-from typing import Any
+from typing import Annotated, Any
 
+import typer
 from rich.console import Console
 
 err_console = Console(stderr=True, highlight=False)
+
+#: ``--threads`` of the commands that decide a match on the clouds
+ThreadsOpt = Annotated[
+    int | None,
+    typer.Option(
+        "--threads",
+        min=1,
+        help="Threads that align the candidates' clouds at once (default: the cores, at "
+        "most 4); any number gives the same answer.",
+    ),
+]
 
 
 def print_json(doc: Any) -> None:

@@ -9,7 +9,7 @@ from typing import Annotated, Any
 
 import typer
 
-from .common import err_console, print_json, progress
+from .common import ThreadsOpt, err_console, print_json, progress
 
 db_app = typer.Typer(
     name="db",
@@ -140,6 +140,7 @@ def query(
             "(off by default).",
         ),
     ] = False,
+    threads: ThreadsOpt = None,
     json_out: JsonOpt = False,
 ) -> None:
     """Which known place is this scan? Rank the database's scans, accept a place or say new.
@@ -156,6 +157,7 @@ def query(
     "config": the whole config tree that decided}.
     """
     from ..database import PlaceDatabase
+    from ..matching import Matcher
     from ..matching.config import MatchConfig, get_preset
     from ..pipeline import CloudCache, load_or_describe
 
@@ -174,7 +176,11 @@ def query(
         if cfg.align.method != "none" and database.has_clouds():
             query_cloud = CloudCache().get(scan)
         doc = database.query(
-            place, cfg, top_k=top_k, exclude_self=exclude_self, query_cloud=query_cloud
+            place,
+            Matcher(cfg, threads=threads),
+            top_k=top_k,
+            exclude_self=exclude_self,
+            query_cloud=query_cloud,
         )
     if json_out:
         print_json(doc)

@@ -9,7 +9,7 @@ from typing import Annotated, Any
 import typer
 
 from ..errors import InputError
-from .common import err_console, print_json, progress
+from .common import ThreadsOpt, err_console, print_json, progress
 
 # the decision's default (semloc.matching.config.DEFAULT.accept.min_shared, which the loop
 # closer's LOOP_MATCH keeps; a test keeps the two equal), here so that --help needs no
@@ -197,6 +197,7 @@ def relocalise(
     model: ModelOpt = "sim",
     seed: Annotated[int, typer.Option("--seed", help="Seed of the simulated segmenter.")] = 0,
     top_k: Annotated[int, typer.Option("--top-k", min=1, help="Candidates listed.")] = 5,
+    threads: ThreadsOpt = None,
     json_out: JsonOpt = False,
 ) -> None:
     """Where in the mapped building is this? The default decision against the database
@@ -209,7 +210,7 @@ def relocalise(
     """
     from ..loop.relocalise import relocalise_scan
 
-    doc = relocalise_scan(db, scan, model=model, seed=seed, top_k=top_k)
+    doc = relocalise_scan(db, scan, model=model, seed=seed, top_k=top_k, threads=threads)
     if json_out:
         print_json(doc)
         return

@@ -18,12 +18,20 @@ import numpy as np
 
 
 def relocalise_scan(
-    db: str | Path, scan: str | Path, *, model: str = "sim", seed: int = 0, top_k: int = 5
+    db: str | Path,
+    scan: str | Path,
+    *,
+    model: str = "sim",
+    seed: int = 0,
+    top_k: int = 5,
+    threads: int | None = None,
 ) -> dict[str, Any]:
     """The ``db query`` document of ``scan`` (a scan or a sequence folder) against ``db``,
-    plus ``frames`` (frames fused, for a sequence) and ``map_pose`` (module docstring)."""
+    plus ``frames`` (frames fused, for a sequence) and ``map_pose`` (module docstring).
+    threads: the align stage's (None: :func:`semloc.matching.matcher.default_threads`)."""
     from ..database import PlaceDatabase
     from ..io.scan import read_scan_info
+    from ..matching import Matcher
     from ..matching.config import DEFAULT
     from ..pipeline import CloudCache, load_or_describe
 
@@ -41,7 +49,8 @@ def relocalise_scan(
         place = load_or_describe(scan)
         cloud = CloudCache().get(scan)
     with PlaceDatabase.open(db) as database:
-        doc = database.query(place, DEFAULT, top_k=top_k, query_cloud=cloud)
+        matcher = Matcher(DEFAULT, threads=threads)
+        doc = database.query(place, matcher, top_k=top_k, query_cloud=cloud)
         mp = database.map_pose(doc["match_scan"]) if doc.get("match_scan") else None
     doc["frames"] = frames
     doc["map_pose"] = None

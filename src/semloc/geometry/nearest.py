@@ -23,6 +23,7 @@ from .._optional import OptionalKernels
 from ..errors import check_shape
 
 _SIDE = 1 << 16  # cubes per axis a grid can index (65 km at 1 m, 3.2 km at 5 cm)
+_LINEAR = 48  # a cube's points of a label are all read when there are no more than this
 
 
 def _build():
@@ -61,10 +62,15 @@ def _build():
 
     @numba.njit(nogil=True, cache=True, inline="always")
     def _scan(  # pragma: no cover
-        a, b, c, x0, x1, x2, label, best, bj, n_labels, tk, tv, bits, starts, pts, order
-    ):
+        a, b, c, x0, x1, x2, label, best, bj, n_labels, tk, tv, bits, starts, pts, order,
+        axis, coord,
+    ):  # fmt: skip
         """The nearest point of cube (a, b, c) and ``label`` closer than ``best``
-        (squared), ties to the lower index: the updated (best, bj)."""
+        (squared), ties to the lower index: the updated (best, bj). A cube's points of a
+        label are sorted along its longest extent (``coord``); beyond ``_LINEAR`` of
+        them, the search starts where x falls on that axis (a binary search) and walks
+        out both ways until the gap along the axis alone exceeds ``best`` (exact: every
+        point it skips is farther, ties included)."""
         side = np.int64(_SIDE)
         if a < 0 or b < 0 or c < 0 or a >= side or b >= side or c >= side:
             return best, bj
@@ -76,7 +82,33 @@ def _build():
         if tk[s] == -1:
             return best, bj
         u = tv[s]
-        for p in range(starts[u], starts[u + 1]):
+        lo = starts[u]
+        hi = starts[u + 1]
+        if hi - lo <= _LINEAR:
+            for p in range(lo, hi):
+                d0 = pts[p, 0] - x0
+                d1 = pts[p, 1] - x1
+                d2 = pts[p, 2] - x2
+                dd = d0 * d0 + d1 * d1 + d2 * d2
+                if dd < best or (dd == best and bj >= 0 and order[p] < bj):
+                    best = dd
+                    bj = order[p]
+            return best, bj
+        ax = axis[u]
+        xa = x0 if ax == 0 else (x1 if ax == 1 else x2)
+        left = lo
+        right = hi
+        while left < right:  # the first point at or beyond x along the axis
+            mid = (left + right) >> 1
+            if coord[mid] < xa:
+                left = mid + 1
+            else:
+                right = mid
+        p = left
+        while p < hi:
+            da = coord[p] - xa
+            if da * da > best:
+                break
             d0 = pts[p, 0] - x0
             d1 = pts[p, 1] - x1
             d2 = pts[p, 2] - x2
@@ -84,11 +116,25 @@ def _build():
             if dd < best or (dd == best and bj >= 0 and order[p] < bj):
                 best = dd
                 bj = order[p]
+            p += 1
+        p = left - 1
+        while p >= lo:
+            da = xa - coord[p]
+            if da * da > best:
+                break
+            d0 = pts[p, 0] - x0
+            d1 = pts[p, 1] - x1
+            d2 = pts[p, 2] - x2
+            dd = d0 * d0 + d1 * d1 + d2 * d2
+            if dd < best or (dd == best and bj >= 0 and order[p] < bj):
+                best = dd
+                bj = order[p]
+            p -= 1
         return best, bj
 
     @numba.njit(nogil=True, cache=True)
     def query(  # pragma: no cover
-        x, lab, origin, inv_h, r, n_labels, tk, tv, bits, starts, pts, order, r2, n
+        x, lab, origin, inv_h, r, n_labels, tk, tv, bits, starts, pts, order, axis, coord, r2, n
     ):
         m = x.shape[0]
         h = 1.0 / inv_h
@@ -114,7 +160,7 @@ def _build():
             hb = np.int64(np.floor((x1 - origin[1]) * inv_h))
             hc = np.int64(np.floor((x2 - origin[2]) * inv_h))
             best, bj = _scan(ha, hb, hc, x0, x1, x2, lab[i], best, bj, n_labels,
-                             tk, tv, bits, starts, pts, order)  # fmt: skip
+                             tk, tv, bits, starts, pts, order, axis, coord)  # fmt: skip
             for a in range(max(a0, 0), min(a1, side - 1) + 1):
                 ga = _gap(x0, origin[0] + a * h, h) ** 2
                 for b in range(max(b0, 0), min(b1, side - 1) + 1):
@@ -126,7 +172,8 @@ def _build():
                         if gb + _gap(x2, origin[2] + c * h, h) ** 2 > best * (1 + 1e-9) + 1e-12:
                             continue
                         best, bj = _scan(a, b, c, x0, x1, x2, lab[i], best, bj, n_labels,
-                                         tk, tv, bits, starts, pts, order)  # fmt: skip
+                                         tk, tv, bits, starts, pts, order,
+                                         axis, coord)  # fmt: skip
             if bj >= 0:
                 dist[i] = np.sqrt(best)
                 idx[i] = bj
@@ -196,8 +243,21 @@ class RadiusGrid:
         order = np.argsort(keys, kind="stable")
         keys = keys[order]
         distinct, starts = np.unique(keys, return_index=True)
+        # within each (cube, label), the points along the cube's longest extent
+        bucket = np.repeat(np.arange(len(distinct)), np.diff(np.append(starts, self.n)))
+        sp = pts[order]
+        if self.n:
+            span = np.maximum.reduceat(sp, starts) - np.minimum.reduceat(sp, starts)
+            axis = span.argmax(axis=1).astype(np.int64)
+            along = sp[np.arange(self.n), axis[bucket]]
+            within = np.lexsort((along, bucket))
+            order, sp = order[within], sp[within]
+        else:
+            axis = np.zeros(0, np.int64)
         self._order = order.astype(np.int64)
-        self._pts = np.ascontiguousarray(pts[order])
+        self._pts = np.ascontiguousarray(sp)
+        self._axis = axis
+        self._coord = np.ascontiguousarray(self._pts[np.arange(self.n), axis[bucket]])
         self._starts = np.append(starts, self.n).astype(np.int64)
         self._bits = max(4, int(np.ceil(np.log2(max(2 * len(distinct), 2)))))
         self._tk, self._tv = kernels[0](distinct, self._bits)
@@ -226,8 +286,8 @@ class RadiusGrid:
         r2 = np.nextafter(self.radius**2, np.inf)
         return query(
             x, lab, self.origin, self.inv_h, self.radius, np.int64(self.n_labels),
-            self._tk, self._tv,
-            self._bits, self._starts, self._pts, self._order, r2, self.n,
+            self._tk, self._tv, self._bits, self._starts, self._pts, self._order,
+            self._axis, self._coord, r2, self.n,
         )  # fmt: skip
 
 

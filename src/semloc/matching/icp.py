@@ -33,7 +33,6 @@ from ..geometry.nearest import RadiusGrid, compiled
 from ..labels import STRUCTURE_IDS
 
 _LABEL_SCALE = 1.0e4  # metres per label unit in the 4-D search space
-_FIRST_RADIUS = 0.1  # metres: a search over a larger radius looks this far first
 
 
 @dataclass(frozen=True)
@@ -172,16 +171,7 @@ class LabelledCloud:
         cloud; :class:`semloc.geometry.nearest.RadiusGrid`, the same answers);
         without, the 4-D KD-tree."""
         if compiled():
-            if radius <= _FIRST_RADIUS:
-                return self._grid(radius, True).query(points, labels)
-            # most points have a partner close by: look there first (the nearest within
-            # the small radius is the nearest within any larger one), then the rest
-            d, j = self._grid(_FIRST_RADIUS, True).query(points, labels)
-            miss = np.flatnonzero(~np.isfinite(d))
-            if miss.size:
-                lab = np.asarray(labels).ravel()
-                d[miss], j[miss] = self._grid(radius, True).query(points[miss], lab[miss])
-            return d, j
+            return self._grid(radius, True).query(points, labels)
         workers = -1 if len(points) >= 20000 else 1  # threads cost more than they save
         return self.tree.query(
             self._lift(points, labels), distance_upper_bound=radius, workers=workers

@@ -145,8 +145,18 @@ def test_truth_poses_read_truth_or_sim(tmp_path):
     assert got[2] is None and got[3] is None and got[4] is None
 
 
-def test_threads_give_the_same_answer(tmp_path, dataset, capsys):
+def test_threads_give_the_same_answer(tmp_path, dataset, capsys, monkeypatch):
     """`db query --threads N`: the candidates aligned on 1 or 3 threads, one answer."""
+    import semloc.matching as matching
+
+    given = []
+
+    class Recording(matching.Matcher):
+        def __init__(self, config, threads=None):
+            given.append(threads)
+            super().__init__(config, threads=threads)
+
+    monkeypatch.setattr(matching, "Matcher", Recording)
     db = tmp_path / "p.db"
     assert main(["db", "add", str(db), *map(str, dataset[:3])]) == 0
     capsys.readouterr()
@@ -154,6 +164,7 @@ def test_threads_give_the_same_answer(tmp_path, dataset, capsys):
     for n in ("1", "3"):
         assert main(["db", "query", str(db), str(dataset[3]), "--threads", n, "--json"]) == 0
         docs.append(json.loads(capsys.readouterr().out))
+    assert given == [1, 3]  # the option reaches the align stage
     assert docs[0]["refinement"] is not None and len(docs[0]["candidates"]) >= 2
     assert docs[0] == docs[1]
     assert main(["db", "query", str(db), str(dataset[3]), "--threads", "0"]) == 2  # usage

@@ -130,11 +130,33 @@ def test_a_firm_label_survives_the_penalty():
 
 
 def test_rounds_do_not_count_the_prior_twice():
+    # the lamp labelled picture is found again as a segment in every round: each round's
+    # shift is computed afresh from the fusion's own beliefs, so more rounds change nothing
+    lamp = box_surface((0.35, 0.35, 0.6), (0.0, 0.0, 0.75))
+    pts, probs, counts, _ = scene(lamp, PICTURE, LAMP)
+    one, _ = size_prior_weighting(pts, probs, counts, SizePriorConfig(rounds=1))
+    three, facts = size_prior_weighting(pts, probs, counts, SizePriorConfig(rounds=3))
+    assert len(facts["rounds"]) == 3 and all(r["segments"] > 0 for r in facts["rounds"])
+    np.testing.assert_allclose(one, three, atol=1e-6)
+
+
+def test_bad_inputs_are_one_line_errors():
     pts = wall_segment()
     probs, counts = probs_for(len(pts), CHAIR, WALL)
-    one, _ = size_prior_weighting(pts, probs, counts, SizePriorConfig(rounds=1))
-    three, _ = size_prior_weighting(pts, probs, counts, SizePriorConfig(rounds=3))
-    np.testing.assert_allclose(one, three, atol=1e-6)
+    for kw, needle in (
+        ({"up": np.zeros(3)}, "up"),
+        ({"up": np.array([0.0, np.nan, 1.0])}, "up"),
+        ({"distance": 0.0}, "distance"),
+        ({"segments": np.full(len(pts), 0.5)}, "segments"),
+    ):
+        with pytest.raises(InputError, match=needle):
+            size_prior_weighting(pts, probs, counts, **kw)
+    bad = pts.copy()
+    bad[3, 1] = np.nan
+    with pytest.raises(InputError, match="finite"):
+        size_prior_weighting(bad, probs, counts)
+    with pytest.raises(InputError, match="normalise"):
+        SizePriorConfig(normalise="no")
 
 
 def test_log_likelihood_hand_computed():

@@ -10,7 +10,7 @@ KD-tree per label and every target normal computed up front.
 ``nearest``: the question ICP asks most, the nearest same-label target point within a
 stage's radius for 1,500 moved source points, as ICP asks it
 (:meth:`semloc.matching.icp.LabelledCloud.nearest`: with numba, the hash of cubes of
-:mod:`semloc.geometry.nearest`, 10 cm first), against the 4-D KD-tree on the same
+:mod:`semloc.geometry.nearest`), against the 4-D KD-tree on the same
 points (best of 50 calls each, and whether every answer is the same).
 """
 

@@ -199,8 +199,10 @@ class SizePriorConfig:
             v = getattr(self, name)
             if not isinstance(v, int) or isinstance(v, bool) or v < least:
                 raise InputError(f"size prior {name} must be an integer >= {least}, found {v!r}")
-        if not isinstance(self.bottom, bool):
-            raise InputError(f"size prior bottom must be true or false, found {self.bottom!r}")
+        for name in ("bottom", "normalise"):
+            v = getattr(self, name)
+            if not isinstance(v, bool):
+                raise InputError(f"size prior {name} must be true or false, found {v!r}")
         if self.priors is not None:
             if not isinstance(self.priors, Mapping):
                 raise InputError(
@@ -410,11 +412,18 @@ def size_prior_weighting(
         )
     counts = np.asarray(counts)
     check_shape("counts", counts, (len(points),))
+    if not np.isfinite(points).all():
+        raise InputError("size prior: points must be finite")
     if up is not None:
         check_shape("up", np.asarray(up), (3,))
+        norm = float(np.linalg.norm(np.asarray(up, np.float64)))
+        if not np.isfinite(norm) or norm < 1e-9:
+            raise InputError(f"size prior: up must be a finite non-zero vector, found {up!r}")
     d0, m0, _ = resolve_params(points, ObjectConfig())
     distance = d0 if distance is None else distance
     min_points = m0 if min_points is None else min_points
+    if not (isinstance(distance, int | float | np.floating) and 0 < float(distance) < INF):
+        raise InputError(f"size prior: distance must be a positive number, found {distance!r}")
     seen = counts > 0
     logp0 = per_observation_log(probs, counts)
     before = np.where(seen, logp0.argmax(axis=1) + 1, 0)
@@ -430,8 +439,11 @@ def size_prior_weighting(
             objects, point_object = cluster_objects(points, words, distance, min_points)
             m = len(objects)
         else:
-            check_shape("segments", np.asarray(segments), (len(points),))
-            point_object = np.where(seen, np.asarray(segments, np.int64), -1)
+            seg = np.asarray(segments)
+            check_shape("segments", seg, (len(points),))
+            if not np.issubdtype(seg.dtype, np.integer):
+                raise InputError(f"size prior: segments must be integer ids, found {seg.dtype}")
+            point_object = np.where(seen, seg.astype(np.int64), -1)
             inside = point_object >= 0
             ids, point_object[inside] = np.unique(point_object[inside], return_inverse=True)
             m = len(ids)

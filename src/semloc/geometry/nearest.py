@@ -61,6 +61,18 @@ def _build():
         return 0.0
 
     @numba.njit(nogil=True, cache=True, inline="always")
+    def _closer(p, x0, x1, x2, best, bj, pts, order):  # pragma: no cover
+        """(best, bj) updated with point p (sorted position) when it is closer to x than
+        ``best`` (squared), or as close with a lower original index."""
+        d0 = pts[p, 0] - x0
+        d1 = pts[p, 1] - x1
+        d2 = pts[p, 2] - x2
+        dd = d0 * d0 + d1 * d1 + d2 * d2
+        if dd < best or (dd == best and bj >= 0 and order[p] < bj):
+            return dd, order[p]
+        return best, bj
+
+    @numba.njit(nogil=True, cache=True, inline="always")
     def _scan(  # pragma: no cover
         a, b, c, x0, x1, x2, label, best, bj, n_labels, tk, tv, bits, starts, pts, order,
         axis, coord,
@@ -86,13 +98,7 @@ def _build():
         hi = starts[u + 1]
         if hi - lo <= _LINEAR:
             for p in range(lo, hi):
-                d0 = pts[p, 0] - x0
-                d1 = pts[p, 1] - x1
-                d2 = pts[p, 2] - x2
-                dd = d0 * d0 + d1 * d1 + d2 * d2
-                if dd < best or (dd == best and bj >= 0 and order[p] < bj):
-                    best = dd
-                    bj = order[p]
+                best, bj = _closer(p, x0, x1, x2, best, bj, pts, order)
             return best, bj
         ax = axis[u]
         xa = x0 if ax == 0 else (x1 if ax == 1 else x2)
@@ -109,26 +115,14 @@ def _build():
             da = coord[p] - xa
             if da * da > best:
                 break
-            d0 = pts[p, 0] - x0
-            d1 = pts[p, 1] - x1
-            d2 = pts[p, 2] - x2
-            dd = d0 * d0 + d1 * d1 + d2 * d2
-            if dd < best or (dd == best and bj >= 0 and order[p] < bj):
-                best = dd
-                bj = order[p]
+            best, bj = _closer(p, x0, x1, x2, best, bj, pts, order)
             p += 1
         p = left - 1
         while p >= lo:
             da = xa - coord[p]
             if da * da > best:
                 break
-            d0 = pts[p, 0] - x0
-            d1 = pts[p, 1] - x1
-            d2 = pts[p, 2] - x2
-            dd = d0 * d0 + d1 * d1 + d2 * d2
-            if dd < best or (dd == best and bj >= 0 and order[p] < bj):
-                best = dd
-                bj = order[p]
+            best, bj = _closer(p, x0, x1, x2, best, bj, pts, order)
             p -= 1
         return best, bj
 

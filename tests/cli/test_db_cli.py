@@ -121,14 +121,16 @@ def test_other_sqlite_file_and_missing_database(tmp_path, scans, capsys):
     assert not (tmp_path / "missing.db").exists()
 
 
-def test_bad_usage_exits_2(tmp_path, scans):
-    runner = CliRunner()
-    result = runner.invoke(app, ["db", "query", str(tmp_path / "x.db"), str(scans[0]),
-                                 "--preset", "fancy"])  # fmt: skip
-    assert result.exit_code == 2
-    result = runner.invoke(app, ["db", "query", str(tmp_path / "x.db"), str(scans[0]),
-                                 "--top-k", "0"])  # fmt: skip
-    assert result.exit_code == 2
+def test_bad_option_values_are_one_line_and_bad_usage_exits_2(tmp_path, scans, capsys):
+    db, scan = str(tmp_path / "x.db"), str(scans[0])
+    for extra, name in ((["--preset", "fancy"], "--preset"), (["--top-k", "0"], "--top-k")):
+        assert main(["db", "query", db, scan, *extra]) == 1
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and err[0].startswith("semloc: error: ") and name in err[0]
+    # an unknown option or a missing argument: click's usage message, exit 2
+    assert main(["db", "query", db, scan, "--fancy"]) == 2
+    assert main(["db", "query", db]) == 2
+    assert "Usage:" in capsys.readouterr().err
 
 
 def test_help_lists_defaults():

@@ -167,4 +167,4 @@ def test_threads_give_the_same_answer(tmp_path, dataset, capsys, monkeypatch):
     assert given == [1, 3]  # the option reaches the align stage
     assert docs[0]["refinement"] is not None and len(docs[0]["candidates"]) >= 2
     assert docs[0] == docs[1]
-    assert main(["db", "query", str(db), str(dataset[3]), "--threads", "0"]) == 2  # usage
+    assert main(["db", "query", str(db), str(dataset[3]), "--threads", "0"]) == 1

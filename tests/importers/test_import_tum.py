@@ -170,5 +170,7 @@ def test_tum_missing_groundtruth_and_nonempty_out(tmp_path, capsys):
     "argv",
     [["import", "nope", "a", "b"], ["import", "scannet", "a", "b", "--intrinsics", "1,2,3,4"]],
 )
-def test_bad_usage_exit_2(argv, capsys):
-    assert main(argv) == 2
+def test_bad_importer_or_option_is_one_line(argv, capsys):
+    assert main(argv) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("semloc: error: ")

@@ -161,8 +161,9 @@ def test_cli_bad_pose_options(tmp_path, capsys, args, name, message):
 
 def test_pose_options_rejected_for_other_importers(tmp_path, capsys):
     rc = main(["import", "tum", str(tmp_path), str(tmp_path / "o"), "--pose-frame", "base"])
-    assert rc == 2
-    assert "does not apply" in capsys.readouterr().err
+    assert rc == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "does not apply" in err[0]
 
 
 def test_view_share_tells_a_wrong_frame():

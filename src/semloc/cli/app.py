@@ -46,7 +46,9 @@ def _click_command():
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Console entry point: run the app, turn SemlocError into one line and exit 1."""
+    """Console entry point: run the app; a SemlocError or a bad option value is one line
+    on stderr and exit 1, bad usage (an unknown option, a missing argument) click's usage
+    message and exit 2."""
     try:
         # click returns typer.Exit's code here
         rc = _click_command()(args=argv, standalone_mode=False, prog_name="semloc")
@@ -63,10 +65,15 @@ def main(argv: list[str] | None = None) -> int:
         return 130
     except Exception as exc:
         try:  # typer bundles click in recent versions
-            from typer._click.exceptions import ClickException
+            from typer._click.exceptions import BadParameter, ClickException, MissingParameter
         except ImportError:  # pragma: no cover - older typer with click as a dependency
-            from click.exceptions import ClickException
-        if isinstance(exc, ClickException):
+            from click.exceptions import BadParameter, ClickException, MissingParameter
+        if isinstance(exc, BadParameter) and not isinstance(exc, MissingParameter):
+            # a bad value of an option or argument: one line naming it, exit 1
+            message = " ".join(exc.format_message().split())
+            print(f"semloc: error: {message}", file=sys.stderr)
+            return 1
+        if isinstance(exc, ClickException):  # bad usage: the usage message, exit 2
             exc.show()
             return exc.exit_code
         raise

@@ -10,14 +10,13 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from semloc.errors import ShapeError
-from semloc.geometry import pose_error, rigid, so3_exp, transform
+from semloc.geometry import plane_frame, pose_error, rigid, so3_exp, transform
 from semloc.matching.config import DEFAULT
 from semloc.matching.icp import LabelledCloud
 from semloc.matching.matcher import ListStore, Matcher, interleaved_places
 from semloc.matching.register import (
     RegisterConfig,
     _unique_cells,
-    plane_frame,
     register,
 )
 

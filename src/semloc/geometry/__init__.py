@@ -82,6 +82,17 @@ def kabsch(p: np.ndarray, q: np.ndarray, w: np.ndarray | None = None) -> np.ndar
     return rigid(R, mq - R @ mp)
 
 
+def plane_frame(up: np.ndarray | None) -> np.ndarray:
+    """(3, 3) rotation whose rows are two horizontal axes and ``up`` (z when None)."""
+    u = np.array([0.0, 0.0, 1.0]) if up is None else np.asarray(up, float)
+    u = u / np.linalg.norm(u)
+    a = np.array([1.0, 0.0, 0.0]) if abs(u[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    e1 = np.cross(a, u)
+    e1 /= np.linalg.norm(e1)
+    e2 = np.cross(u, e1)
+    return np.stack([e1, e2, u])
+
+
 def rotation_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """The smallest rotation (3, 3) taking unit vector ``a`` (3,) onto ``b`` (3,)."""
     a = np.asarray(a, dtype=np.float64) / np.linalg.norm(a)

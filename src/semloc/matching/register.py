@@ -31,6 +31,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..errors import ShapeError, check_shape
+from ..geometry import plane_frame
 from ..labels import CEILING, FLOOR, WALL
 
 
@@ -69,17 +70,6 @@ class Hypothesis:
     pose: np.ndarray
     score: float
     yaw: float
-
-
-def plane_frame(up: np.ndarray | None) -> np.ndarray:
-    """(3, 3) rotation whose rows are two horizontal axes and ``up`` (z when None)."""
-    u = np.array([0.0, 0.0, 1.0]) if up is None else np.asarray(up, float)
-    u = u / np.linalg.norm(u)
-    a = np.array([1.0, 0.0, 0.0]) if abs(u[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
-    e1 = np.cross(a, u)
-    e1 /= np.linalg.norm(e1)
-    e2 = np.cross(u, e1)
-    return np.stack([e1, e2, u])
 
 
 def _floor_height(h: np.ndarray, labels: np.ndarray) -> float:

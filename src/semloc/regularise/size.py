@@ -55,6 +55,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import InputError, ShapeError, check_shape
+from ..geometry import plane_frame
 from ..labels import FLOOR, SUNRGBD37
 
 INF = float("inf")
@@ -302,12 +303,7 @@ def segment_dimensions(
     if up is None:
         objs = object_geometry(points, point_object, np.zeros(m, np.int16))
         return objs.extents, None
-    up = np.asarray(up, np.float64)
-    up = up / np.linalg.norm(up)
-    helper = np.eye(3)[int(np.argmin(np.abs(up)))]
-    e1 = np.cross(up, helper)
-    e1 /= np.linalg.norm(e1)
-    e2 = np.cross(up, e1)
+    e1, e2, up = plane_frame(up)
     sel = point_object >= 0
     p = np.asarray(points, np.float64)[sel]
     o = point_object[sel]

@@ -5,7 +5,15 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from semloc.geometry import kabsch, pose_error, rigid, rotation_angle, rotation_between, so3_exp
+from semloc.geometry import (
+    kabsch,
+    pose_error,
+    rigid,
+    rotation_angle,
+    rotation_between,
+    so3_exp,
+    unique_values,
+)
 
 
 def test_so3_exp_quarter_turn_about_z_by_hand():
@@ -32,3 +40,22 @@ def test_rotation_between_takes_a_onto_b_and_handles_opposites():
         R = rotation_between(np.array(a, float), np.array(b, float))
         np.testing.assert_allclose(R @ a, b, atol=1e-12)
         assert np.linalg.det(R) == pytest.approx(1.0)
+
+
+@pytest.mark.parametrize(
+    "values",
+    [[], [7], [3, 3, 3], [5, -2, 5, 0, -2, 9], [0.5, -0.0, 0.0, 2.5, 0.5], list(range(50, 0, -3))],
+)
+def test_unique_values_equals_numpy_unique(values):
+    a = np.asarray(
+        values, dtype=np.float64 if any(isinstance(v, float) for v in values) else np.int64
+    )
+    got = unique_values(a)
+    np.testing.assert_array_equal(got, np.unique(a))
+    assert got.dtype == a.dtype
+
+
+def test_unique_values_on_many_random_keys():
+    a = np.random.default_rng(3).integers(-(10**12), 10**12, 20_000)
+    a = np.concatenate([a, a[:5000]])
+    np.testing.assert_array_equal(unique_values(a), np.unique(a))

@@ -109,6 +109,20 @@ def rotation_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return so3_exp(v / s * np.arctan2(s, c))
 
 
+def unique_values(a: np.ndarray) -> np.ndarray:
+    """The distinct values (U,) of ``a`` (N,; integers, or floats without NaN), sorted:
+    ``np.unique(a)``, by a sort and a comparison of neighbours (numpy 2.4's ``np.unique``
+    hashes first, then sorts: 20-35x slower on the 10^4-10^5 int64 keys of the
+    alignment, docs/benchmarks.md)."""
+    s = np.sort(np.asarray(a).ravel())
+    if len(s) < 2:
+        return s
+    keep = np.empty(len(s), bool)
+    keep[0] = True
+    np.not_equal(s[1:], s[:-1], out=keep[1:])
+    return s[keep]
+
+
 def voxel_indices(points: np.ndarray, voxel: float) -> np.ndarray:
     """Indices (K,) of one point per occupied voxel of side ``voxel`` (the first in
     input order), sorted ascending. points: (N, 3)."""

@@ -3,13 +3,16 @@
 ICP asks one question thousands of times per query: for each of ~1,500 moved source
 points, the nearest target point *of the same label* within the stage's radius. A
 KD-tree answers it in about 1.6 us per point (docs/benchmarks.md). Here the target's
-points are put into cubes of side ``2 radius``, keyed by (cube, label) in an
+points are put into cubes of side ``6 radius``, keyed by (cube, label) in an
 open-addressing hash table; the ball of that radius about a point meets at most 2
 cubes along each axis, so one compiled pass over those (at most 8) is exact. The cube
 holding the point is read first, and a further cube only when it lies closer than the
 best partner found so far (most points have one within a centimetre or two, so most
-queries read one cube). The kernel needs numba (the optional ``semloc[fast]`` extra);
-without it the same answers come from a KD-tree.
+queries read one cube). Within a cube, a label's points are sorted along the cube's
+longest extent and kept with their bounding box: a box farther than the best partner
+is skipped whole, and inside one the search walks out from the point's place on that
+axis only as far as the best partner allows. The kernel needs numba (the optional
+``semloc[fast]`` extra); without it the same answers come from a KD-tree.
 
 Pure: arrays in, arrays out.
 """
@@ -24,6 +27,10 @@ from ..errors import check_shape
 
 _SIDE = 1 << 16  # cubes per axis a grid can index (65 km at 1 m, 3.2 km at 5 cm)
 _LINEAR = 48  # a cube's points of a label are all read when there are no more than this
+# cube side / radius (docs/benchmarks.md, "The dense decision, sixth round"): the ball
+# about a point meets at most 2 cubes per axis for any side >= 2; larger cubes mean
+# fewer hash lookups and larger buckets, which the sorted walk and the boxes keep cheap
+_CUBE = 6.0
 
 
 def _build():
@@ -75,7 +82,7 @@ def _build():
     @numba.njit(nogil=True, cache=True, inline="always")
     def _scan(  # pragma: no cover
         a, b, c, x0, x1, x2, label, best, bj, n_labels, tk, tv, bits, starts, pts, order,
-        axis, coord,
+        axis, coord, box,
     ):  # fmt: skip
         """The nearest point of cube (a, b, c) and ``label`` closer than ``best``
         (squared), ties to the lower index: the updated (best, bj). A cube's points of a
@@ -94,6 +101,13 @@ def _build():
         if tk[s] == -1:
             return best, bj
         u = tv[s]
+        # the box of the cube's points of the label: skipped whole when farther than the
+        # best partner so far (a slack for rounding: pruning less is always exact)
+        g = _gap(x0, box[u, 0], box[u, 3]) ** 2
+        g += _gap(x1, box[u, 1], box[u, 4]) ** 2
+        g += _gap(x2, box[u, 2], box[u, 5]) ** 2
+        if g > best * (1 + 1e-9) + 1e-12:
+            return best, bj
         lo = starts[u]
         hi = starts[u + 1]
         if hi - lo <= _LINEAR:
@@ -128,8 +142,9 @@ def _build():
 
     @numba.njit(nogil=True, cache=True)
     def query(  # pragma: no cover
-        x, lab, origin, inv_h, r, n_labels, tk, tv, bits, starts, pts, order, axis, coord, r2, n
-    ):
+        x, lab, origin, inv_h, r, n_labels, tk, tv, bits, starts, pts, order, axis, coord, r2,
+        n, box,
+    ):  # fmt: skip
         m = x.shape[0]
         h = 1.0 / inv_h
         dist = np.full(m, np.inf)
@@ -154,7 +169,7 @@ def _build():
             hb = np.int64(np.floor((x1 - origin[1]) * inv_h))
             hc = np.int64(np.floor((x2 - origin[2]) * inv_h))
             best, bj = _scan(ha, hb, hc, x0, x1, x2, lab[i], best, bj, n_labels,
-                             tk, tv, bits, starts, pts, order, axis, coord)  # fmt: skip
+                             tk, tv, bits, starts, pts, order, axis, coord, box)  # fmt: skip
             for a in range(max(a0, 0), min(a1, side - 1) + 1):
                 ga = _gap(x0, origin[0] + a * h, h) ** 2
                 for b in range(max(b0, 0), min(b1, side - 1) + 1):
@@ -167,7 +182,7 @@ def _build():
                             continue
                         best, bj = _scan(a, b, c, x0, x1, x2, lab[i], best, bj, n_labels,
                                          tk, tv, bits, starts, pts, order,
-                                         axis, coord)  # fmt: skip
+                                         axis, coord, box)  # fmt: skip
             if bj >= 0:
                 dist[i] = np.sqrt(best)
                 idx[i] = bj
@@ -222,7 +237,7 @@ class RadiusGrid:
         self.any_label = labels is None
         self.n_labels = int(lab.max()) + 1 if self.n else 1
         self.origin = (pts.min(axis=0) if self.n else np.zeros(3)) - 2 * self.radius
-        self.inv_h = 0.5 / self.radius  # cubes of side 2 r: a ball meets at most 8
+        self.inv_h = 1.0 / (_CUBE * self.radius)  # a ball meets at most 2 cubes per axis
         kernels = _kernels()
         self._tree = None
         if kernels is None:
@@ -241,16 +256,20 @@ class RadiusGrid:
         bucket = np.repeat(np.arange(len(distinct)), np.diff(np.append(starts, self.n)))
         sp = pts[order]
         if self.n:
-            span = np.maximum.reduceat(sp, starts) - np.minimum.reduceat(sp, starts)
+            low = np.minimum.reduceat(sp, starts)
+            span = np.maximum.reduceat(sp, starts) - low
+            box = np.ascontiguousarray(np.hstack([low, span]))  # (U, 6): corner, extent
             axis = span.argmax(axis=1).astype(np.int64)
             along = sp[np.arange(self.n), axis[bucket]]
             within = np.lexsort((along, bucket))
             order, sp = order[within], sp[within]
         else:
             axis = np.zeros(0, np.int64)
+            box = np.zeros((0, 6))
         self._order = order.astype(np.int64)
         self._pts = np.ascontiguousarray(sp)
         self._axis = axis
+        self._box = box
         self._coord = np.ascontiguousarray(self._pts[np.arange(self.n), axis[bucket]])
         self._starts = np.append(starts, self.n).astype(np.int64)
         self._bits = max(4, int(np.ceil(np.log2(max(2 * len(distinct), 2)))))
@@ -281,7 +300,7 @@ class RadiusGrid:
         return query(
             x, lab, self.origin, self.inv_h, self.radius, np.int64(self.n_labels),
             self._tk, self._tv, self._bits, self._starts, self._pts, self._order,
-            self._axis, self._coord, r2, self.n,
+            self._axis, self._coord, r2, self.n, self._box,
         )  # fmt: skip
 
 

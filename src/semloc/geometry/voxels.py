@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..errors import InputError, check_shape
+from . import unique_values
 
 _PACK_BITS = 21
 _PACK_OFF = 1 << (_PACK_BITS - 1)
@@ -153,7 +154,7 @@ def voxel_set(points: np.ndarray, pose: np.ndarray, voxel: float) -> np.ndarray:
     keys = pack_keys(np.floor(moved / voxel).astype(np.int64))
     if keys is None:
         raise ValueError("voxel_set: a point lies beyond 2^20 voxels of the origin")
-    return np.unique(keys)
+    return unique_values(keys)
 
 
 def shared_fraction(a: np.ndarray, b: np.ndarray) -> float:

@@ -28,7 +28,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from ..errors import check_shape
-from ..geometry import estimate_normals, rigid, so3_exp, transform, voxel_indices
+from ..geometry import estimate_normals, rigid, so3_exp, transform, unique_values, voxel_indices
 from ..geometry.nearest import RadiusGrid, compiled
 from ..labels import STRUCTURE_IDS
 
@@ -150,7 +150,7 @@ class LabelledCloud:
 
     def normals_at(self, idx: np.ndarray) -> np.ndarray:
         """Unit normals (K, 3) of the points ``idx`` (K,), by PCA of 12 neighbours."""
-        todo = np.unique(idx[np.isnan(self._normals[idx, 0])])
+        todo = unique_values(idx[np.isnan(self._normals[idx, 0])])
         if todo.size:
             self._normals[todo] = estimate_normals(
                 self.points, 12, self.tree3, at=self.points[todo]

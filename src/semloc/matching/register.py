@@ -31,7 +31,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..errors import ShapeError, check_shape
-from ..geometry import plane_frame
+from ..geometry import plane_frame, unique_values
 from ..labels import CEILING, FLOOR, WALL
 
 
@@ -90,7 +90,7 @@ def _unique_cells(idx: np.ndarray, labels: np.ndarray) -> tuple[np.ndarray, np.n
     lo = idx.min(axis=0)
     span = idx.max(axis=0) - lo + 1
     key = ((idx[:, 0] - lo[0]) * span[1] + (idx[:, 1] - lo[1])) * 64 + labels % 64
-    u = np.unique(key)
+    u = unique_values(key)
     lab = u % 64
     cell = u // 64
     return np.column_stack([cell // span[1] + lo[0], cell % span[1] + lo[1]]), lab

@@ -277,6 +277,10 @@ def test_fuse_regularise_crf_keeps_raw_probs(scan, capsys):
         (["--regularise", "crf", "--crf-segment-weight", "-1"], "w_segment"),
         (["--confidence-temperature", "0"], "--confidence-temperature"),
         (["--floor", "2"], "--floor"),
+        # an option of a stage that does not run
+        (["--size-prior-weight", "0.5"], "--size-prior-weight"),
+        (["--crf-k", "4"], "--crf-k"),
+        (["--size-prior", "--crf-segment-weight", "2"], "--crf-segment-weight"),
     ],
 )
 def test_fuse_bad_regularisation_options(scan, capsys, args, name):

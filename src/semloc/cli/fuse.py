@@ -51,25 +51,40 @@ def fuse(
         ),
     ] = False,
     size_prior_weight: Annotated[
-        float,
+        float | None,
         typer.Option(
             "--size-prior-weight",
             help="Weight of the size prior: nats of per-observation log-probability per "
-            "nat of dimension log-likelihood.",
+            "nat of dimension log-likelihood (default 0.3; only with --size-prior).",
+            show_default=False,
         ),
-    ] = 0.3,
-    crf_k: Annotated[int, typer.Option("--crf-k", help="CRF neighbours per point.")] = 8,
+    ] = None,
+    crf_k: Annotated[
+        int | None,
+        typer.Option(
+            "--crf-k",
+            help="CRF neighbours per point (default 8; only with --regularise crf).",
+            show_default=False,
+        ),
+    ] = None,
     crf_iterations: Annotated[
-        int, typer.Option("--crf-iterations", help="CRF mean-field iterations (at most).")
-    ] = 8,
+        int | None,
+        typer.Option(
+            "--crf-iterations",
+            help="CRF mean-field iterations, at most (default 8; only with --regularise crf).",
+            show_default=False,
+        ),
+    ] = None,
     crf_segment_weight: Annotated[
-        float,
+        float | None,
         typer.Option(
             "--crf-segment-weight",
             help="Weight of the CRF's segment term: points of one geometric segment (one "
-            "colour, one surface) pull towards its mean label (0: off).",
+            "colour, one surface) pull towards its mean label (default 6; 0: off; only "
+            "with --regularise crf).",
+            show_default=False,
         ),
-    ] = 6.0,
+    ] = None,
     confidence_temperature: Annotated[
         float | None,
         typer.Option(
@@ -100,8 +115,24 @@ def fuse(
         )
     if not 0 < floor < 1:
         raise InputError(f"--floor must lie in (0, 1), found {floor}")
-    crf = CrfConfig(k=crf_k, iterations=crf_iterations, w_segment=crf_segment_weight)
-    size = SizePriorConfig(weight=size_prior_weight)
+    # an option of a stage that does not run is a mistake, not a no-op
+    if size_prior_weight is not None and not size_prior:
+        raise typer.BadParameter("--size-prior-weight applies only with --size-prior")
+    given = {"k": crf_k, "iterations": crf_iterations, "w_segment": crf_segment_weight}
+    given = {key: v for key, v in given.items() if v is not None}
+    if given and regularise != "crf":
+        names = {
+            "k": "--crf-k",
+            "iterations": "--crf-iterations",
+            "w_segment": "--crf-segment-weight",
+        }
+        raise typer.BadParameter(f"{names[next(iter(given))]} applies only with --regularise crf")
+    crf = CrfConfig(**given)
+    size = (
+        SizePriorConfig()
+        if size_prior_weight is None
+        else SizePriorConfig(weight=size_prior_weight)
+    )
     total = len(list((scan / "semantics").glob("*.npz")))
     with progress(total or None, "fusing frames", disable=json_out) as (bar, task):
         doc = fuse_scan(

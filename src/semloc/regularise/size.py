@@ -54,6 +54,7 @@ from typing import Any
 
 import numpy as np
 
+from ..configs import to_json
 from ..errors import InputError, ShapeError, check_shape
 from ..geometry import plane_frame
 from ..labels import FLOOR, SUNRGBD37
@@ -220,17 +221,10 @@ class SizePriorConfig:
                     )
 
     def to_json(self) -> dict[str, Any]:
-        return {
-            "weight": self.weight,
-            "candidates": self.candidates,
-            "rounds": self.rounds,
-            "z_max": self.z_max,
-            "max_penalty": self.max_penalty,
-            "measure_floor": self.measure_floor,
-            "bottom": self.bottom,
-            "normalise": self.normalise,
-            "priors": "default" if self.priors is None else "custom",
-        }
+        """The settings as JSON values; ``priors`` as ``"default"`` or ``"custom"``."""
+        doc = to_json(self)
+        doc["priors"] = "default" if self.priors is None else "custom"
+        return doc
 
 
 def prior_table(

@@ -5,7 +5,9 @@ BIN := $(VENV)/bin
 DEMO_OUT ?= demo-out
 # test processes (pytest-xdist): one per core; a test module stays in one process
 TEST_JOBS ?= auto
-PYTEST := $(BIN)/python -m pytest -n $(TEST_JOBS) --dist loadfile
+# bytecode caches are written even where the environment turns them off: every test
+# process and every CLI child it starts would otherwise compile the package again
+PYTEST := PYTHONDONTWRITEBYTECODE= $(BIN)/python -m pytest -n $(TEST_JOBS) --dist loadfile
 
 .PHONY: install dev demo test test-fast fuzz lint bench clean
 

@@ -109,3 +109,66 @@ GOOD_SCAN = {
 def good_scan_doc() -> dict:
     """A valid scan.json document (the example in docs/formats.md); a fresh copy per test."""
     return json.loads(json.dumps(GOOD_SCAN))
+
+
+# ------------------------------------------------------------- order under xdist
+
+#: the longest test files, longest first (per-file sums of `--durations=0` on the shared
+#: 2-core machine, whole suite). `make test` runs `-n auto --dist loadfile`: each file runs
+#: whole on one worker, and a worker takes the next file in the queue when it is almost
+#: done. A long file taken last keeps one worker busy while the other has nothing left,
+#: so these start first and the many short files fill in the end. The list only orders;
+#: a file missing from it (or a stale entry) changes no result.
+LONGEST_FIRST = (
+    "baselines/test_baseline_evaluate.py",
+    "fuzz/test_crash_safety.py",
+    "cli/test_refine_cli.py",
+    "batch/test_batch.py",
+    "sim/test_sim_sequence.py",
+    "evaluate/test_endtoend.py",
+    "cli/test_pipeline_nyu40.py",
+    "importers/test_realdata.py",
+    "bench/test_bench_dense.py",
+    "loop/test_loop_end_to_end.py",
+    "bench/test_bench_icp.py",
+    "fuzz/test_fuzz_readers.py",
+    "matching/test_register.py",
+    "sim/test_sim_rgbd.py",
+    "matching/test_index_incremental.py",
+    "evaluate/test_misses.py",
+    "bench/test_bench_query.py",
+    "segment/test_segment_tflite.py",
+    "fuzz/test_fuzz_importers.py",
+    "sim/test_sim_trajectory.py",
+    "bench/test_bench_batch.py",
+    "cli/test_sim_render_cli.py",
+    "test_database.py",
+    "loop/test_submaps.py",
+    "fuzz/test_fuzz_database.py",
+    "test_fusion_engines.py",
+    "matching/test_match.py",
+    "sim/test_sim_render.py",
+)
+_TESTS = Path(__file__).resolve().parent
+
+
+def pytest_configure(config):
+    # pytest-xdist queues the files by their number of tests unless told not to, which
+    # puts the few-test, long end-to-end files last: keep the order made below instead
+    if hasattr(config.option, "loadscopereorder"):
+        config.option.loadscopereorder = False
+
+
+def pytest_collection_modifyitems(config, items):
+    """The files of LONGEST_FIRST first, in its order; the others after them in
+    collection order. Tests keep their order within a file (a stable sort by file)."""
+    rank = {name: k for k, name in enumerate(LONGEST_FIRST)}
+
+    def key(item) -> int:
+        try:
+            rel = item.path.resolve().relative_to(_TESTS).as_posix()
+        except ValueError:
+            return len(rank)
+        return rank.get(rel, len(rank))
+
+    items.sort(key=key)

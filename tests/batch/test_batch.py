@@ -119,6 +119,7 @@ def _rows(db: Path) -> dict[str, list[tuple]]:
     }
 
 
+@pytest.mark.slow
 def test_two_workers_add_every_scan_as_db_add_does(tmp_path, client, scans, capsys):
     """The same rows, statistics, clouds, map poses and hashes as `db add`, and the same
     decision for every query."""

@@ -72,6 +72,7 @@ def test_query_without_clouds_keeps_the_ransac_pose(tmp_path, dataset, capsys):
     assert doc["accepted"] and doc["refinement"] is None and doc["pose"] is not None
 
 
+@pytest.mark.slow
 def test_answers_are_the_same_after_the_folders_are_deleted(tmp_path, dataset, capsys):
     copies = []
     for s in dataset[:4]:
@@ -145,6 +146,7 @@ def test_truth_poses_read_truth_or_sim(tmp_path):
     assert got[2] is None and got[3] is None and got[4] is None
 
 
+@pytest.mark.slow
 def test_threads_give_the_same_answer(tmp_path, dataset, capsys, monkeypatch):
     """`db query --threads N`: the candidates aligned on 1 or 3 threads, one answer."""
     import semloc.matching as matching

@@ -4,7 +4,8 @@ Through the command line only: each trial runs ``semloc db add DB SCAN...`` in a
 process and SIGKILLs it, at a random moment or exactly when it issues ``COMMIT`` (the
 child's sqlite3 connections get a trace callback that kills the process when the
 statement starts). Afterwards the file must pass SQLite's integrity check and hold
-either every place of that add or none of them (``semloc db info --json``).
+either every place of that add or none of them (``semloc db info --json``, run in this
+process once the writers have ended).
 """
 
 from __future__ import annotations
@@ -20,7 +21,7 @@ import time
 from pathlib import Path
 
 import pytest
-from fuzz_support import FUZZ_EXAMPLES, make_labelled_scan
+from fuzz_support import FUZZ_EXAMPLES, make_labelled_scan, run_cli
 
 pytestmark = pytest.mark.slow
 
@@ -68,9 +69,11 @@ def _scans(db: Path) -> set[str]:
     takes as a new database)."""
     if not db.exists() or db.stat().st_size == 0:
         return set()
-    p = _semloc("db", "info", db, "--json")
-    out, err = p.communicate(timeout=120)
-    assert p.returncode == 0, err
+    # `semloc db info` in this process: the writers are child processes that have ended
+    # (killed or done), so this reads the file as a new process would, without starting
+    # one more interpreter per check
+    rc, out, err = run_cli("db", "info", db, "--json")
+    assert rc == 0, err
     return set(json.loads(out)["names"])
 
 

@@ -20,10 +20,12 @@ CONFIG = SimConfig(rooms=3, scans=2, seed=4, twins=1.0, once=0.0, render=True, f
 
 @pytest.fixture(scope="module")
 def dataset(tmp_path_factory):
+    """Six scans rendered (three frames each): the tests that read it are marked slow."""
     out = tmp_path_factory.mktemp("rgbd")
     return out, generate_rgbd_dataset(out, CONFIG)
 
 
+@pytest.mark.slow
 def test_folders_hold_frames_poses_cloud_and_metadata(dataset):
     out, folders = dataset
     assert [f.name for f in folders] == [s.name for s in plan_rgbd(CONFIG)]
@@ -58,6 +60,7 @@ def test_folders_hold_frames_poses_cloud_and_metadata(dataset):
     assert manifest["render"] is True and manifest["config"]["frames"] == 3
 
 
+@pytest.mark.slow
 def test_twins_are_flagged_on_both_sides(dataset):
     _, folders = dataset
     flags = {}
@@ -82,6 +85,7 @@ def test_rescans_cycle_through_conditions_and_viewpoints():
         assert len(set(views[:3])) == 3
 
 
+@pytest.mark.slow
 def test_cloud_is_labelled_from_the_ground_truth(dataset):
     _, folders = dataset
     for folder in folders[:2]:
@@ -144,6 +148,7 @@ def test_point_sampled_config_manifest_has_no_render_fields():
     ]  # fmt: skip
 
 
+@pytest.mark.slow
 def test_cloud_lies_on_the_room_in_the_scan_frame(dataset):
     _, folders = dataset
     for folder in folders[:2]:

@@ -65,6 +65,74 @@ def test_normals_of_a_plane_are_its_normal():
     np.testing.assert_allclose(np.abs(n[:, 2]), 1.0, atol=1e-9)
 
 
+@given(st.integers(0, 10_000), st.sampled_from([3, 8, 12]))
+def test_compiled_normals_equal_the_numpy_ones_up_to_sign(seed, k):
+    """The PCA kernel and batched numpy solve the same 3 x 3 eigenproblems."""
+    from semloc.geometry.normals import _KERNELS, numpy_only
+
+    if _KERNELS.get() is None:
+        pytest.skip("needs numba (semloc[fast])")
+    rng = np.random.default_rng(seed)
+    pts = rng.normal(size=(60, 3)) * [1.0, 1.0, 0.05]
+    at = pts[rng.choice(60, 17, replace=False)]
+    got = estimate_normals(pts, k, at=at)
+    with numpy_only():
+        want = estimate_normals(pts, k, at=at)
+    sign = np.sign((got * want).sum(axis=1))[:, None]
+    np.testing.assert_allclose(got * sign, want, atol=1e-9)
+    np.testing.assert_allclose(np.linalg.norm(got, axis=1), 1.0, atol=1e-12)
+
+
+def test_normal_equations_hand_computed():
+    """Two pairs, normal z: r = (0.01, -0.05); Huber 0.02 weighs the second 0.4.
+    J = [x x n, n]: x = (1, 0, 0) gives (0, -1, 0, 0, 0, 1), x = (0, 2, 0) gives
+    (2, 0, 0, 0, 0, 1)."""
+    from semloc.matching.icp import _KERNELS, _normal_equations, numpy_step
+
+    x = np.array([[1.0, 0.0, 0.01], [0.0, 2.0, -0.05]])
+    q = np.zeros((2, 3))
+    q[1, 1] = 2.0
+    n = np.tile([0.0, 0.0, 1.0], (2, 1))
+    up = np.array([0.0, 0.0, 1.0])
+    J = np.array([[0.0, -1, 0, 0, 0, 1], [2.0, 0, 0, 0, 0, 1]])
+    w = np.array([1.0, 0.4])
+    r = np.array([0.01, -0.05])
+    paths = [numpy_step] + ([] if _KERNELS.get() is None else [None])
+    for path in paths:
+        if path is None:
+            A, b = _normal_equations(x, q, n, 0.02, 6, up)
+            A4, b4 = _normal_equations(x, q, n, 0.02, 4, up)
+        else:
+            with path():
+                A, b = _normal_equations(x, q, n, 0.02, 6, up)
+                A4, b4 = _normal_equations(x, q, n, 0.02, 4, up)
+        np.testing.assert_allclose(A, (J * w[:, None]).T @ J, atol=1e-15)
+        np.testing.assert_allclose(b, -(J * w[:, None]).T @ r, atol=1e-15)
+        J4 = np.column_stack([J[:, :3] @ up, J[:, 3:]])  # yaw only: the rotation about z
+        np.testing.assert_allclose(A4, (J4 * w[:, None]).T @ J4, atol=1e-15)
+        np.testing.assert_allclose(b4, -(J4 * w[:, None]).T @ r, atol=1e-15)
+
+
+@given(st.integers(0, 10_000), st.sampled_from([4, 6]))
+def test_compiled_normal_equations_equal_numpy(seed, dof):
+    from semloc.matching.icp import _KERNELS, _normal_equations, numpy_step
+
+    if _KERNELS.get() is None:
+        pytest.skip("needs numba (semloc[fast])")
+    rng = np.random.default_rng(seed)
+    x = rng.normal(size=(200, 3))
+    q = x + rng.normal(scale=0.03, size=(200, 3))
+    n = rng.normal(size=(200, 3))
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    up = rng.normal(size=3)
+    up /= np.linalg.norm(up)
+    A, b = _normal_equations(x, q, n, 0.02, dof, up)
+    with numpy_step():
+        A0, b0 = _normal_equations(x, q, n, 0.02, dof, up)
+    np.testing.assert_allclose(A, A0, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(b, b0, rtol=1e-12, atol=1e-12)
+
+
 @pytest.mark.parametrize("dof", [6, 4])
 def test_icp_converges_from_a_perturbed_start(dof, box_room):
     pts, labs = box_room()

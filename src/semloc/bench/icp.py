@@ -23,7 +23,8 @@ import numpy as np
 
 from ..geometry import estimate_normals, pose_error, rigid, so3_exp, transform, voxel_indices
 from ..geometry.nearest import compiled
-from ..matching.icp import IcpConfig, LabelledCloud, _step, icp
+from ..geometry.normals import numpy_only
+from ..matching.icp import IcpConfig, LabelledCloud, _step, icp, numpy_step
 
 
 def revisit_pair(seed: int = 0) -> tuple[tuple, tuple, np.ndarray]:
@@ -43,7 +44,8 @@ def reference_icp(src, src_lab, dst, dst_lab, init, config: IcpConfig) -> np.nda
     ks, kd = voxel_indices(src, config.voxel), voxel_indices(dst, config.voxel)
     sp, sl = np.asarray(src, float)[ks], src_lab[ks]
     dp, dl = np.asarray(dst, float)[kd], dst_lab[kd]
-    normals = estimate_normals(dp, 12)
+    with numpy_only():
+        normals = estimate_normals(dp, 12)
     trees = {int(v): (cKDTree(dp[dl == v]), np.flatnonzero(dl == v)) for v in np.unique(dl)}
     T = np.asarray(init, float).copy()
     up = np.array([0.0, 0.0, 1.0])
@@ -63,9 +65,8 @@ def reference_icp(src, src_lab, dst, dst_lab, init, config: IcpConfig) -> np.nda
             ok = np.isfinite(q[:, 0])
             if ok.sum() < config.min_pairs:
                 break
-            r = np.abs(np.einsum("ij,ij->i", n[ok], x[ok] - q[ok]))
-            w = np.minimum(1.0, config.huber / np.maximum(r, 1e-12))
-            delta = _step(x[ok], q[ok], n[ok], w, config.dof, up)
+            with numpy_step():
+                delta = _step(x[ok], q[ok], n[ok], config.huber, config.dof, up)
             T = rigid(so3_exp(delta[:3]), delta[3:]) @ T
             if np.linalg.norm(delta) < config.tol:
                 break

@@ -12,6 +12,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from ..errors import check_shape
+from .normals import estimate_normals as estimate_normals
 
 
 def rigid(R: np.ndarray, t: np.ndarray) -> np.ndarray:
@@ -134,24 +135,3 @@ def voxel_indices(points: np.ndarray, voxel: float) -> np.ndarray:
     flat = (keys[:, 0] * span[1] + keys[:, 1]) * span[2] + keys[:, 2]
     _, first = np.unique(flat, return_index=True)
     return np.sort(first)
-
-
-def estimate_normals(
-    points: np.ndarray, k: int = 12, tree=None, at: np.ndarray | None = None
-) -> np.ndarray:
-    """Unit surface normals (Q, 3) float64 by PCA of the ``k`` nearest neighbours among
-    ``points`` (N, 3) of each query location ``at`` (Q, 3; default: every point).
-    Sign arbitrary; ``tree``: a cKDTree of ``points`` to reuse."""
-    from scipy.spatial import cKDTree
-
-    n = len(points)
-    at = points if at is None else at
-    if n < 3:
-        return np.tile([0.0, 0.0, 1.0], (len(at), 1))
-    tree = tree if tree is not None else cKDTree(points)
-    _, nb = tree.query(at, k=min(k, n))
-    nbr = np.asarray(points, dtype=np.float64)[nb]  # (N, k, 3)
-    nbr -= nbr.mean(axis=1, keepdims=True)
-    cov = np.einsum("nki,nkj->nij", nbr, nbr)
-    _, vecs = np.linalg.eigh(cov)
-    return vecs[:, :, 0]

@@ -27,6 +27,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
+from .._optional import OptionalKernels
 from ..errors import check_shape
 from ..geometry import estimate_normals, rigid, so3_exp, transform, unique_values, voxel_indices
 from ..geometry.nearest import RadiusGrid, compiled
@@ -193,14 +194,76 @@ class LabelledCloud:
         return grid
 
 
-def _step(x, q, n, w, dof: int, up: np.ndarray) -> np.ndarray:
-    """One Gauss-Newton step (6,) [omega, v] of the weighted point-to-plane error."""
+def _build():
+    """The compiled normal equations of :func:`_step`, or None without numba."""
+    try:
+        import numba
+    except ImportError:
+        return None
+
+    @numba.njit(nogil=True, cache=True)
+    def normal_equations(x, q, n, huber, dof, up):  # pragma: no cover
+        """(A (D, D), b (D,)) of :func:`_step` in one pass over the K pairs."""
+        d = 6 if dof == 6 else 4
+        A = np.zeros((d, d))
+        b = np.zeros(d)
+        row = np.empty(d)
+        for i in range(x.shape[0]):
+            r = n[i, 0] * (x[i, 0] - q[i, 0])
+            r += n[i, 1] * (x[i, 1] - q[i, 1])
+            r += n[i, 2] * (x[i, 2] - q[i, 2])
+            w = min(1.0, huber / max(abs(r), 1e-12))
+            c0 = x[i, 1] * n[i, 2] - x[i, 2] * n[i, 1]
+            c1 = x[i, 2] * n[i, 0] - x[i, 0] * n[i, 2]
+            c2 = x[i, 0] * n[i, 1] - x[i, 1] * n[i, 0]
+            if d == 6:
+                row[0], row[1], row[2] = c0, c1, c2
+                row[3], row[4], row[5] = n[i, 0], n[i, 1], n[i, 2]
+            else:
+                row[0] = c0 * up[0] + c1 * up[1] + c2 * up[2]
+                row[1], row[2], row[3] = n[i, 0], n[i, 1], n[i, 2]
+            for a in range(d):
+                wa = w * row[a]
+                b[a] -= wa * r
+                for c in range(a, d):
+                    A[a, c] += wa * row[c]
+        for a in range(d):
+            for c in range(a):
+                A[a, c] = A[c, a]
+        return A, b
+
+    return normal_equations
+
+
+_KERNELS = OptionalKernels(_build)
+
+#: within the block, the Gauss-Newton step takes the numpy path (tests compare the two)
+numpy_step = _KERNELS.off
+
+
+def _normal_equations(x, q, n, huber: float, dof: int, up: np.ndarray):
+    """The weighted point-to-plane normal equations (A (D, D), b (D,)), D = 6 (or 4
+    with ``dof`` 4: the rotation about ``up`` only), of K pairs x (K, 3) -> q (K, 3)
+    with target normals n (K, 3): residual ``r_i = n_i . (x_i - q_i)``, Huber weight
+    ``w_i = min(1, huber / |r_i|)``, Jacobian row ``J_i = [x_i x n_i, n_i]``;
+    ``A = sum_i w_i J_i^T J_i``, ``b = -sum_i w_i r_i J_i``."""
+    kernel = _KERNELS.get()
+    if kernel is not None and not _KERNELS.switched_off:
+        return kernel(x, q, n, float(huber), int(dof), up)
     r = np.einsum("ij,ij->i", n, x - q)
+    w = np.minimum(1.0, huber / np.maximum(np.abs(r), 1e-12))
     J = np.hstack([np.cross(x, n), n])  # (K, 6)
     if dof == 4:
         J = np.column_stack([J[:, :3] @ up, J[:, 3:]])  # rotation about up only
     A = (J * w[:, None]).T @ J
     b = -(J * w[:, None]).T @ r
+    return A, b
+
+
+def _step(x, q, n, huber: float, dof: int, up: np.ndarray) -> np.ndarray:
+    """One Gauss-Newton step (6,) [omega, v] of the weighted point-to-plane error
+    (:func:`_normal_equations`)."""
+    A, b = _normal_equations(x, q, n, huber, dof, up)
     A += np.eye(len(A)) * 1e-9 * max(np.trace(A), 1.0)
     delta = np.linalg.solve(A, b)
     if dof == 4:
@@ -246,9 +309,7 @@ def icp(
             if ok.sum() < config.min_pairs:
                 break
             x, q, n = x[ok], target.points[j[ok]], target.normals_at(j[ok])
-            r = np.abs(np.einsum("ij,ij->i", n, x - q))
-            w = np.minimum(1.0, config.huber / np.maximum(r, 1e-12))
-            delta = _step(x, q, n, w, config.dof, up)
+            delta = _step(x, q, n, config.huber, config.dof, up)
             T = rigid(so3_exp(delta[:3]), delta[3:]) @ T
             if np.linalg.norm(delta) < config.tol:
                 converged = True

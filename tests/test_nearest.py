@@ -117,3 +117,36 @@ def test_ties_and_cube_boundaries_match_brute_force(radius):
     ref_j = np.where(np.isfinite(best), np.argmin(dd, axis=1), len(pts))  # lowest index of ties
     assert np.array_equal(j, ref_j)
     np.testing.assert_allclose(d[np.isfinite(best)], np.sqrt(best[np.isfinite(best)]), atol=1e-12)
+
+
+_CACHE_CHECK = """
+import numpy as np
+from semloc.geometry import estimate_normals
+from semloc.geometry.nearest import RadiusGrid
+from semloc.matching.icp import _normal_equations
+from semloc.geometry._nearest_kernels import build_table, query
+from semloc.geometry.normals import _KERNELS as normals
+from semloc.matching.icp import _KERNELS as steps
+p = np.random.default_rng(0).normal(size=(200, 3))
+lab = np.zeros(200, np.int64)
+RadiusGrid(p, lab, 0.3).query(p[:5], lab[:5])
+estimate_normals(p, 12, at=p[:5])
+_normal_equations(p, p + 0.01, p / np.linalg.norm(p, axis=1)[:, None], 0.02, 4, np.eye(3)[2])
+kernels = [build_table, query, normals.get(), steps.get()]
+print(sum(sum(k.stats.cache_misses.values()) for k in kernels))
+"""
+
+
+def test_compiled_kernels_load_from_the_disk_cache_in_a_new_process():
+    """A second process compiles none of the ICP kernels again (a kernel that calls other
+    compiled functions from a closure got a new cache key in every process: ~4 s)."""
+    import subprocess
+    import sys
+
+    pytest.importorskip("numba")
+    runs = [
+        subprocess.run([sys.executable, "-c", _CACHE_CHECK], capture_output=True, text=True)
+        for _ in range(2)
+    ]
+    assert all(r.returncode == 0 for r in runs), runs[-1].stderr
+    assert runs[1].stdout.strip() == "0"

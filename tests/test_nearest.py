@@ -124,7 +124,7 @@ import numpy as np
 from semloc.geometry import estimate_normals
 from semloc.geometry.nearest import RadiusGrid
 from semloc.matching.icp import _normal_equations
-from semloc.geometry._nearest_kernels import build_table, query
+from semloc.geometry import _nearest_kernels as nk
 from semloc.geometry.normals import _KERNELS as normals
 from semloc.matching.icp import _KERNELS as steps
 p = np.random.default_rng(0).normal(size=(200, 3))
@@ -132,7 +132,7 @@ lab = np.zeros(200, np.int64)
 RadiusGrid(p, lab, 0.3).query(p[:5], lab[:5])
 estimate_normals(p, 12, at=p[:5])
 _normal_equations(p, p + 0.01, p / np.linalg.norm(p, axis=1)[:, None], 0.02, 4, np.eye(3)[2])
-kernels = [build_table, query, normals.get(), steps.get()]
+kernels = [nk.build_table, nk.query, nk.cube_keys, nk.sort_buckets, normals.get(), steps.get()]
 print(sum(sum(k.stats.cache_misses.values()) for k in kernels))
 """
 

@@ -214,10 +214,13 @@ def test_interleaved_places_hand_case():
 
 
 def _padded_spectra(source, yaws: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
-    """The straightforward spectra: each turned map rasterised on the whole grid."""
+    """The straightforward spectra: each turned map rasterised on the whole grid, as its
+    four real channels."""
     import scipy.fft as sfft
 
-    return np.stack([sfft.fft2(source.maps(float(y), shape)) for y in yaws])
+    from semloc.matching.register import _real_channels
+
+    return np.stack([sfft.rfft2(_real_channels(source.maps(float(y), shape))) for y in yaws])
 
 
 def test_source_spectra_equal_those_of_the_padded_maps(box_room):

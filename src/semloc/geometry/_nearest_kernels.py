@@ -165,3 +165,38 @@ def query(  # pragma: no cover
             dist[i] = np.sqrt(best)
             idx[i] = bj
     return dist, idx
+
+
+@njit(nogil=True, cache=True)
+def cube_keys(pts, lab, origin, inv_h, n_labels):  # pragma: no cover
+    """(keys (N,) of each point's (cube, label), the largest cube index on any axis)."""
+    n = pts.shape[0]
+    keys = np.empty(n, np.int64)
+    top = np.int64(0)
+    side = np.int64(_SIDE)
+    for i in range(n):
+        a = np.int64(np.floor((pts[i, 0] - origin[0]) * inv_h))
+        b = np.int64(np.floor((pts[i, 1] - origin[1]) * inv_h))
+        c = np.int64(np.floor((pts[i, 2] - origin[2]) * inv_h))
+        top = max(top, a, b, c)
+        keys[i] = ((a * side + b) * side + c) * n_labels + lab[i]
+    return keys, top
+
+
+@njit(nogil=True, cache=True)
+def sort_buckets(sp, starts, axis):  # pragma: no cover
+    """Within each bucket u (rows starts[u]:starts[u + 1] of sp (N, 3)), the order of
+    its points along ``axis[u]``: (permutation (N,) of the rows, the sorted coordinate
+    (N,))."""
+    n = sp.shape[0]
+    within = np.empty(n, np.int64)
+    coord = np.empty(n)
+    for u in range(starts.shape[0] - 1):
+        lo = starts[u]
+        hi = starts[u + 1]
+        seg = sp[lo:hi, axis[u]].copy()
+        perm = np.argsort(seg, kind="mergesort")
+        for k in range(hi - lo):
+            within[lo + k] = lo + perm[k]
+            coord[lo + k] = seg[perm[k]]
+    return within, coord

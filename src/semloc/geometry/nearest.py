@@ -34,19 +34,20 @@ _CUBE = 6.0
 
 
 def _build():
-    """The compiled (table builder, query), or None without numba."""
+    """The compiled kernels (:mod:`semloc.geometry._nearest_kernels`), or None without
+    numba."""
     try:
-        from ._nearest_kernels import build_table, query
+        from . import _nearest_kernels
     except ImportError:
         return None
-    return build_table, query
+    return _nearest_kernels
 
 
 _KERNELS = OptionalKernels(_build)
 
 
 def _kernels():
-    """The compiled table builder and query, or None without numba."""
+    """The compiled kernels, or None without numba."""
     return _KERNELS.get()
 
 
@@ -96,35 +97,39 @@ class RadiusGrid:
             self._scale = scale
             self._tree = cKDTree(np.column_stack([pts, lab * scale]))
             return
-        cells = np.floor((pts - self.origin) * self.inv_h).astype(np.int64)
-        if self.n and cells.max() >= _SIDE:
+        lab = np.ascontiguousarray(lab)
+        keys, top = kernels.cube_keys(pts, lab, self.origin, self.inv_h, self.n_labels)
+        if self.n and top >= _SIDE:
             raise ValueError(f"points span more than {_SIDE} cubes of {radius} m")
-        keys = ((cells[:, 0] * _SIDE + cells[:, 1]) * _SIDE + cells[:, 2]) * self.n_labels + lab
         order = np.argsort(keys, kind="stable")
         keys = keys[order]
-        distinct, starts = np.unique(keys, return_index=True)
+        cut = np.empty(len(keys), bool)
+        cut[:1] = True
+        np.not_equal(keys[1:], keys[:-1], out=cut[1:])
+        starts = np.flatnonzero(cut)
+        distinct = keys[starts]
         # within each (cube, label), the points along the cube's longest extent
-        bucket = np.repeat(np.arange(len(distinct)), np.diff(np.append(starts, self.n)))
         sp = pts[order]
+        starts_all = np.append(starts, self.n).astype(np.int64)
         if self.n:
             low = np.minimum.reduceat(sp, starts)
             span = np.maximum.reduceat(sp, starts) - low
             box = np.ascontiguousarray(np.hstack([low, span]))  # (U, 6): corner, extent
             axis = span.argmax(axis=1).astype(np.int64)
-            along = sp[np.arange(self.n), axis[bucket]]
-            within = np.lexsort((along, bucket))
+            within, coord = kernels.sort_buckets(sp, starts_all, axis)
             order, sp = order[within], sp[within]
         else:
             axis = np.zeros(0, np.int64)
             box = np.zeros((0, 6))
+            coord = np.zeros(0)
         self._order = order.astype(np.int64)
         self._pts = np.ascontiguousarray(sp)
         self._axis = axis
         self._box = box
-        self._coord = np.ascontiguousarray(self._pts[np.arange(self.n), axis[bucket]])
-        self._starts = np.append(starts, self.n).astype(np.int64)
+        self._coord = coord
+        self._starts = starts_all
         self._bits = max(4, int(np.ceil(np.log2(max(2 * len(distinct), 2)))))
-        self._tk, self._tv = kernels[0](distinct, self._bits)
+        self._tk, self._tv = kernels.build_table(distinct, self._bits)
 
     def query(
         self, x: np.ndarray, labels: np.ndarray | None = None
@@ -146,7 +151,7 @@ class RadiusGrid:
             return d, j
         # a label the grid holds no point of has no key (-1: no answer)
         lab = np.where((lab >= 0) & (lab < self.n_labels), lab, -1)
-        _, query = _kernels()
+        query = _kernels().query
         r2 = np.nextafter(self.radius**2, np.inf)
         return query(
             x, lab, self.origin, self.inv_h, self.radius, np.int64(self.n_labels),

@@ -202,21 +202,34 @@ class Source:
         return out
 
     def spectra(self, yaws: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
-        """(Y, 2, H, W) complex64 2-D spectra of :meth:`maps` for each of ``yaws``: the
-        maps zero-padded from their (nq, nq) grid by the transform itself (the same
-        numbers as transforming the padded maps)."""
+        """(Y, 4, H, W // 2 + 1) complex64 real 2-D spectra of :meth:`maps` for each of
+        ``yaws``, as four real channels (:func:`_real_channels`): the maps zero-padded
+        from their (nq, nq) grid by the transform itself (the same numbers as
+        transforming the padded maps)."""
         import scipy.fft as sfft
 
         key = (shape, np.asarray(yaws, np.float64).tobytes())
         if key not in self._spectra:
-            F = np.empty((len(yaws), 2, *shape), np.complex64)
+            F = np.empty((len(yaws), 4, shape[0], shape[1] // 2 + 1), np.complex64)
             for chunk in np.array_split(np.arange(len(yaws)), max(1, len(yaws) // 12)):
                 Q = np.stack([self._small_maps(float(yaws[k])) for k in chunk])
-                F[chunk] = sfft.fft2(Q, s=shape, workers=-1)
+                F[chunk] = sfft.rfft2(_real_channels(Q), s=shape, workers=-1)
             while len(self._spectra) >= _SPECTRA_KEPT:
                 self._spectra.pop(next(iter(self._spectra)))
             self._spectra[key] = F
         return self._spectra[key]
+
+
+def _real_channels(maps: np.ndarray) -> np.ndarray:
+    """(..., 4, H, W) float32: the real and imaginary parts of each of the (..., 2, H, W)
+    complex maps (wall, object, and the class phase's two parts): ``Re(conj(q) d)`` is
+    ``Re q Re d + Im q Im d``, so the correlation of the complex maps' real part is the
+    sum of the four real correlations, and each takes a real FFT (half the work of a
+    complex one when transformed back)."""
+    m = np.asarray(maps)
+    parts = (m[..., 0, :, :].real, m[..., 0, :, :].imag, m[..., 1, :, :].real,
+             m[..., 1, :, :].imag)  # fmt: skip
+    return np.stack(parts, axis=-3).astype(np.float32)
 
 
 # grid shapes whose source spectra are kept (a shortlist holds rooms of a few sizes)
@@ -243,7 +256,7 @@ class _Grids:
     lo: np.ndarray  # (2,) grid origin (target frame, plane coordinates)
     shape: tuple[int, int]
     D: np.ndarray  # (2, H, W) complex64 target maps, smoothed
-    FD: np.ndarray  # their 2-D spectrum
+    FD: np.ndarray  # their real 2-D spectra, four channels (4, H, W // 2 + 1)
     dz: float  # height offset target - source floors
 
 
@@ -281,7 +294,7 @@ def _prepare(
         D = _smooth(_rasterise(ti, tlab, shape, source.phases))
         while len(grids) >= _TARGET_GRIDS_KEPT:
             grids.pop(next(iter(grids)))
-        grids[key] = (D, sfft.fft2(D, workers=-1))
+        grids[key] = (D, sfft.rfft2(_real_channels(D), workers=-1))
     D, FD = grids[key]
     return _Grids(source, lo, shape, D, FD, floor - source.floor)
 
@@ -292,13 +305,15 @@ _TARGET_GRIDS_KEPT = 2
 
 def correlation_scores(g: _Grids, yaws: np.ndarray) -> np.ndarray:
     """S (Y, H, W) float32 for each of ``yaws`` (radians) over every circular shift, by
-    FFT: ``S[y, k] = sum_ch sum_n Re(conj(Q_y[ch, n]) D[ch, n + k])``."""
+    FFT: ``S[y, k] = sum_ch sum_n Re(conj(Q_y[ch, n]) D[ch, n + k])``, as the sum of the
+    four real channels' correlations (:func:`_real_channels`)."""
     import scipy.fft as sfft
 
     FQ = g.source.spectra(yaws, g.shape)
     out = np.empty((len(yaws), *g.shape), np.float32)
     for chunk in np.array_split(np.arange(len(yaws)), max(1, len(yaws) // 12)):
-        out[chunk] = sfft.ifft2((np.conj(FQ[chunk]) * g.FD).sum(axis=1), workers=-1).real
+        prod = (np.conj(FQ[chunk]) * g.FD).sum(axis=1)
+        out[chunk] = sfft.irfft2(prod, s=g.shape, workers=-1)
     return out
 
 

@@ -127,18 +127,22 @@ from semloc.matching.icp import _normal_equations
 from semloc.geometry import _nearest_kernels as nk
 from semloc.geometry.normals import _KERNELS as normals
 from semloc.matching.icp import _KERNELS as steps
+from semloc.matching import _register_kernels as rk
+from semloc.matching.register import _cell_maps, _phases
 p = np.random.default_rng(0).normal(size=(200, 3))
 lab = np.zeros(200, np.int64)
 RadiusGrid(p, lab, 0.3).query(p[:5], lab[:5])
 estimate_normals(p, 12, at=p[:5])
 _normal_equations(p, p + 0.01, p / np.linalg.norm(p, axis=1)[:, None], 0.02, 4, np.eye(3)[2])
-kernels = [nk.build_table, nk.query, nk.cube_keys, nk.sort_buckets, normals.get(), steps.get()]
+_cell_maps(np.zeros((3, 2), np.int64), np.array([1, 5, 7]), (2, 2), _phases(0))
+kernels = [rk.raster_cells, nk.build_table, nk.query, nk.cube_keys, nk.sort_buckets]
+kernels += [normals.get(), steps.get()]
 print(sum(sum(k.stats.cache_misses.values()) for k in kernels))
 """
 
 
 def test_compiled_kernels_load_from_the_disk_cache_in_a_new_process():
-    """A second process compiles none of the ICP kernels again (a kernel that calls other
+    """A second process compiles none of the alignment's kernels again (a kernel that calls other
     compiled functions from a closure got a new cache key in every process: ~4 s)."""
     import subprocess
     import sys

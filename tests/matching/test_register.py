@@ -36,6 +36,46 @@ def test_unique_cells_equals_numpy_unique(seed):
     np.testing.assert_array_equal(got[np.lexsort(got.T[::-1])], want)
 
 
+@given(st.integers(0, 10_000))
+def test_compiled_maps_equal_the_numpy_maps_bit_for_bit(seed):
+    """Repeated rows, cells off the grid, every label (folded modulo 64): the compiled
+    rasteriser gives the numpy maps of the distinct rows exactly."""
+    from semloc.matching.register import _KERNELS, _cell_maps, _phases, numpy_maps
+
+    if _KERNELS.get() is None:
+        pytest.skip("needs numba (semloc[fast])")
+    rng = np.random.default_rng(seed)
+    cells = rng.integers(-2, 9, size=(int(rng.integers(0, 200)), 2))
+    labels = rng.integers(0, 70, size=len(cells))
+    phases = _phases(seed % 5)
+    got = _cell_maps(cells, labels, (7, 9), phases)
+    with numpy_maps():
+        want = _cell_maps(cells, labels, (7, 9), phases)
+    assert got.dtype == want.dtype == np.complex64
+    np.testing.assert_array_equal(got.view(np.float32), want.view(np.float32))
+
+
+def test_maps_hand_computed():
+    """One cell with a wall, a chair (5) twice and a table (7); one with the floor only
+    (nothing); one with a wall only."""
+    from semloc.labels import FLOOR, WALL
+    from semloc.matching.register import _cell_maps, _phases, numpy_maps
+
+    phases = _phases(0)
+    cells = np.array([[0, 0], [0, 0], [0, 0], [0, 0], [1, 1], [2, 0]])
+    labels = np.array([WALL, 5, 5, 7, FLOOR, WALL])
+    for block in (numpy_maps, None):
+        if block is None:
+            got = _cell_maps(cells, labels, (3, 2), phases)
+        else:
+            with block():
+                got = _cell_maps(cells, labels, (3, 2), phases)
+        assert got[0, 0, 0] == np.complex64(1 + 1j)  # wall 1, objects 1 (once)
+        assert got[0, 2, 0] == np.complex64(1) and got[0, 1, 1] == 0
+        want = np.complex64(phases[5].astype(np.complex64) + phases[7].astype(np.complex64))
+        assert got[1, 0, 0] == want and np.count_nonzero(got[1]) == 1
+
+
 def test_plane_frame_is_a_rotation_with_up_last():
     for up in ([0, 0, 1], [0.3, -0.2, 0.9], [1, 0, 0]):
         B = plane_frame(np.array(up, float))

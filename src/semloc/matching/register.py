@@ -30,6 +30,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .._optional import OptionalKernels
 from ..errors import ShapeError, check_shape
 from ..geometry import plane_frame, unique_values
 from ..labels import CEILING, FLOOR, WALL
@@ -120,6 +121,34 @@ def _rasterise(
     return out
 
 
+def _kernel_module():
+    try:
+        from . import _register_kernels
+    except ImportError:
+        return None
+    return _register_kernels
+
+
+_KERNELS = OptionalKernels(_kernel_module)
+
+#: within the block, maps are rasterised by numpy (tests compare the two paths)
+numpy_maps = _KERNELS.off
+
+
+def _cell_maps(cells: np.ndarray, labels: np.ndarray, shape: tuple[int, int],
+               phases: np.ndarray) -> np.ndarray:  # fmt: skip
+    """:func:`_rasterise` of the distinct rows of (cells (K, 2), labels (K,)), which may
+    repeat: one compiled pass with numba, else :func:`_unique_cells` first (the same
+    maps, bit for bit)."""
+    kernels = _KERNELS.get()
+    if kernels is None or _KERNELS.switched_off:
+        return _rasterise(*_unique_cells(cells, labels), shape, phases)
+    return kernels.raster_cells(
+        np.ascontiguousarray(cells, np.int64), np.ascontiguousarray(labels, np.int64),
+        shape[0], shape[1], phases.astype(np.complex64), 1.0, 1.0, WALL, FLOOR, CEILING,
+    )  # fmt: skip
+
+
 def _smooth(grid: np.ndarray) -> np.ndarray:
     """A 3 x 3 binomial blur of the last two axes (the grids are zero-padded)."""
     g = grid
@@ -188,8 +217,7 @@ class Source:
         c, s = math.cos(yaw), math.sin(yaw)
         rot = self.qxy @ np.array([[c, s], [-s, c]])  # rows: R @ x
         cells = np.floor((rot + self.radius) / config.cell).astype(np.int64)
-        idx, lab = _unique_cells(cells, self.qlab)
-        q = _rasterise(idx, lab, (self.nq, self.nq), self.phases)
+        q = _cell_maps(cells, self.qlab, (self.nq, self.nq), self.phases)
         n_wall = max(int(np.count_nonzero(q[0].real)), 1)
         n_obj = max(int(np.count_nonzero(q[0].imag)), 1)
         n_lab = max(int(np.count_nonzero(q[1])), 1)
@@ -291,7 +319,7 @@ def _prepare(
     shape = tuple(_grid_len(math.ceil(s / cell) + source.nq + 1) for s in span)
     key = (shape, source.config.seed)
     if key not in grids:
-        D = _smooth(_rasterise(ti, tlab, shape, source.phases))
+        D = _smooth(_cell_maps(ti, tlab, shape, source.phases))
         while len(grids) >= _TARGET_GRIDS_KEPT:
             grids.pop(next(iter(grids)))
         grids[key] = (D, sfft.rfft2(_real_channels(D), workers=-1))

@@ -241,7 +241,7 @@ class Source:
             F = np.empty((len(yaws), 4, shape[0], shape[1] // 2 + 1), np.complex64)
             for chunk in np.array_split(np.arange(len(yaws)), max(1, len(yaws) // 12)):
                 Q = np.stack([self._small_maps(float(yaws[k])) for k in chunk])
-                F[chunk] = sfft.rfft2(_real_channels(Q), s=shape, workers=-1)
+                F[chunk] = sfft.rfft2(_real_channels(Q), s=shape, workers=1)
             while len(self._spectra) >= _SPECTRA_KEPT:
                 self._spectra.pop(next(iter(self._spectra)))
             self._spectra[key] = F
@@ -322,7 +322,7 @@ def _prepare(
         D = _smooth(_cell_maps(ti, tlab, shape, source.phases))
         while len(grids) >= _TARGET_GRIDS_KEPT:
             grids.pop(next(iter(grids)))
-        grids[key] = (D, sfft.rfft2(_real_channels(D), workers=-1))
+        grids[key] = (D, sfft.rfft2(_real_channels(D), workers=1))
     D, FD = grids[key]
     return _Grids(source, lo, shape, D, FD, floor - source.floor)
 
@@ -337,11 +337,14 @@ def correlation_scores(g: _Grids, yaws: np.ndarray) -> np.ndarray:
     four real channels' correlations (:func:`_real_channels`)."""
     import scipy.fft as sfft
 
+    # every transform here runs on one thread (workers=1): the grids are small (about
+    # 100 x 100), so a thread pool per transform costs more than it saves, and the
+    # matcher already aligns its candidates on threads of its own (docs/benchmarks.md)
     FQ = g.source.spectra(yaws, g.shape)
     out = np.empty((len(yaws), *g.shape), np.float32)
     for chunk in np.array_split(np.arange(len(yaws)), max(1, len(yaws) // 12)):
         prod = (np.conj(FQ[chunk]) * g.FD).sum(axis=1)
-        out[chunk] = sfft.irfft2(prod, s=g.shape, workers=-1)
+        out[chunk] = sfft.irfft2(prod, s=g.shape, workers=1)
     return out
 
 

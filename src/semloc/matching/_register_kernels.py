@@ -10,7 +10,7 @@ from numba import njit
 @njit(nogil=True, cache=True)
 def raster_cells(
     cells, labels, n0, n1, phases, wall_weight, object_weight, wall, floor, ceiling
-):  # pragma: no cover  # noqa: E501
+):  # pragma: no cover
     """(2, n0, n1) complex64 maps of (cell (K, 2), label (K,)) rows, duplicates allowed:
     what ``_rasterise(*_unique_cells(cells, labels), ...)`` gives, bit for bit. Each
     cell's labels are gathered in a 64-bit mask (labels modulo 64, as the distinct

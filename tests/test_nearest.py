@@ -128,6 +128,8 @@ from semloc.geometry import _nearest_kernels as nk
 from semloc.geometry.normals import _KERNELS as normals
 from semloc.matching.icp import _KERNELS as steps
 from semloc.matching import _register_kernels as rk
+from semloc.matching import _verify_kernels as vk
+from semloc.matching.verify import _inlier_counts
 from semloc.matching.register import _cell_maps, _phases
 p = np.random.default_rng(0).normal(size=(200, 3))
 lab = np.zeros(200, np.int64)
@@ -136,7 +138,8 @@ estimate_normals(p, 12, at=p[:5])
 _normal_equations(p, p + 0.01, p / np.linalg.norm(p, axis=1)[:, None], 0.02, 4, np.eye(3)[2])
 _cell_maps(np.zeros((3, 2), np.int64), np.array([1, 5, 7]), (2, 2), _phases(0))
 kernels = [rk.raster_cells, nk.build_table, nk.query, nk.cube_keys, nk.sort_buckets]
-kernels += [normals.get(), steps.get()]
+_inlier_counts(np.eye(3)[None], np.zeros((1, 3)), p, p, np.arange(3), np.arange(3), np.ones(3))
+kernels += [normals.get(), steps.get(), vk.inlier_counts]
 print(sum(sum(k.stats.cache_misses.values()) for k in kernels))
 """
 

@@ -282,3 +282,47 @@ def test_4dof_turns_each_cloud_onto_its_up_direction():
     assert rot < 1e-6 and tr < 1e-6 and v.fraction == 1.0
     # without the up vectors the 4-DoF search cannot explain the tilt
     assert verify(query, cand).fraction < 1.0
+
+
+@given(st.integers(0, 10_000))
+def test_compiled_inlier_counts_equal_the_numpy_ones(seed):
+    """The hypotheses' inlier counts, compiled or vectorised: the same integers."""
+    from semloc.matching import verify as V
+
+    if V._KERNELS.get() is None:
+        pytest.skip("needs numba (semloc[fast])")
+    rng = np.random.default_rng(seed)
+    m, n, h = int(rng.integers(2, 25)), int(rng.integers(2, 25)), int(rng.integers(1, 40))
+    qc, cc = rng.normal(size=(m, 3)) * 3, rng.normal(size=(n, 3)) * 3
+    corr = np.argwhere(rng.random((m, n)) < 0.4)
+    if len(corr) == 0:
+        return
+    r, t = V._yaw_matrices(rng.uniform(0, 2 * np.pi, h)), rng.normal(size=(h, 3))
+    qi, cj = corr[:, 0], corr[:, 1]
+    tol = rng.uniform(0.3, 3.0, len(corr))
+    got = V._inlier_counts(r, t, qc, cc, qi, cj, tol)
+    with V.numpy_counts():
+        want = V._inlier_counts(r, t, qc, cc, qi, cj, tol)
+    np.testing.assert_array_equal(got, want)
+
+
+def test_inlier_counts_hand_computed():
+    """Identity and a 1 m shift along x; query object 0 pairs with candidates 0 and 1,
+    object 1 with candidate 1 only: the identity puts both on a partner (2), the shift
+    only object 0, on candidate 1 (1)."""
+    from semloc.matching import verify as V
+
+    qc = np.array([[0.0, 0, 0], [5.0, 0, 0]])
+    cc = np.array([[0.0, 0, 0], [1.0, 0, 0]])
+    cc2 = np.vstack([cc, [[5.0, 0, 0]]])
+    qi, cj = np.array([0, 0, 1]), np.array([0, 1, 2])
+    r = np.stack([np.eye(3)] * 2)
+    t = np.array([[0.0, 0, 0], [1.0, 0, 0]])
+    tol = np.full(3, 0.1)
+    for block in (V.numpy_counts, None):
+        if block is None:
+            got = V._inlier_counts(r, t, qc, cc2, qi, cj, tol)
+        else:
+            with block():
+                got = V._inlier_counts(r, t, qc, cc2, qi, cj, tol)
+        assert got.tolist() == [2, 1]

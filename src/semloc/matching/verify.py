@@ -29,6 +29,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .._optional import OptionalKernels
 from ..errors import check_shape
 from ..geometry import kabsch, rigid, rotation_between
 from ..types import Objects
@@ -222,10 +223,7 @@ def _score(r, t, corr, qc, cc, same, tol, config, m, n, none) -> Verification:
     # score every hypothesis on the admissible pairs only: (H, K) scaled distances, a
     # query object is an inlier when any of its pairs is within its tolerance
     qi, cj = corr[:, 0], corr[:, 1]
-    moved = np.einsum("hij,kj->hki", r, qc[qi]) + t[:, None, :]
-    hit = np.linalg.norm(moved - cc[cj][None], axis=-1) < tol[qi, cj][None]
-    starts = np.flatnonzero(np.r_[True, qi[1:] != qi[:-1]])  # corr is sorted by qi
-    h = int(np.maximum.reduceat(hit, starts, axis=1).sum(axis=1).argmax())
+    h = int(_inlier_counts(r, t, qc, cc, qi, cj, tol[qi, cj]).argmax())
     inl, nearest = _inliers((qc @ r[h].T + t[h])[None], cc, same, tol)
     mask, near = inl[0], nearest[0]
     for _ in range(2):  # refine on the inliers, then re-collect them
@@ -246,6 +244,36 @@ def _score(r, t, corr, qc, cc, same, tol, config, m, n, none) -> Verification:
         moved = qc[pairs[:, 0]] @ r[h].T + t[h]
         rmse = float(np.sqrt(((moved - cc[pairs[:, 1]]) ** 2).sum(axis=1).mean()))
     return Verification(count, count / min(m, n), pose, pairs, rmse)
+
+
+def _kernel_module():
+    try:
+        from . import _verify_kernels
+    except ImportError:
+        return None
+    return _verify_kernels
+
+
+_KERNELS = OptionalKernels(_kernel_module)
+
+#: within the block, hypotheses are counted by numpy (tests compare the two paths)
+numpy_counts = _KERNELS.off
+
+
+def _inlier_counts(r, t, qc, cc, qi, cj, tol) -> np.ndarray:
+    """(H,) query objects with an admissible pair within tolerance under each
+    hypothesis (r (H, 3, 3), t (H, 3)); pairs qi (K,) sorted, cj (K,), tol (K,)."""
+    kernels = _KERNELS.get()
+    if kernels is not None and not _KERNELS.switched_off:
+        return kernels.inlier_counts(
+            np.ascontiguousarray(r), np.ascontiguousarray(t), np.ascontiguousarray(qc),
+            np.ascontiguousarray(cc), np.ascontiguousarray(qi), np.ascontiguousarray(cj),
+            np.ascontiguousarray(tol, np.float64),
+        )  # fmt: skip
+    moved = np.einsum("hij,kj->hki", r, qc[qi]) + t[:, None, :]
+    hit = np.linalg.norm(moved - cc[cj][None], axis=-1) < tol[None]
+    starts = np.flatnonzero(np.r_[True, qi[1:] != qi[:-1]])  # sorted by qi
+    return np.maximum.reduceat(hit, starts, axis=1).sum(axis=1)
 
 
 def _fit_rigid(p: np.ndarray, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

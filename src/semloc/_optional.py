@@ -31,7 +31,8 @@ class OptionalKernels:
 
     @contextmanager
     def off(self) -> Iterator[None]:
-        """Within the block, callers that ask :attr:`switched_off` take the plain path."""
+        """Within the block, callers that ask :attr:`switched_off` take the plain path
+        (process-wide: on every thread, for as long as the block is open)."""
         self._off += 1
         try:
             yield

@@ -31,3 +31,22 @@ def test_fft_correlation_equals_direct_correlation_hand_grid():
     direct = direct_scores(g, 0.0)
     np.testing.assert_allclose(fft, direct, atol=1e-5)
     assert fft.max() > 0
+
+
+def test_fft_correlation_equals_direct_correlation_on_odd_grids(monkeypatch):
+    """The real transforms with an odd grid width and height (the half spectrum then
+    holds no Nyquist column): the same scores as direct correlation, at several yaws."""
+    import semloc.matching.register as reg
+
+    monkeypatch.setattr(reg, "_grid_len", lambda n: n | 1)  # odd, at least n
+    rng = np.random.default_rng(3)
+    src = rng.uniform(0, 4, (60, 3)) * [1, 1, 0.2]
+    labels = rng.choice([1, 5, 7, 9, 12], 60)
+    cfg = RegisterConfig(cell=0.5)
+    g = _prepare(Source(src, labels, None, cfg), src + np.array([1.0, -0.5, 0.0]), labels)
+    assert g.shape[0] % 2 == 1 and g.shape[1] % 2 == 1
+    yaws = np.radians([0.0, 35.0, 190.0])
+    fft = correlation_scores(g, yaws)
+    for k, yaw in enumerate(yaws):
+        np.testing.assert_allclose(fft[k], direct_scores(g, float(yaw)), atol=1e-5)
+    assert fft[0].max() > 0

@@ -65,6 +65,15 @@ def test_normals_of_a_plane_are_its_normal():
     np.testing.assert_allclose(np.abs(n[:, 2]), 1.0, atol=1e-9)
 
 
+def test_normals_of_no_query_points_are_empty():
+    from semloc.geometry.normals import numpy_only
+
+    pts = np.random.default_rng(0).normal(size=(20, 3))
+    assert estimate_normals(pts, 12, at=np.zeros((0, 3))).shape == (0, 3)
+    with numpy_only():
+        assert estimate_normals(pts, 12, at=np.zeros((0, 3))).shape == (0, 3)
+
+
 @given(st.integers(0, 10_000), st.sampled_from([3, 8, 12]))
 def test_compiled_normals_equal_the_numpy_ones_up_to_sign(seed, k):
     """The PCA kernel and batched numpy solve the same 3 x 3 eigenproblems."""

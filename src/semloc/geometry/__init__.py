@@ -1,4 +1,5 @@
-"""Small rigid-geometry helpers shared by the stages (numpy and scipy, no I/O).
+"""Small rigid-geometry helpers shared by the stages (numpy and scipy, no I/O; surface
+normals and the nearest-neighbour search compiled with numba when it is installed).
 
 Poses are (4, 4) float64 homogeneous matrices; ``p_b = T @ p_a`` maps frame a into b.
 Rotations go through :class:`scipy.spatial.transform.Rotation`.

@@ -3,7 +3,7 @@ installed, ``semloc[fast]``).
 
 They live at module level: numba's on-disk cache keys a closure by its free variables,
 and a closure that calls other compiled functions (these helpers) gets a new key in
-every process, so it was compiled again (about 4 s) on the first search of each one.
+every process, so it was compiled again (about 3.5 s) on the first search of each one.
 """
 
 from __future__ import annotations
@@ -11,7 +11,11 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from .nearest import _LINEAR, _SIDE
+# numba freezes these into the compiled code, and its disk cache is refreshed only when
+# this file changes: they live here, not in nearest.py
+SIDE = 1 << 16  # cubes per axis a grid can index (65 km at 1 m, 3.2 km at 5 cm)
+_SIDE = SIDE
+_LINEAR = 48  # a cube's points of a label are all read when there are no more than this
 
 
 @njit(nogil=True, cache=True)

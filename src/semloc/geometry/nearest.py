@@ -25,8 +25,6 @@ from scipy.spatial import cKDTree
 from .._optional import OptionalKernels
 from ..errors import check_shape
 
-_SIDE = 1 << 16  # cubes per axis a grid can index (65 km at 1 m, 3.2 km at 5 cm)
-_LINEAR = 48  # a cube's points of a label are all read when there are no more than this
 # cube side / radius (docs/benchmarks.md, "The dense decision, sixth round"): the ball
 # about a point meets at most 2 cubes per axis for any side >= 2; larger cubes mean
 # fewer hash lookups and larger buckets, which the sorted walk and the boxes keep cheap
@@ -72,7 +70,7 @@ class RadiusGrid:
     """
 
     def __init__(self, points: np.ndarray, labels: np.ndarray | None, radius: float) -> None:
-        pts = np.asarray(points, dtype=np.float64)
+        pts = np.ascontiguousarray(points, dtype=np.float64)
         check_shape("points", pts, (None, 3))
         if not radius > 0:
             raise ValueError(f"radius must be > 0, found {radius!r}")
@@ -99,8 +97,8 @@ class RadiusGrid:
             return
         lab = np.ascontiguousarray(lab)
         keys, top = kernels.cube_keys(pts, lab, self.origin, self.inv_h, self.n_labels)
-        if self.n and top >= _SIDE:
-            raise ValueError(f"points span more than {_SIDE} cubes of {radius} m")
+        if self.n and top >= kernels.SIDE:
+            raise ValueError(f"points span more than {kernels.SIDE} cubes of {radius} m")
         order = np.argsort(keys, kind="stable")
         keys = keys[order]
         cut = np.empty(len(keys), bool)

@@ -83,7 +83,7 @@ def estimate_normals(
     tree = tree if tree is not None else cKDTree(points)
     _, nb = tree.query(at, k=min(k, n))
     pts = np.ascontiguousarray(points, dtype=np.float64)
-    nb = np.asarray(nb, np.int64).reshape(len(at), -1)
+    nb = np.asarray(nb, np.int64).reshape(len(at), min(k, n))
     kernel = _KERNELS.get()
     if kernel is not None and not _KERNELS.switched_off and len(nb):
         return kernel(pts, nb)

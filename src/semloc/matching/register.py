@@ -141,7 +141,8 @@ def _cell_maps(cells: np.ndarray, labels: np.ndarray, shape: tuple[int, int],
     repeat: one compiled pass with numba, else :func:`_unique_cells` first (the same
     maps, bit for bit)."""
     kernels = _KERNELS.get()
-    if kernels is None or _KERNELS.switched_off:
+    # the kernel gathers labels in a 64-bit mask and reads one phase per bit
+    if kernels is None or _KERNELS.switched_off or len(phases) != 64:
         return _rasterise(*_unique_cells(cells, labels), shape, phases)
     return kernels.raster_cells(
         np.ascontiguousarray(cells, np.int64), np.ascontiguousarray(labels, np.int64),

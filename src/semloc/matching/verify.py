@@ -270,6 +270,8 @@ def _inlier_counts(r, t, qc, cc, qi, cj, tol) -> np.ndarray:
             np.ascontiguousarray(cc), np.ascontiguousarray(qi), np.ascontiguousarray(cj),
             np.ascontiguousarray(tol, np.float64),
         )  # fmt: skip
+    if len(qi) == 0:
+        return np.zeros(len(r), np.int64)
     moved = np.einsum("hij,kj->hki", r, qc[qi]) + t[:, None, :]
     hit = np.linalg.norm(moved - cc[cj][None], axis=-1) < tol[None]
     starts = np.flatnonzero(np.r_[True, qi[1:] != qi[:-1]])  # sorted by qi

@@ -11,6 +11,7 @@ from semloc.geometry import (
     rigid,
     rotation_angle,
     rotation_between,
+    run_starts,
     so3_exp,
     unique_values,
 )
@@ -59,3 +60,9 @@ def test_unique_values_on_many_random_keys():
     a = np.random.default_rng(3).integers(-(10**12), 10**12, 20_000)
     a = np.concatenate([a, a[:5000]])
     np.testing.assert_array_equal(unique_values(a), np.unique(a))
+
+
+def test_run_starts_by_hand():
+    assert run_starts(np.array([1, 1, 2, 5, 5, 5, 7])).tolist() == [0, 2, 3, 6]
+    assert run_starts(np.array([3])).tolist() == [0]
+    assert run_starts(np.array([], np.int64)).tolist() == []

@@ -4,6 +4,7 @@ and tests time and compare the two paths in one process)."""
 
 from __future__ import annotations
 
+import importlib
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from typing import Any
@@ -17,6 +18,21 @@ class OptionalKernels:
         self._load = load
         self._made: list[Any] = []
         self._off = 0
+
+    @classmethod
+    def of_module(cls, name: str) -> OptionalKernels:
+        """Kernels that are a module of compiled functions, ``name`` (absolute, e.g.
+        ``"semloc.matching._verify_kernels"``), imported on first use; None when it
+        cannot be imported (numba missing). Kernels at module level are what numba's
+        disk cache keeps from one process to the next."""
+
+        def load() -> Any:
+            try:
+                return importlib.import_module(name)
+            except ImportError:
+                return None
+
+        return cls(load)
 
     def get(self) -> Any:
         """The kernels, or None without the extra (whether or not switched off)."""

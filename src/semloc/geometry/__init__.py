@@ -117,12 +117,16 @@ def unique_values(a: np.ndarray) -> np.ndarray:
     hashes first, then sorts: 20-35x slower on the 10^4-10^5 int64 keys of the
     alignment, docs/benchmarks.md)."""
     s = np.sort(np.asarray(a).ravel())
-    if len(s) < 2:
-        return s
+    return s[run_starts(s)]
+
+
+def run_starts(s: np.ndarray) -> np.ndarray:
+    """Indices (U,) where each run of equal values of the sorted ``s`` (N,) begins
+    (``np.unique(s, return_index=True)[1]`` for sorted ``s``, without its sort)."""
     keep = np.empty(len(s), bool)
-    keep[0] = True
+    keep[:1] = True
     np.not_equal(s[1:], s[:-1], out=keep[1:])
-    return s[keep]
+    return np.flatnonzero(keep)
 
 
 def voxel_indices(points: np.ndarray, voxel: float) -> np.ndarray:

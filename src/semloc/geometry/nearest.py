@@ -24,6 +24,7 @@ from scipy.spatial import cKDTree
 
 from .._optional import OptionalKernels
 from ..errors import check_shape
+from . import run_starts
 
 # cube side / radius (docs/benchmarks.md, "The dense decision, sixth round"): the ball
 # about a point meets at most 2 cubes per axis for any side >= 2; larger cubes mean
@@ -31,17 +32,7 @@ from ..errors import check_shape
 _CUBE = 6.0
 
 
-def _build():
-    """The compiled kernels (:mod:`semloc.geometry._nearest_kernels`), or None without
-    numba."""
-    try:
-        from . import _nearest_kernels
-    except ImportError:
-        return None
-    return _nearest_kernels
-
-
-_KERNELS = OptionalKernels(_build)
+_KERNELS = OptionalKernels.of_module("semloc.geometry._nearest_kernels")
 
 
 def _kernels():
@@ -101,10 +92,7 @@ class RadiusGrid:
             raise ValueError(f"points span more than {kernels.SIDE} cubes of {radius} m")
         order = np.argsort(keys, kind="stable")
         keys = keys[order]
-        cut = np.empty(len(keys), bool)
-        cut[:1] = True
-        np.not_equal(keys[1:], keys[:-1], out=cut[1:])
-        starts = np.flatnonzero(cut)
+        starts = run_starts(keys)
         distinct = keys[starts]
         # within each (cube, label), the points along the cube's longest extent
         sp = pts[order]

@@ -121,15 +121,7 @@ def _rasterise(
     return out
 
 
-def _kernel_module():
-    try:
-        from . import _register_kernels
-    except ImportError:
-        return None
-    return _register_kernels
-
-
-_KERNELS = OptionalKernels(_kernel_module)
+_KERNELS = OptionalKernels.of_module("semloc.matching._register_kernels")
 
 #: within the block, maps are rasterised by numpy (tests compare the two paths)
 numpy_maps = _KERNELS.off

@@ -246,15 +246,7 @@ def _score(r, t, corr, qc, cc, same, tol, config, m, n, none) -> Verification:
     return Verification(count, count / min(m, n), pose, pairs, rmse)
 
 
-def _kernel_module():
-    try:
-        from . import _verify_kernels
-    except ImportError:
-        return None
-    return _verify_kernels
-
-
-_KERNELS = OptionalKernels(_kernel_module)
+_KERNELS = OptionalKernels.of_module("semloc.matching._verify_kernels")
 
 #: within the block, hypotheses are counted by numpy (tests compare the two paths)
 numpy_counts = _KERNELS.off

@@ -21,16 +21,7 @@ from types import ModuleType
 
 from .._optional import OptionalKernels
 
-
-def _load() -> ModuleType | None:
-    try:
-        from . import _compiled
-    except ImportError:
-        return None
-    return _compiled
-
-
-_KERNELS = OptionalKernels(_load)
+_KERNELS = OptionalKernels.of_module("semloc.regularise._compiled")
 
 
 def _kernels() -> ModuleType | None:

@@ -392,3 +392,43 @@ def test_top_k_order_matches_stable_argsort_with_ties(k):
     d = decide(s, np.arange(n) % 7, PAPER, top_k=k)
     np.testing.assert_array_equal(d.order, np.argsort(-score, kind="stable")[:k])
     assert d.best == d.order[0] == int(np.argmax(score))
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    m=st.integers(0, 30),
+    w=st.integers(1, 12),
+    density=st.floats(0.0, 1.0),
+    seed=st.integers(0, 2**16),
+)
+def test_postings_walk_equals_scipy_column_product(m, w, density, seed):
+    """The compiled walk over the inverted index gives scipy's ``csc[:, cols] @ w[cols]``
+    bit for bit, for any matrix and any column subset (repeats, unsorted, empty)."""
+    from semloc.matching import index as I
+
+    rng = np.random.default_rng(seed)
+    A = sp.random(m, w, density=density, format="csc", random_state=rng)
+    cols = rng.integers(0, w, rng.integers(0, 2 * w + 1))
+    x = rng.normal(size=w)
+    got = I._column_dots(A, x, cols)
+    with I.numpy_postings():
+        want = I._column_dots(A, x, cols)
+    assert got.shape == want.shape == (m,)
+    np.testing.assert_array_equal(got, want)
+
+
+def test_postings_walk_hand_computed():
+    """A = [[1, 0, 2], [0, 3, 0]] (csc), w = (10, 100, 1000): columns (0, 2) give row 0
+    1*10 + 2*1000 = 2010 and row 1 nothing; column 1 alone gives (0, 300)."""
+    from semloc.matching import index as I
+
+    A = sp.csc_matrix(np.array([[1.0, 0.0, 2.0], [0.0, 3.0, 0.0]]))
+    x = np.array([10.0, 100.0, 1000.0])
+    for block in (I.numpy_postings, None):
+        if block is None:
+            a, b = I._column_dots(A, x, np.array([0, 2])), I._column_dots(A, x, np.array([1]))
+        else:
+            with block():
+                a = I._column_dots(A, x, np.array([0, 2]))
+                b = I._column_dots(A, x, np.array([1]))
+        assert a.tolist() == [2010.0, 0.0] and b.tolist() == [0.0, 300.0]

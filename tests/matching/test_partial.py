@@ -172,21 +172,30 @@ def ranked(make_place):
     return places, make_place(q, scan="q", place="?")
 
 
-def _run(places, query, monkeypatch, covisible, **align):
-    """Match ``query`` with canned alignments (co-visible overlap by place name); the
-    places that were screened, and the decision."""
+def _run(places, query, monkeypatch, covisible, walls=None, **align):
+    """Match ``query`` with canned alignments (co-visible overlap by place name, or
+    (object, co-visible) overlaps) and
+    canned wall-through-floor shares (by place name, 0 when not given); the places that
+    were screened, and the decision."""
     calls: list[str] = []
+
+    def canned(target):  # a number: both overlaps; a pair: (object, co-visible)
+        v = covisible[target]
+        return _r(*v) if isinstance(v, tuple) else _r(v, v)
 
     def fake_align(self, source, target, *a, **k):
         calls.append(target)
-        return _r(covisible[target], covisible[target])
+        return canned(target)
 
     def fake_icp(source, target, init, config=None, *, up=None):
-        return _r(covisible[target], covisible[target])
+        return canned(target)
 
     monkeypatch.setattr(Matcher, "align_clouds", fake_align)
     monkeypatch.setattr(matcher_module, "icp", fake_icp)
     monkeypatch.setattr(matcher_module, "shared_space", lambda *a: 1.0)
+    monkeypatch.setattr(
+        matcher_module, "wall_contradiction", lambda q, t, *a: (walls or {}).get(t, 0.0)
+    )
     monkeypatch.setattr(Matcher, "source_maps", lambda self, *a: None)
     cfg = DEFAULT.updated({"align": {"per_place": 1, **align}})
     index = PlaceIndex.from_places(places)
@@ -227,3 +236,27 @@ def test_partial_preset_is_the_default_with_the_covisible_rival_test():
     assert DEFAULT.accept.rival_on == "object"
     assert PARTIAL == DEFAULT.updated({"accept": {"rival_on": "covisible"}})
     assert MatchConfig.from_json({"preset": "partial"}) == PARTIAL
+
+
+# --- the decision with the wall-through-floor test (canned alignments) --------------------------
+
+
+def test_a_contradicted_best_gives_way_and_a_contradicted_rival_does_not_block(ranked, monkeypatch):
+    places, query = ranked
+    overlap = dict(zip(PLACES, [0.5, 0.4, 0.05, 0.0, 0.0, 0.0]))
+    # without contradictions, B (0.4 > 0.6 * 0.5) makes A ambiguous: a new place
+    _, d = _run(places, query, monkeypatch, overlap)
+    assert not d.accepted and PLACES[int(d.best)] == "A" and d.walls == 0.0
+    # A's walls cross B's floor: A is out, B is accepted (C, 0.05, is no rival)
+    _, d = _run(places, query, monkeypatch, overlap, walls={"A": 0.3})
+    assert d.accepted and PLACES[int(d.best)] == "B"
+    # B contradicted instead: A is accepted, B no longer a runner-up
+    _, d = _run(places, query, monkeypatch, overlap, walls={"B": 0.03})
+    assert d.accepted and PLACES[int(d.best)] == "A"
+    # at the threshold itself a share still passes (<= max_share)
+    _, d = _run(places, query, monkeypatch, overlap, walls={"B": 0.02})
+    assert not d.accepted
+    # every aligned place contradicted: a new place
+    every = dict.fromkeys(PLACES, 0.5)
+    _, d = _run(places, query, monkeypatch, overlap, walls=every)
+    assert not d.accepted and d.walls == 0.5

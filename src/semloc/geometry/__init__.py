@@ -97,6 +97,8 @@ def plane_frame(up: np.ndarray | None) -> np.ndarray:
 
 def rotation_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """The smallest rotation (3, 3) taking unit vector ``a`` (3,) onto ``b`` (3,)."""
+    if np.array_equal(a, b):  # one up shared by both sides, the usual case: no turn
+        return np.eye(3)
     a = np.asarray(a, dtype=np.float64) / np.linalg.norm(a)
     b = np.asarray(b, dtype=np.float64) / np.linalg.norm(b)
     v = np.cross(a, b)

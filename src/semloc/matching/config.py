@@ -31,6 +31,7 @@ from .graph import GraphConfig
 from .icp import IcpConfig
 from .register import RegisterConfig
 from .verify import VerifyConfig
+from .walls import WallsConfig
 
 DESCRIPTORS = ("bosw", "boswp")  # the paper's; BoSWD (word pairs by distance) is ours
 ALL_DESCRIPTORS = ("bosw", "boswp", "boswd")
@@ -199,6 +200,10 @@ class AcceptConfig:
       smaller cloud's voxels of side ``shared_voxel`` (metres) occupied by both once
       aligned (:func:`semloc.geometry.voxels.shared_fraction`): a look-alike aligned on a
       few objects of another room leaves most of its space outside that room.
+    walls: the wall-through-floor test of a dense alignment
+      (:mod:`semloc.matching.walls`): a candidate whose walls, once aligned, stand on
+      the open floor the other side saw (or the other way round) is out of the
+      decision, as its best place and as a runner-up (off: ``max_share`` 1).
     """
 
     rule: str = "ratio"
@@ -215,6 +220,7 @@ class AcceptConfig:
     rival_on: str = "object"
     min_shared: float = 0.0
     shared_voxel: float = 0.2
+    walls: WallsConfig = field(default_factory=WallsConfig)
 
     def __post_init__(self) -> None:
         check_choice("accept.rule", self.rule, ("ratio", "margin", "probability"))
@@ -310,6 +316,7 @@ DEFAULT = MatchConfig(
         min_covisible=0.28,
         overlap_ratio=0.6,
         min_shared=0.3,
+        walls=WallsConfig(max_share=0.02),
     ),
 )
 

@@ -16,6 +16,7 @@ from typing import Any
 import numpy as np
 import scipy.sparse as sp
 
+from .._optional import OptionalKernels
 from ..labels import N_WORDS
 from ..labels.vocab import BOSWD_DIM
 from ..types import ScanDescription
@@ -96,12 +97,31 @@ class _Weighted:
         """(M,) dot products of every row with ``w`` (W,), zero outside ``nz``: the
         inverted index (columns ``nz`` of the csc) for the merged rows, the tail's csr
         rows (the same sums: the zeros of ``w`` add nothing) for the others."""
-        head = np.asarray(self.csc[:, nz] @ w[nz], dtype=np.float64).ravel()
+        head = _column_dots(self.csc, w, nz)
         if not self.tail:
             return head
         return np.concatenate(
             [head, *(np.asarray(b @ w, np.float64).ravel() for b, _ in self.tail)]
         )
+
+
+_KERNELS = OptionalKernels.of_module("semloc.matching._index_kernels")
+
+#: within the block, the inverted index is read by scipy (tests compare the two paths)
+numpy_postings = _KERNELS.off
+
+
+def _column_dots(csc: sp.csc_matrix, w: np.ndarray, cols: np.ndarray) -> np.ndarray:
+    """(M,) ``csc[:, cols] @ w[cols]``: one compiled walk over the postings of the
+    columns with numba, else scipy's column gather and product (the same sums in the
+    same order)."""
+    kernels = _KERNELS.get()
+    if kernels is None or _KERNELS.switched_off:
+        return np.asarray(csc[:, cols] @ w[cols], dtype=np.float64).ravel()
+    return kernels.column_dots(
+        csc.indptr, csc.indices, np.asarray(csc.data, np.float64),
+        np.ascontiguousarray(cols, np.int64), np.ascontiguousarray(w, np.float64), csc.shape[0],
+    )  # fmt: skip
 
 
 # the tail of rows added since the last merge is merged once it exceeds this share of
@@ -271,6 +291,7 @@ class Decision:
     graph: dict[int, Any] = field(default_factory=dict)  # candidate -> GraphMatch
     screened: dict[int, Any] = field(default_factory=dict)  # candidate -> IcpResult (dense)
     shared: float = float("nan")  # space shared with ``best`` once aligned (dense)
+    walls: float = float("nan")  # wall-through-floor share with ``best`` (dense, test on)
 
 
 @dataclass

@@ -42,6 +42,7 @@ from .index import Decision, PlaceIndex, Scores, decide, missing_runner_up, top_
 from .likelihood import best_two_by_group
 from .register import Source, register_source
 from .verify import Verification, verify
+from .walls import wall_contradiction
 
 # top_places sorts only the best (factor * k + slack) scores before it falls back to a
 # full sort: enough rows for k distinct places whenever places have a few scans each.
@@ -398,15 +399,36 @@ class Matcher:
             v = d.verification
             ok = v is not None and v.fraction >= acc.min_fraction
             return replace(d, accepted=bool(d.accepted and ok))
-        best_i = max(screened, key=lambda i: (_overlap(screened[i]), -i))
-        up = cands.place(best_i).up
-        final = icp(
-            query_cloud, cands.cloud(best_i), screened[best_i].pose, final_icp(cfg.align), up=up
-        )
-        if not _overlap(final) >= _overlap(screened[best_i]) - cfg.align.max_drop:
-            final = screened[best_i]  # the full ICP drifted off: keep the screen
+
+        def contradiction(i: int, pose: np.ndarray) -> float:
+            if not acc.walls.on:
+                return 0.0
+            return wall_contradiction(
+                query_cloud, cands.cloud(i), pose, query.up, cands.place(i).up, acc.walls
+            )
+
+        # candidates whose walls stand on the other side's open floor are out: neither
+        # the best place nor a runner-up (a look-alike of another size or shape)
+        walls = {i: contradiction(i, r.pose) for i, r in screened.items()}
+        usable = {i: r for i, r in screened.items() if walls[i] <= acc.walls.max_share}
+        pool = usable or screened
+        best_i = max(pool, key=lambda i: (_overlap(pool[i]), -i))
+        if usable:
+            up = cands.place(best_i).up
+            final = icp(
+                query_cloud, cands.cloud(best_i), usable[best_i].pose, final_icp(cfg.align), up=up
+            )
+            if not _overlap(final) >= _overlap(usable[best_i]) - cfg.align.max_drop:
+                final = usable[best_i]  # the full ICP drifted off: keep the screen
+            wall_share = contradiction(best_i, final.pose)
+        else:  # every alignment is contradicted: a new place
+            final, wall_share = screened[best_i], walls[best_i]
         shared = shared_space(query_cloud, cands.cloud(best_i), final.pose, acc.shared_voxel)
-        accepted = accept_alignment(final, screened, groups, best_i, acc, shared=shared)
+        accepted = (
+            bool(usable)
+            and wall_share <= acc.walls.max_share
+            and accept_alignment(final, usable, groups, best_i, acc, shared=shared)
+        )
         v = d.verified.get(best_i)
         if v is None:
             v = Verification(0, 0.0, final.pose, np.zeros((0, 2), np.int64), float("nan"))
@@ -417,6 +439,7 @@ class Matcher:
             refinement=final,
             screened=screened,
             shared=shared,
+            walls=wall_share if acc.walls.on else float("nan"),
         )
 
     def align_clouds(

@@ -142,3 +142,25 @@ def test_estimate_up_from_a_tilted_floor(ax, ay):
     up = estimate_up(pts, is_floor)
     np.testing.assert_allclose(up, R[:, 2], atol=1e-6)
     assert estimate_up(pts[:10], is_floor[:10]) is None  # too few floor points
+
+
+@given(st.integers(0, 500))
+def test_a_query_prepared_once_matches_every_candidate_as_alone(seed):
+    """One query matched against several candidates with its side kept in ``prepared``
+    (signatures, sizes, heights, distances computed once): the same pairs and the same
+    similarity, bit for bit, as each match computed alone, including a candidate with
+    radii only (no extents)."""
+    q = _layout(seed)
+    rng = np.random.default_rng(seed)
+    cands = [_layout(seed + 1 + k, n=int(rng.integers(3, 16))) for k in range(3)]
+    c = cands[0]
+    cands.append(Objects(c.words, c.centers, c.radii, c.counts))  # radii only
+    up = np.array([0.0, 0.1, 1.0])
+    prepared: dict = {}
+    for c in cands:
+        kept = match_graphs(q, c, up_query=up, prepared=prepared)
+        alone = match_graphs(q, c, up_query=up)
+        np.testing.assert_array_equal(kept.pairs, alone.pairs)
+        np.testing.assert_array_equal(kept.weights, alone.weights)
+        assert kept.similarity == alone.similarity
+    assert {k[0] for k in prepared} == {"nodes", "links"}

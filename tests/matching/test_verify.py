@@ -326,3 +326,51 @@ def test_inlier_counts_hand_computed():
             with block():
                 got = V._inlier_counts(r, t, qc, cc2, qi, cj, tol)
         assert got.tolist() == [2, 1]
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.integers(0, 10_000))
+def test_compiled_verification_equals_the_numpy_one(seed):
+    """A whole verification (hypotheses, inliers, refinement, one-to-one pairs) with the
+    compiled kernels and with numpy alone: the same pairs and the same pose, bit for
+    bit, on random object sets with a few shared words and a partial revisit."""
+    from semloc.matching import verify as V
+
+    if V._KERNELS.get() is None:
+        pytest.skip("needs numba (semloc[fast])")
+    rng = np.random.default_rng(seed)
+    m, n = int(rng.integers(2, 30)), int(rng.integers(2, 30))
+    words = int(rng.integers(1, 6))
+    q = Objects(rng.integers(0, words, m), rng.normal(size=(m, 3)) * 2,
+                rng.uniform(0.1, 1.0, m), np.ones(m, np.int64))  # fmt: skip
+    keep = rng.random(m) < 0.6  # a revisit of part of the query's objects, plus others
+    kept = Objects(q.words[keep], q.centers[keep], q.radii[keep], q.counts[keep])
+    moved = _moved(kept, _motion(float(rng.uniform(0, 6.28)), rng.normal(size=3)), 0.03, seed)
+    k = int(rng.integers(0, n))
+    extra = Objects(rng.integers(0, words, k), rng.normal(size=(k, 3)) * 2,
+                    rng.uniform(0.1, 1.0, k), np.ones(k, np.int64))  # fmt: skip
+    c = _concat(moved, extra)
+    got = verify(q, c)
+    with V.numpy_counts():
+        want = verify(q, c)
+    assert got.inliers == want.inliers and got.fraction == want.fraction
+    np.testing.assert_array_equal(got.pairs, want.pairs)
+    if want.pose is None:
+        assert got.pose is None
+    else:
+        np.testing.assert_array_equal(got.pose, want.pose)
+
+
+def test_scaled_distances_by_hand():
+    """Query centre (0, 0, 0); candidates at (3, 4, 0) (5 m) and (1, 0, 0) (1 m), tol 2
+    and 0.5: 2.5 and 2.0; the second pair not admissible: inf."""
+    from semloc.matching import verify as V
+
+    x = np.zeros((1, 3))
+    cand = np.array([[3.0, 4.0, 0.0], [1.0, 0.0, 0.0]])
+    tol = np.array([[2.0, 0.5]])
+    for same, want in (([[True, True]], [[2.5, 2.0]]), ([[True, False]], [[2.5, np.inf]])):
+        got = V._scaled_distances(x, cand, np.array(same), tol)
+        with V.numpy_counts():
+            ref = V._scaled_distances(x, cand, np.array(same), tol)
+        assert got.tolist() == want and ref.tolist() == want

@@ -179,6 +179,7 @@ class PlaceDatabase:
         self._index: PlaceIndex | None = None
         self._index_version: int | None = None
         self._clouds: OrderedDict[str, LabelledCloud | None] = OrderedDict()
+        self._graph_column = False
 
     def __repr__(self) -> str:
         return f"PlaceDatabase({str(self.path)!r})"
@@ -420,8 +421,13 @@ class PlaceDatabase:
         return self._load_arrays()
 
     def _has_graph_column(self) -> bool:
+        # once there, the column stays (only a database from before it lacks it, until
+        # an add puts it in, maybe from another process): a yes is kept, a no asked again
+        if self._graph_column:
+            return True
         cols = self._execute("PRAGMA table_info(places)").fetchall()
-        return any(c[1] == "graph" for c in cols)
+        self._graph_column = any(c[1] == "graph" for c in cols)
+        return self._graph_column
 
     def _load_arrays(self, where: str = "", args: Sequence[Any] = ()) -> PlaceArrays:
         graph = "graph" if self._has_graph_column() else "NULL"

@@ -19,3 +19,18 @@ def column_dots(indptr, indices, data, cols, w, m):  # pragma: no cover
         for k in range(indptr[c], indptr[c + 1]):
             out[indices[k]] += data[k] * wc
     return out
+
+
+@njit(nogil=True, cache=True)
+def column_dots_rows(indptr, indices, data, cols, w, lo, hi, out):  # pragma: no cover
+    """:func:`column_dots` for the rows ``lo <= i < hi`` only, added into ``out`` (m,):
+    each column's postings (sorted by row) are cut to that range by binary search, so
+    two calls on disjoint ranges, on two threads, touch disjoint entries of ``out`` and
+    make, row by row, the same additions in the same order as one whole walk."""
+    for c in cols:
+        start, end = indptr[c], indptr[c + 1]
+        a = start + np.searchsorted(indices[start:end], lo)
+        b = start + np.searchsorted(indices[start:end], hi)
+        wc = w[c]
+        for k in range(a, b):
+            out[indices[k]] += data[k] * wc

@@ -42,3 +42,23 @@ def inlier_counts(r, t, qc, cc, qi, cj, tol):  # pragma: no cover
             count += 1
         out[h] = count
     return out
+
+
+@njit(nogil=True, cache=True)
+def scaled_distances(x, cand, same, tol):  # pragma: no cover
+    """(M, N) ``|x[i] - cand[j]| / tol[i, j]`` where ``same[i, j]``, else inf: x (M, 3)
+    moved query centres, cand (N, 3); the numbers of the vectorised norm (the squares
+    summed in the same order), without its (M, N, 3) temporaries."""
+    m, n = x.shape[0], cand.shape[0]
+    out = np.empty((m, n), np.float64)
+    for i in range(m):
+        for j in range(n):
+            if not same[i, j]:
+                out[i, j] = np.inf
+                continue
+            d2 = 0.0
+            for k in range(3):
+                e = x[i, k] - cand[j, k]
+                d2 += e * e
+            out[i, j] = np.sqrt(d2) / tol[i, j]
+    return out

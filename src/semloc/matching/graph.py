@@ -80,17 +80,27 @@ def _sizes(o: Objects) -> np.ndarray:
 
 
 def node_similarity(
-    query: Objects, candidate: Objects, config: GraphConfig | None = None
+    query: Objects,
+    candidate: Objects,
+    config: GraphConfig | None = None,
+    *,
+    prepared: dict | None = None,
 ) -> np.ndarray:
-    """(M, N) node similarity in [0, 1] (module doc, step 1)."""
+    """(M, N) node similarity in [0, 1] (module doc, step 1). prepared: a dict kept
+    across calls with one query (its log sizes and neighbourhood signatures)."""
     config = config or GraphConfig()
     same = np.asarray(query.words)[:, None] == np.asarray(candidate.words)[None, :]
-    sq, sc = _sizes(query), _sizes(candidate)
-    if sq.shape[1] != sc.shape[1]:  # one side has only radii
-        sq, sc = sq[:, :1], sc[:, :1]
-    dlog = np.log(sq)[:, None, :] - np.log(sc)[None, :, :]
+
+    def query_nodes():
+        return np.log(_sizes(query)), node_signatures(query, config.radius)
+
+    lq, sig_q = _query_side(query, config.radius, prepared, "nodes", query_nodes)
+    lc = np.log(_sizes(candidate))
+    if lq.shape[1] != lc.shape[1]:  # one side has only radii
+        lq, lc = lq[:, :1], lc[:, :1]
+    dlog = lq[:, None, :] - lc[None, :, :]
     size = np.exp(-(dlog**2).mean(axis=2) / (2 * config.size_sigma**2))
-    cos = node_signatures(query, config.radius) @ node_signatures(candidate, config.radius).T
+    cos = sig_q @ node_signatures(candidate, config.radius).T
     f = config.neighbourhood_floor
     s = size * (f + (1 - f) * cos)
     if config.color_weight > 0 and query.hists is not None and candidate.hists is not None:
@@ -99,6 +109,18 @@ def node_similarity(
         bhatt = np.clip(hq @ hc.T, 0.0, 1.0)  # Bhattacharyya coefficient
         s = s * ((1 - config.color_weight) + config.color_weight * bhatt)
     return np.where(same, s, 0.0)
+
+
+def _query_side(query: Objects, radius: float, prepared: dict | None, what: str, make):
+    """``make()``, kept in ``prepared`` (a dict that lives as long as one query, None:
+    nothing kept) under ``(what, radius)``: what a query contributes to every
+    candidate's match is computed once."""
+    if prepared is None:
+        return make()
+    key = (what, radius)
+    if key not in prepared:
+        prepared[key] = make()
+    return prepared[key]
 
 
 def _heights(o: Objects, up: np.ndarray | None) -> np.ndarray:
@@ -119,14 +141,17 @@ def match_graphs(
     *,
     up_query: np.ndarray | None = None,
     up_candidate: np.ndarray | None = None,
+    prepared: dict | None = None,
 ) -> GraphMatch:
-    """Consistent object correspondences and the graph similarity (module doc)."""
+    """Consistent object correspondences and the graph similarity (module doc).
+    prepared: a dict kept across the calls of one query with one ``up_query`` (what the
+    query side needs is computed once: the same numbers)."""
     config = config or GraphConfig()
     m, n = len(query), len(candidate)
     empty = GraphMatch(np.empty((0, 2), np.int64), np.empty(0), 0.0)
     if m == 0 or n == 0:
         return empty
-    s = node_similarity(query, candidate, config)
+    s = node_similarity(query, candidate, config, prepared=prepared)
     k = min(config.candidates, n)
     top = np.argsort(-s, axis=1, kind="stable")[:, :k]
     qi = np.repeat(np.arange(m), k)
@@ -138,8 +163,10 @@ def match_graphs(
         return empty
     cq = np.asarray(query.centers, dtype=np.float64)
     cc = np.asarray(candidate.centers, dtype=np.float64)
-    hq, hc = _heights(query, up_query), _heights(candidate, up_candidate)
-    dq = _distances(cq)[np.ix_(qi, qi)]
+    hq, dq_all = _query_side(query, config.radius, prepared, "links",
+                             lambda: (_heights(query, up_query), _distances(cq)))  # fmt: skip
+    hc = _heights(candidate, up_candidate)
+    dq = dq_all[np.ix_(qi, qi)]
     dc = _distances(cc)[np.ix_(cj, cj)]
     dd = dq - dc
     dh = (hq[qi][:, None] - hq[qi][None]) - (hc[cj][:, None] - hc[cj][None])

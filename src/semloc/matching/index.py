@@ -9,6 +9,8 @@ with the number of places times the vocabulary.
 
 from __future__ import annotations
 
+import os
+import threading
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -83,8 +85,8 @@ class _Weighted:
     def merge(self) -> None:
         if not self.tail:
             return
-        self.csr = sp.vstack([self.csr, *(b for b, _ in self.tail)], format="csr")
-        self.sq = sp.vstack([self.sq, *(q for _, q in self.tail)], format="csr")
+        self.csr = _stacked(self.csr, [b for b, _ in self.tail])
+        self.sq = _stacked(self.sq, [q for _, q in self.tail])
         self.csc = self.csr.tocsc()
         self.tail, self.tail_rows = [], 0
 
@@ -113,15 +115,48 @@ numpy_postings = _KERNELS.off
 
 def _column_dots(csc: sp.csc_matrix, w: np.ndarray, cols: np.ndarray) -> np.ndarray:
     """(M,) ``csc[:, cols] @ w[cols]``: one compiled walk over the postings of the
-    columns with numba, else scipy's column gather and product (the same sums in the
-    same order)."""
+    columns with numba (on two threads, each over half of the rows, for an index of
+    :data:`_SPLIT_ROWS` rows or more), else scipy's column gather and product: the same
+    sums in the same order, so the same numbers either way."""
     kernels = _KERNELS.get()
     if kernels is None or _KERNELS.switched_off:
         return np.asarray(csc[:, cols] @ w[cols], dtype=np.float64).ravel()
-    return kernels.column_dots(
-        csc.indptr, csc.indices, np.asarray(csc.data, np.float64),
-        np.ascontiguousarray(cols, np.int64), np.ascontiguousarray(w, np.float64), csc.shape[0],
-    )  # fmt: skip
+    m = csc.shape[0]
+    args = (csc.indptr, csc.indices, np.asarray(csc.data, np.float64),
+            np.ascontiguousarray(cols, np.int64), np.ascontiguousarray(w, np.float64))  # fmt: skip
+    if m < _SPLIT_ROWS or not csc.has_sorted_indices or (os.cpu_count() or 1) < 2:
+        return kernels.column_dots(*args, m)
+    out = np.zeros(m, np.float64)
+    half = m // 2
+    other = _split_pool().submit(kernels.column_dots_rows, *args, half, m, out)
+    kernels.column_dots_rows(*args, 0, half, out)
+    other.result()
+    return out
+
+
+# an index of this many rows or more is walked on two threads (below it, handing half of
+# the walk to a thread costs more than it saves)
+_SPLIT_ROWS = 20_000
+_POOL: list = []
+_POOL_LOCK = threading.Lock()
+
+
+def _split_pool():
+    """The one worker thread that walks the other half of a split inverted index."""
+    with _POOL_LOCK:
+        if not _POOL:
+            from concurrent.futures import ThreadPoolExecutor
+
+            _POOL.append(ThreadPoolExecutor(max_workers=1, thread_name_prefix="semloc-index"))
+        return _POOL[0]
+
+
+def _stacked(head: sp.csr_matrix, blocks: list[sp.csr_matrix]) -> sp.csr_matrix:
+    """``head`` with ``blocks`` below it, as one csr matrix; the one block itself when
+    ``head`` has no rows (an index built at once: a copy of every row saved)."""
+    if head.shape[0] == 0 and len(blocks) == 1 and blocks[0].format == "csr":
+        return blocks[0]
+    return sp.vstack([head, *blocks], format="csr")
 
 
 # the tail of rows added since the last merge is merged once it exceeds this share of

@@ -499,6 +499,7 @@ class Matcher:
         """Graph similarity of the ``k`` best places by ``base_score`` (``shortlist``
         scans each; -inf elsewhere) and the graph matches by candidate."""
         matches = {}
+        prepared: dict = {}  # the query's side of every match, computed once
         for i in self._top_places(base_score, groups, k):
             c = cands.place(i)
             matches[i] = match_graphs(
@@ -507,6 +508,7 @@ class Matcher:
                 self.config.shortlist.graph,
                 up_query=query.up,
                 up_candidate=c.up,
+                prepared=prepared,
             )
         score = np.full(base_score.shape, -np.inf)
         for i, m in matches.items():

@@ -25,6 +25,7 @@ from triples of correspondences (Kabsch), for clouds with no usable gravity.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -88,7 +89,7 @@ def fit_yaw(p: np.ndarray, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
     p, q: (K, 3) corresponding points, K >= 1. Returns R (3, 3) and t (3,).
     """
-    mp, mq = p.mean(axis=0), q.mean(axis=0)
+    mp, mq = p.sum(axis=0) / len(p), q.sum(axis=0) / len(q)  # the mean, less overhead
     a, b = p[:, :2] - mp[:2], q[:, :2] - mq[:2]
     theta = np.arctan2((a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]).sum(), (a * b).sum())
     r = _yaw_matrices(np.array([theta]))[0]
@@ -101,10 +102,8 @@ def _inliers(
     """x: (H, M, 3) moved query centres; cand: (N, 3); same: (M, N) may correspond;
     tol: (M, N) inlier distances. Returns (H, M) inlier mask and (H, M) index of the
     nearest admissible candidate, distances measured in units of ``tol``."""
-    d = np.linalg.norm(x[:, :, None, :] - cand[None, None, :, :], axis=-1) / tol
-    d[:, ~same] = np.inf
-    nearest = d.argmin(axis=2)
-    return np.take_along_axis(d, nearest[..., None], 2)[..., 0] < 1.0, nearest
+    d = np.stack([_scaled_distances(xh, cand, same, tol) for xh in x])
+    return d.min(axis=2) < 1.0, d.argmin(axis=2)
 
 
 def verify(
@@ -195,16 +194,13 @@ def _verify(
         if len(r) == 0:
             return none
         return _score(r, t, corr, qc, cc, same, tol, config, m, n, none)
-    if k * (k - 1) // 2 <= config.hypotheses:
-        a, b = np.triu_indices(k, 1)
-    else:
-        rng = np.random.default_rng(config.seed)
-        a = rng.integers(0, k, config.hypotheses)
-        b = rng.integers(0, k, config.hypotheses)
+    a, b = _pair_draws(k, config.hypotheses, config.seed)
     (i1, j1), (i2, j2) = corr[a].T, corr[b].T
     vq = (qc[i2] - qc[i1])[:, :2]
     vc = (cc[j2] - cc[j1])[:, :2]
-    lq, lc = np.linalg.norm(vq, axis=1), np.linalg.norm(vc, axis=1)
+    # the horizontal lengths (the numbers of np.linalg.norm(axis=1), without its overhead)
+    lq = np.sqrt(vq[:, 0] * vq[:, 0] + vq[:, 1] * vq[:, 1])
+    lc = np.sqrt(vc[:, 0] * vc[:, 0] + vc[:, 1] * vc[:, 1])
     ok = (i1 != i2) & (j1 != j2) & (lq >= config.min_span) & (np.abs(lq - lc) < config.tol)
     if not ok.any():
         return none
@@ -213,6 +209,23 @@ def _verify(
     r = _yaw_matrices(theta)
     t = (cc[j1] + cc[j2]) / 2 - np.einsum("hij,hj->hi", r, (qc[i1] + qc[i2]) / 2)
     return _score(r, t, corr, qc, cc, same, tol, config, m, n, none)
+
+
+@functools.lru_cache(maxsize=256)
+def _pair_draws(k: int, hypotheses: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """The correspondence pairs (a, b) a 4-DoF search of ``k`` correspondences tries:
+    every pair when there are at most ``hypotheses`` of them, else ``hypotheses`` random
+    ones drawn with ``seed``. They depend on nothing else, so they are drawn once per
+    (k, hypotheses, seed) and kept (read-only)."""
+    if k * (k - 1) // 2 <= hypotheses:
+        a, b = np.triu_indices(k, 1)
+    else:
+        rng = np.random.default_rng(seed)
+        a = rng.integers(0, k, hypotheses)
+        b = rng.integers(0, k, hypotheses)
+    a.flags.writeable = False
+    b.flags.writeable = False
+    return a, b
 
 
 def _score(r, t, corr, qc, cc, same, tol, config, m, n, none) -> Verification:
@@ -248,7 +261,8 @@ def _score(r, t, corr, qc, cc, same, tol, config, m, n, none) -> Verification:
 
 _KERNELS = OptionalKernels.of_module("semloc.matching._verify_kernels")
 
-#: within the block, hypotheses are counted by numpy (tests compare the two paths)
+#: within the block, hypotheses are counted and distances taken by numpy (tests compare
+#: the two paths)
 numpy_counts = _KERNELS.off
 
 
@@ -270,6 +284,22 @@ def _inlier_counts(r, t, qc, cc, qi, cj, tol) -> np.ndarray:
     return np.maximum.reduceat(hit, starts, axis=1).sum(axis=1)
 
 
+def _scaled_distances(x: np.ndarray, cand: np.ndarray, same: np.ndarray,
+                      tol: np.ndarray) -> np.ndarray:  # fmt: skip
+    """(M, N) distances of moved query centres x (M, 3) to candidate centres cand (N, 3)
+    in units of ``tol`` (M, N), inf where ``same`` (M, N) is False: compiled with numba,
+    else the vectorised norm (the same numbers)."""
+    kernels = _KERNELS.get()
+    if kernels is not None and not _KERNELS.switched_off:
+        return kernels.scaled_distances(
+            np.ascontiguousarray(x, np.float64), np.ascontiguousarray(cand, np.float64),
+            np.ascontiguousarray(same, np.bool_), np.ascontiguousarray(tol, np.float64),
+        )  # fmt: skip
+    d = np.linalg.norm(x[:, None, :] - cand[None, :, :], axis=-1) / tol
+    d[~same] = np.inf
+    return d
+
+
 def _fit_rigid(p: np.ndarray, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Least-squares rigid motion (6 DoF) with ``q ~ R p + t``: R (3, 3), t (3,)."""
     T = kabsch(p, q)
@@ -282,8 +312,8 @@ def _one_to_one(moved: np.ndarray, cand: np.ndarray, same: np.ndarray, tol: np.n
     distance (several chairs of the query cannot all claim one chair of the candidate)."""
     from scipy.optimize import linear_sum_assignment
 
-    d = np.linalg.norm(moved[:, None, :] - cand[None, :, :], axis=-1) / tol
-    cost = np.where(same & (d < 1.0), d, 1e6)
+    d = _scaled_distances(moved, cand, same, tol)  # inf where not admissible
+    cost = np.where(d < 1.0, d, 1e6)
     qi, cj = linear_sum_assignment(cost)
     keep = cost[qi, cj] < 1.0
     return np.column_stack([qi[keep], cj[keep]]).astype(np.int64)

@@ -214,7 +214,7 @@ class _Descriptor:
     @property
     def counts(self) -> sp.csr_matrix:
         if self._rows:
-            self._csr = sp.vstack([self._csr, *self._rows], format="csr")
+            self._csr = _stacked(self._csr, self._rows)
             self._rows = []
         return self._csr
 

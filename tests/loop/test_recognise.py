@@ -87,3 +87,21 @@ def test_loop_cli_default_is_the_library_default():
     from semloc.cli.loop import MIN_SHARED
 
     assert RecogniseConfig().match.accept.min_shared == MIN_SHARED == DEFAULT.accept.min_shared
+
+
+def test_a_look_alike_the_wall_test_rules_out_is_no_rival(room, monkeypatch):
+    """The look-alike 20 m away (above), its alignment contradicted by the wall-through-
+    floor test (canned: its walls on the query's open floor): it no longer blocks the
+    revisit, in the loop closer's own runner-up test either."""
+    from semloc.matching import matcher as matcher_module
+
+    pts, labs, place, q, query, _ = room
+    store = SubmapStore()
+    cloud_a, cloud_b = store.labelled_cloud(pts, labs), store.labelled_cloud(pts, labs)
+    store.add("a", place, cloud_a, np.eye(4), "g1")
+    store.add("b", place, cloud_b, rigid(np.eye(3), np.array([20.0, 0, 0])), "g2")
+    monkeypatch.setattr(
+        matcher_module, "wall_contradiction", lambda s, t, *a: 0.5 if t is cloud_b else 0.0
+    )
+    m = recognise(query, store.labelled_cloud(q, labs), store)
+    assert m is not None and m.target == "a" and m.rival == 0.0

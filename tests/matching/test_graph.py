@@ -163,4 +163,9 @@ def test_a_query_prepared_once_matches_every_candidate_as_alone(seed):
         np.testing.assert_array_equal(kept.pairs, alone.pairs)
         np.testing.assert_array_equal(kept.weights, alone.weights)
         assert kept.similarity == alone.similarity
-    assert {k[0] for k in prepared} == {"nodes", "links"}
+    assert "nodes" in {k[0] for k in prepared}
+    # another up: the query's links are computed again, not taken from the first up
+    other = match_graphs(q, cands[0], up_query=np.array([0.0, 0.0, 1.0]), prepared=prepared)
+    alone = match_graphs(q, cands[0], up_query=np.array([0.0, 0.0, 1.0]))
+    np.testing.assert_array_equal(other.pairs, alone.pairs)
+    assert other.similarity == alone.similarity

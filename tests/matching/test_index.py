@@ -432,3 +432,74 @@ def test_postings_walk_hand_computed():
                 a = I._column_dots(A, x, np.array([0, 2]))
                 b = I._column_dots(A, x, np.array([1]))
         assert a.tolist() == [2010.0, 0.0] and b.tolist() == [0.0, 300.0]
+
+
+@settings(max_examples=25, deadline=None)
+@given(m=st.integers(2, 400), seed=st.integers(0, 2**16))
+def test_postings_walk_split_over_two_threads_equals_one_walk(m, seed):
+    """Split over two threads (each over half of the rows, the postings cut by binary
+    search), the walk gives scipy's numbers bit for bit: forced here on small indexes."""
+    from semloc.matching import index as I
+
+    if I._KERNELS.get() is None:
+        pytest.skip("needs numba (semloc[fast])")
+    rng = np.random.default_rng(seed)
+    A = sp.random(m, 9, density=0.4, format="csc", random_state=rng)
+    A.sort_indices()
+    cols = rng.integers(0, 9, 12)
+    x = rng.normal(size=9)
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setattr(I, "_SPLIT_ROWS", 2)
+        patch.setattr(I, "walk_threads", lambda: 2)
+        got = I._column_dots(A, x, cols)
+    with I.numpy_postings():
+        want = I._column_dots(A, x, cols)
+    np.testing.assert_array_equal(got, want)
+
+
+def _walk_in_child(q) -> None:
+    from semloc.matching import index as I
+
+    A = sp.random(50, 6, density=0.5, format="csc", random_state=1)
+    A.sort_indices()
+    q.put(I._column_dots(A, np.arange(6.0), np.arange(6)).tolist())
+
+
+def test_a_forked_child_walks_the_split_index_without_the_parent_thread():
+    """The parent's walk thread does not exist in a forked child: the child starts its
+    own instead of waiting forever for the parent's (the evaluation's workers fork)."""
+    import multiprocessing as mp
+
+    from semloc.matching import index as I
+
+    if I._KERNELS.get() is None or not hasattr(__import__("os"), "fork"):
+        pytest.skip("needs numba and fork")
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setattr(I, "_SPLIT_ROWS", 2)
+        patch.setattr(I, "walk_threads", lambda: 2)
+        A = sp.random(50, 6, density=0.5, format="csc", random_state=1)
+        A.sort_indices()
+        want = I._column_dots(A, np.arange(6.0), np.arange(6)).tolist()  # the pool starts
+        ctx = mp.get_context("fork")
+        q = ctx.Queue()
+        p = ctx.Process(target=_walk_in_child, args=(q,))
+        p.start()
+        p.join(timeout=60)
+        alive = p.is_alive()
+        if alive:
+            p.kill()
+        assert not alive and p.exitcode == 0
+        assert q.get(timeout=5) == want
+
+
+def test_walk_threads_follow_the_limit():
+    from semloc.matching import index as I
+
+    saved = list(I._WALK_THREADS)
+    try:
+        I.limit_walk_threads(1)
+        assert I.walk_threads() == 1
+        I.limit_walk_threads(8)
+        assert I.walk_threads() == 2
+    finally:
+        I._WALK_THREADS[:] = saved

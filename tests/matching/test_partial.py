@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -172,7 +174,11 @@ def ranked(make_place):
     return places, make_place(q, scan="q", place="?")
 
 
-def _run(places, query, monkeypatch, covisible, walls=None, **align):
+_FINAL = np.eye(4)
+_FINAL[0, 3] = 1.0  # the pose the canned full ICP returns (the screens return the identity)
+
+
+def _run(places, query, monkeypatch, covisible, walls=None, final_walls=None, **align):
     """Match ``query`` with canned alignments (co-visible overlap by place name, or
     (object, co-visible) overlaps) and
     canned wall-through-floor shares (by place name, 0 when not given); the places that
@@ -188,14 +194,17 @@ def _run(places, query, monkeypatch, covisible, walls=None, **align):
         return canned(target)
 
     def fake_icp(source, target, init, config=None, *, up=None):
-        return canned(target)
+        return replace(canned(target), pose=_FINAL)
+
+    def fake_walls(q, t, pose, *a):
+        if final_walls is not None and np.array_equal(pose, _FINAL):
+            return final_walls.get(t, 0.0)
+        return (walls or {}).get(t, 0.0)
 
     monkeypatch.setattr(Matcher, "align_clouds", fake_align)
     monkeypatch.setattr(matcher_module, "icp", fake_icp)
     monkeypatch.setattr(matcher_module, "shared_space", lambda *a: 1.0)
-    monkeypatch.setattr(
-        matcher_module, "wall_contradiction", lambda q, t, *a: (walls or {}).get(t, 0.0)
-    )
+    monkeypatch.setattr(matcher_module, "wall_contradiction", fake_walls)
     monkeypatch.setattr(Matcher, "source_maps", lambda self, *a: None)
     cfg = DEFAULT.updated({"align": {"per_place": 1, **align}})
     index = PlaceIndex.from_places(places)
@@ -256,6 +265,10 @@ def test_a_contradicted_best_gives_way_and_a_contradicted_rival_does_not_block(r
     # at the threshold itself a share still passes (<= max_share)
     _, d = _run(places, query, monkeypatch, overlap, walls={"B": 0.02})
     assert not d.accepted
+    # clean at the screen, contradicted at the full ICP's pose: a new place
+    _, d = _run(places, query, monkeypatch, overlap, walls={"B": 0.3}, final_walls={"A": 0.4})
+    assert not d.accepted and PLACES[int(d.best)] == "A" and d.walls == 0.4
+    assert set(d.contradicted) == {1}  # B's candidate, the one ruled out at the screen
     # every aligned place contradicted: a new place
     every = dict.fromkeys(PLACES, 0.5)
     _, d = _run(places, query, monkeypatch, overlap, walls=every)

@@ -103,3 +103,43 @@ def test_walls_options_are_checked():
     with pytest.raises(InputError, match=r"accept\.walls\.cell"):
         MatchConfig.from_json({"accept": {"walls": {"cell": 0}}})
     assert DEFAULT.accept.walls.on and not MatchConfig().accept.walls.on
+
+
+def test_each_direction_is_measured_in_its_own_frame():
+    """The large room as source, the small one as target in a frame turned 90° and
+    shifted (T maps the source onto it): no source wall stands on the target's open
+    floor, and the target's walls, brought back by T^-1, stand on the source's as at
+    the identity (24 of 120): 0.2. Moving them by T instead would put them elsewhere."""
+    big, small = _room(4.0, 3.0), _room(3.0, 3.0)
+    T = np.eye(4)
+    T[:3, :3] = [[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]]
+    T[:3, 3] = [5.0, -2.0, 0.0]
+    turned = (small[0] @ T[:3, :3].T + T[:3, 3], small[1])
+    A, B = LabelledCloud(*big, voxel=0.0), LabelledCloud(*turned, voxel=0.0)
+    assert walls_on_floor(*big, T, open_floor(*turned, None, ON)) == 0.0
+    assert wall_contradiction(A, B, T, None, None, ON) == pytest.approx(0.2)
+    assert walls_on_floor(*turned, T, open_floor(*big, None, ON)) != pytest.approx(0.2)
+
+
+def test_open_floors_are_kept_per_config_and_up():
+    """A cloud keeps one open floor per (up, cell, margin, close): asking with another
+    margin gives that margin's answer, not the first one's."""
+    left = _room(4.0, 3.0, keep=lambda x, y: x < 2.4)
+    right = _room(4.0, 3.0, keep=lambda x, y: x > 1.6)
+    T = np.eye(4)
+    T[0, 3] = 2.0
+    wide = WallsConfig(max_share=0.02, margin=0.0)
+    A, B = LabelledCloud(*left, voxel=0.0), LabelledCloud(*right, voxel=0.0)
+    first = wall_contradiction(A, B, T, None, None, ON)
+    second = wall_contradiction(A, B, T, None, None, wide)
+    fresh = wall_contradiction(LabelledCloud(*left, voxel=0.0),
+                               LabelledCloud(*right, voxel=0.0), T, None, None, wide)  # fmt: skip
+    assert second == fresh and second > first  # no erosion: more of the wall on floor
+
+
+def test_floor_points_that_are_not_finite_are_ignored():
+    pts, labels = _room(4.0, 3.0)
+    pts = pts.copy()
+    pts[0] = np.nan
+    f = open_floor(pts, labels, None, ON)
+    assert f is not None and int(f.mask.sum()) == 34 * 24

@@ -19,7 +19,7 @@ import numpy as np
 from ..geometry import pose_error
 from ..matching.config import DEFAULT, GRAPH, PAPER, MatchConfig
 from ..matching.icp import LabelledCloud
-from ..matching.index import Decision, PlaceIndex, Scores
+from ..matching.index import Decision, PlaceIndex, Scores, limit_walk_threads
 from ..matching.matcher import ListStore, Matcher
 from ..types import ScanDescription
 
@@ -195,6 +195,8 @@ class _LeaveOneOut:
 
     def __call__(self, i: int) -> dict[str, QueryOutcome]:
         if self._index is None:
+            if self.threads == 1:  # one of several workers: one core each
+                limit_walk_threads(1)
             self._index = PlaceIndex.from_places(self.places)
         index, places = self._index, self.places
         store = ListStore(places, self.clouds)

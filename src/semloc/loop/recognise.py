@@ -187,8 +187,8 @@ def recognise(
     rival = 0.0
     for i, r in decision.screened.items():
         row = int(rows[i])
-        if groups[i] == groups[best]:
-            continue
+        if groups[i] == groups[best] or i in decision.contradicted:
+            continue  # a look-alike the wall-through-floor test ruled out is no rival
         if _same_place(store.anchors[row] @ r.pose, where, cfg.same_place_m, cfg.same_place_deg):
             continue
         rival = max(rival, _overlap(r))

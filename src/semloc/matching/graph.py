@@ -111,13 +111,13 @@ def node_similarity(
     return np.where(same, s, 0.0)
 
 
-def _query_side(query: Objects, radius: float, prepared: dict | None, what: str, make):
+def _query_side(query: Objects, radius: float, prepared: dict | None, what: object, make):
     """``make()``, kept in ``prepared`` (a dict that lives as long as one query, None:
-    nothing kept) under ``(what, radius)``: what a query contributes to every
-    candidate's match is computed once."""
+    nothing kept) under ``(what, radius, the query's identity)``: what a query
+    contributes to every candidate's match is computed once."""
     if prepared is None:
         return make()
-    key = (what, radius)
+    key = (what, radius, id(query))
     if key not in prepared:
         prepared[key] = make()
     return prepared[key]
@@ -163,7 +163,8 @@ def match_graphs(
         return empty
     cq = np.asarray(query.centers, dtype=np.float64)
     cc = np.asarray(candidate.centers, dtype=np.float64)
-    hq, dq_all = _query_side(query, config.radius, prepared, "links",
+    up_key = None if up_query is None else tuple(np.asarray(up_query, float).ravel().tolist())
+    hq, dq_all = _query_side(query, config.radius, prepared, ("links", up_key),
                              lambda: (_heights(query, up_query), _distances(cq)))  # fmt: skip
     hc = _heights(candidate, up_candidate)
     dq = dq_all[np.ix_(qi, qi)]

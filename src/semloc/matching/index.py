@@ -124,7 +124,7 @@ def _column_dots(csc: sp.csc_matrix, w: np.ndarray, cols: np.ndarray) -> np.ndar
     m = csc.shape[0]
     args = (csc.indptr, csc.indices, np.asarray(csc.data, np.float64),
             np.ascontiguousarray(cols, np.int64), np.ascontiguousarray(w, np.float64))  # fmt: skip
-    if m < _SPLIT_ROWS or not csc.has_sorted_indices or (os.cpu_count() or 1) < 2:
+    if m < _SPLIT_ROWS or not csc.has_sorted_indices or walk_threads() < 2:
         return kernels.column_dots(*args, m)
     out = np.zeros(m, np.float64)
     half = m // 2
@@ -139,6 +139,26 @@ def _column_dots(csc: sp.csc_matrix, w: np.ndarray, cols: np.ndarray) -> np.ndar
 _SPLIT_ROWS = 20_000
 _POOL: list = []
 _POOL_LOCK = threading.Lock()
+_WALK_THREADS: list[int] = []  # set by limit_walk_threads; empty: the usable cores, <= 2
+
+
+def walk_threads() -> int:
+    """Threads the inverted index is walked on in this process: 2 where 2 cores are
+    usable (this process's CPU affinity), unless :func:`limit_walk_threads` said 1."""
+    if _WALK_THREADS:
+        return _WALK_THREADS[0]
+    try:
+        cores = len(os.sched_getaffinity(0))
+    except AttributeError:  # not on Linux
+        cores = os.cpu_count() or 1
+    return min(2, cores)
+
+
+def limit_walk_threads(n: int) -> None:
+    """Walk the inverted index on at most ``n`` threads in this process (1: one walk;
+    a process that is one of several query workers sets it, so that N workers use N
+    cores)."""
+    _WALK_THREADS[:] = [max(1, min(2, int(n)))]
 
 
 def _split_pool():
@@ -149,6 +169,18 @@ def _split_pool():
 
             _POOL.append(ThreadPoolExecutor(max_workers=1, thread_name_prefix="semloc-index"))
         return _POOL[0]
+
+
+def _forget_pool_after_fork() -> None:
+    """A forked child inherits the pool but not its thread (a walk handed to it would
+    never finish): the child starts a pool of its own when it needs one."""
+    global _POOL_LOCK
+    _POOL_LOCK = threading.Lock()
+    _POOL.clear()
+
+
+if hasattr(os, "register_at_fork"):
+    os.register_at_fork(after_in_child=_forget_pool_after_fork)
 
 
 def _stacked(head: sp.csr_matrix, blocks: list[sp.csr_matrix]) -> sp.csr_matrix:
@@ -310,7 +342,8 @@ class Decision:
     verification / verified: set by the verify stage of
     :class:`semloc.matching.matcher.Matcher`; refinement: by its align stage (which, for
     ``align.method == "dense"``, also sets ``screened``: the
-    coarse ICP result of every candidate it aligned).
+    coarse ICP result of every candidate it aligned, and ``contradicted``: those of them
+    the wall-through-floor test ruled out, with their shares).
     """
 
     best: int | None
@@ -327,6 +360,8 @@ class Decision:
     screened: dict[int, Any] = field(default_factory=dict)  # candidate -> IcpResult (dense)
     shared: float = float("nan")  # space shared with ``best`` once aligned (dense)
     walls: float = float("nan")  # wall-through-floor share with ``best`` (dense, test on)
+    # candidate -> its share, for the screened alignments the wall test ruled out (dense)
+    contradicted: dict[int, float] = field(default_factory=dict)
 
 
 @dataclass

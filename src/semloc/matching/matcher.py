@@ -392,14 +392,6 @@ class Matcher:
                 if r is not None:
                     screened[i] = r
 
-        screen(first)
-        if rest and weak_shortlist(screened, groups, cfg.align.widen_below):
-            screen(rest)
-        if not screened:
-            v = d.verification
-            ok = v is not None and v.fraction >= acc.min_fraction
-            return replace(d, accepted=bool(d.accepted and ok))
-
         def contradiction(i: int, pose: np.ndarray) -> float:
             if not acc.walls.on:
                 return 0.0
@@ -409,8 +401,22 @@ class Matcher:
 
         # candidates whose walls stand on the other side's open floor are out: neither
         # the best place nor a runner-up (a look-alike of another size or shape)
-        walls = {i: contradiction(i, r.pose) for i, r in screened.items()}
-        usable = {i: r for i, r in screened.items() if walls[i] <= acc.walls.max_share}
+        walls: dict[int, float] = {}
+
+        def usable_now() -> dict[int, IcpResult]:
+            for i, r in screened.items():
+                if i not in walls:
+                    walls[i] = contradiction(i, r.pose)
+            return {i: r for i, r in screened.items() if walls[i] <= acc.walls.max_share}
+
+        screen(first)
+        if rest and weak_shortlist(usable_now(), groups, cfg.align.widen_below):
+            screen(rest)
+        if not screened:
+            v = d.verification
+            ok = v is not None and v.fraction >= acc.min_fraction
+            return replace(d, accepted=bool(d.accepted and ok))
+        usable = usable_now()
         pool = usable or screened
         best_i = max(pool, key=lambda i: (_overlap(pool[i]), -i))
         if usable:
@@ -440,6 +446,7 @@ class Matcher:
             screened=screened,
             shared=shared,
             walls=wall_share if acc.walls.on else float("nan"),
+            contradicted={i: w for i, w in walls.items() if w > acc.walls.max_share},
         )
 
     def align_clouds(

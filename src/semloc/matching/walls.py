@@ -10,8 +10,8 @@ size or shape, while the walls of a second view of the same room stand where the
 ends, on no floor either side saw (a part that only one side saw contradicts nothing).
 
 Each cloud's floor points are projected along its ``up`` onto a grid of ``cell``
-metres; holes in the floor up to ``close`` metres (furniture standing on it, sparse
-points) are closed, and the floor is eroded by ``margin`` metres, so that what is left
+metres; holes in the floor up to twice ``close`` metres wide (furniture standing on it,
+sparse points) are closed, and the floor is eroded by ``margin`` metres, so that what is left
 (the *open floor*) is floor seen well inside the room. The test moves one side's wall
 points into the other's frame and counts those above its open floor:
 
@@ -40,8 +40,10 @@ class WallsConfig:
     side's wall points stands on the other side's open floor (1: the test is off);
     cell: grid cell, metres; margin: the floor is eroded by this much, metres (walls
     seen a little inside the other side's floor, by alignment error or the floor points
-    running up to a wall, do not count); close: holes in the floor up to about this
-    size, metres, are filled first (the footprint of furniture, sparse points)."""
+    running up to a wall, do not count); close: the radius of the closing that fills
+    holes in the floor first, metres (``round(close / cell)`` steps of dilation then
+    erosion: holes up to twice this wide are filled; the footprint of furniture, sparse
+    points)."""
 
     max_share: float = 1.0
     cell: float = 0.1
@@ -93,6 +95,7 @@ def open_floor(
     check_shape("labels", labels, (len(points),))
     frame = plane_frame(up)
     floor = points[labels == FLOOR] @ frame[:2].T
+    floor = floor[np.isfinite(floor).all(axis=1)]
     if len(floor) == 0:
         return None
     cell = config.cell

@@ -12,6 +12,7 @@ from semloc.matching.icp import LabelledCloud
 from semloc.matching.walls import (
     WallsConfig,
     open_floor,
+    trusted_floor,
     wall_contradiction,
     walls_on_floor,
 )
@@ -128,13 +129,13 @@ def test_open_floors_are_kept_per_config_and_up():
     right = _room(4.0, 3.0, keep=lambda x, y: x > 1.6)
     T = np.eye(4)
     T[0, 3] = 2.0
-    wide = WallsConfig(max_share=0.02, margin=0.0)
+    wide = WallsConfig(max_share=0.02, margin=0.1)
     A, B = LabelledCloud(*left, voxel=0.0), LabelledCloud(*right, voxel=0.0)
     first = wall_contradiction(A, B, T, None, None, ON)
     second = wall_contradiction(A, B, T, None, None, wide)
     fresh = wall_contradiction(LabelledCloud(*left, voxel=0.0),
                                LabelledCloud(*right, voxel=0.0), T, None, None, wide)  # fmt: skip
-    assert second == fresh and second > first  # no erosion: more of the wall on floor
+    assert second == fresh and second > first  # less erosion: more of the wall on floor
 
 
 def test_floor_points_that_are_not_finite_are_ignored():
@@ -143,3 +144,22 @@ def test_floor_points_that_are_not_finite_are_ignored():
     pts[0] = np.nan
     f = open_floor(pts, labels, None, ON)
     assert f is not None and int(f.mask.sum()) == 34 * 24
+
+
+def test_a_cloud_whose_own_walls_stand_on_its_floor_is_not_trusted():
+    """The 4 x 3 m room with a 2 m partition labelled wall across it (x = 3.5, y = 0.5 ..
+    2.5, a point every 10 cm: 20 of its 160 wall points on its own open floor, 0.125 >
+    max_self 0.01): its open floor is not used, so the smaller room's wall that stood on
+    it (0.2 above) contradicts nothing; the partition lies beyond the smaller room."""
+    pts, labels = _room(4.0, 3.0)
+    part = np.column_stack([np.full(20, 3.5), np.arange(0.55, 2.5, 0.1), np.ones(20)])
+    pts, labels = np.vstack([pts, part]), np.r_[labels, np.full(20, WALL)]
+    assert walls_on_floor(pts, labels, np.eye(4), open_floor(pts, labels, None, ON)) > 0.1
+    assert trusted_floor(pts, labels, None, ON) is None
+    assert trusted_floor(*_room(4.0, 3.0), None, ON) is not None
+    small = _room(3.0, 3.0)
+    A, B = LabelledCloud(*small, voxel=0.0), LabelledCloud(pts, labels, voxel=0.0)
+    assert wall_contradiction(A, B, np.eye(4), None, None, ON) == 0.0
+    # trusting every floor again (max_self 1), the partition room's floor is used
+    lax = WallsConfig(max_share=0.02, max_self=1.0)
+    assert wall_contradiction(A, B, np.eye(4), None, None, lax) > 0.1

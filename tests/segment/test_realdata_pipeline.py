@@ -59,3 +59,11 @@ def test_real_frames_segment_fuse_describe(tmp_path, capsys):
     place = json.loads((scan / "place.json").read_text())
     assert place["format"].startswith("semloc-place")
     assert sum(place["bosw"]) > 0
+    # matched against itself in a database, the real scan is accepted: its segmentation
+    # stands many of its own wall points on its own floor (about 12% here), so the
+    # wall-through-floor test does not trust its floor and contradicts nothing
+    db = tmp_path / "db.sqlite"
+    _run(capsys, "db", "add", db, scan)
+    doc = _run(capsys, "db", "query", db, scan, "--json")
+    assert doc["accepted"] and doc["match_scan"] == "fr1-rpy"
+    assert doc["refinement"]["walls"] == 0.0

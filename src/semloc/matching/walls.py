@@ -19,7 +19,10 @@ points into the other's frame and counts those above its open floor:
 
 and the larger of ``share(source on target)`` and ``share(target on source)`` is the
 contradiction of the pair; a match is refused when it exceeds
-:attr:`WallsConfig.max_share`.
+:attr:`WallsConfig.max_share`. A cloud whose own walls stand on its own open floor
+(``share(A on A)`` above :attr:`WallsConfig.max_self`: an up that is not gravity's, a
+partition or a cabinet labelled wall in the middle of a room) is not trusted: its open
+floor counts as none, and it contradicts nothing.
 """
 
 from __future__ import annotations
@@ -43,12 +46,17 @@ class WallsConfig:
     running up to a wall, do not count); close: the radius of the closing that fills
     holes in the floor first, metres (``round(close / cell)`` steps of dilation then
     erosion: holes up to twice this wide are filled; the footprint of furniture, sparse
-    points)."""
+    points); max_self: a cloud whose own wall points stand on its own open floor for more
+    than this share is not trusted, and its open floor is not used (an up that is not
+    gravity's projects walls onto the floor, and a real segmentation may label a
+    partition, or a cabinet, as wall in the middle of the floor: the test then knows
+    nothing about that cloud; simulated scans stay under 0.008)."""
 
     max_share: float = 1.0
     cell: float = 0.1
     margin: float = 0.3
     close: float = 0.2
+    max_self: float = 0.01
 
     def __post_init__(self) -> None:
         from ..configs import check
@@ -57,6 +65,7 @@ class WallsConfig:
         check(0 <= share <= 1, f"accept.walls.max_share={share!r} must lie in [0, 1]")
         check(self.cell > 0, "accept.walls.cell must be > 0")
         check(self.margin >= 0 and self.close >= 0, "accept.walls margin and close must be >= 0")
+        check(0 <= self.max_self <= 1, "accept.walls.max_self must lie in [0, 1]")
 
     @property
     def on(self) -> bool:
@@ -143,12 +152,24 @@ def wall_contradiction(source, target, pose: np.ndarray, up_source, up_target,
     return max(a, b)
 
 
+def trusted_floor(
+    points: np.ndarray, labels: np.ndarray, up: np.ndarray | None, config: WallsConfig
+) -> OpenFloor | None:
+    """:func:`open_floor` of a cloud, or None when its own walls stand on it for more
+    than ``config.max_self`` of them (:class:`WallsConfig`): a floor the test cannot
+    trust."""
+    floor = open_floor(points, labels, up, config)
+    if floor is not None and walls_on_floor(points, labels, np.eye(4), floor) > config.max_self:
+        return None
+    return floor
+
+
 def _kept_floor(cloud, up, config: WallsConfig) -> OpenFloor | None:
-    """:func:`open_floor` of a labelled cloud, computed once per up and config and kept
-    in its ``memo``."""
-    u = None if up is None else tuple(np.round(np.asarray(up, float), 9))
-    key = ("open_floor", u, config.cell, config.margin, config.close)
+    """:func:`trusted_floor` of a labelled cloud, computed once per up and config and
+    kept in its ``memo``."""
+    u = None if up is None else tuple(np.round(np.asarray(up, float), 9).tolist())
+    key = ("open_floor", u, config.cell, config.margin, config.close, config.max_self)
     memo = cloud.memo
     if key not in memo:
-        memo[key] = open_floor(cloud.points, cloud.labels, up, config)
+        memo[key] = trusted_floor(cloud.points, cloud.labels, up, config)
     return memo[key]

@@ -354,9 +354,13 @@ class Matcher:
         aligned (:meth:`align_clouds`, seeded also by its RANSAC pose); the
         best-overlapping one is refined by a full ICP and judged by
         :func:`accept_alignment` (its object and co-visible overlaps, and the runner-up
-        place's best screened one). When ``align.wide_top`` > ``align.top`` and the first
-        places' alignments are weak (:func:`weak_shortlist`), the next places up to
-        ``wide_top`` are aligned too. No candidate cloud: the object check."""
+        place's best screened one). An alignment the wall-through-floor test contradicts
+        (:mod:`semloc.matching.walls`, ``accept.walls``) is neither the best nor a
+        runner-up, at its screened pose, and the best is tested again at the full ICP's;
+        every alignment contradicted: a new place. When ``align.wide_top`` >
+        ``align.top`` and the first places' uncontradicted alignments are weak
+        (:func:`weak_shortlist`), the next places up to ``wide_top`` are aligned too. No
+        candidate cloud: the object check."""
         cfg, acc = self.config, self.config.accept
         if cfg.shortlist.graph_top > 0:
             graph = d.score

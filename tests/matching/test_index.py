@@ -503,3 +503,24 @@ def test_walk_threads_follow_the_limit():
         assert I.walk_threads() == 2
     finally:
         I._WALK_THREADS[:] = saved
+
+
+def test_postings_walk_of_unsorted_postings_equals_scipy():
+    """A csc whose postings are not sorted by row is sorted first (the walk cuts row
+    ranges by binary search): still scipy's numbers, whole or split."""
+    from semloc.matching import index as I
+
+    rng = np.random.default_rng(3)
+    A = sp.random(60, 7, density=0.5, format="csc", random_state=rng)
+    for c in range(7):  # reverse each column's postings
+        a, b = A.indptr[c], A.indptr[c + 1]
+        A.indices[a:b], A.data[a:b] = A.indices[a:b][::-1].copy(), A.data[a:b][::-1].copy()
+    A.has_sorted_indices = False
+    cols, x = np.array([3, 0, 6, 3]), rng.normal(size=7)
+    with I.numpy_postings():
+        want = I._column_dots(A, x, cols)
+    np.testing.assert_array_equal(I._column_dots(A, x, cols), want)
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setattr(I, "_SPLIT_ROWS", 2)
+        patch.setattr(I, "walk_threads", lambda: 2)
+        np.testing.assert_array_equal(I._column_dots(A, x, cols), want)

@@ -8,25 +8,13 @@ from numba import njit
 
 
 @njit(nogil=True, cache=True)
-def column_dots(indptr, indices, data, cols, w, m):  # pragma: no cover
-    """(m,) ``sum_j A[:, j] * w[j]`` over the columns ``cols`` of a csc matrix A
-    (indptr, indices, data; m rows): the postings of each column walked in turn, the
-    same additions in the same order as slicing the columns out and multiplying (so the
-    same numbers, bit for bit), without the sliced copy."""
-    out = np.zeros(m, np.float64)
-    for c in cols:
-        wc = w[c]
-        for k in range(indptr[c], indptr[c + 1]):
-            out[indices[k]] += data[k] * wc
-    return out
-
-
-@njit(nogil=True, cache=True)
 def column_dots_rows(indptr, indices, data, cols, w, lo, hi, out):  # pragma: no cover
-    """:func:`column_dots` for the rows ``lo <= i < hi`` only, added into ``out`` (m,):
-    each column's postings (sorted by row) are cut to that range by binary search, so
-    two calls on disjoint ranges, on two threads, touch disjoint entries of ``out`` and
-    make, row by row, the same additions in the same order as one whole walk."""
+    """``out[i] += sum_j A[i, j] * w[j]`` over the columns ``cols`` of a csc matrix A
+    (indptr, indices, data) for the rows ``lo <= i < hi``: the postings of each column
+    walked in turn, the same additions in the same order as slicing the columns out and
+    multiplying (so the same numbers, bit for bit), without the sliced copy. Each
+    column's postings (sorted by row) are cut to the range by binary search, so two calls
+    on disjoint ranges, on two threads, touch disjoint entries of ``out``."""
     for c in cols:
         start, end = indptr[c], indptr[c + 1]
         a = start + np.searchsorted(indices[start:end], lo)

@@ -117,16 +117,20 @@ def _column_dots(csc: sp.csc_matrix, w: np.ndarray, cols: np.ndarray) -> np.ndar
     """(M,) ``csc[:, cols] @ w[cols]``: one compiled walk over the postings of the
     columns with numba (on two threads, each over half of the rows, for an index of
     :data:`_SPLIT_ROWS` rows or more), else scipy's column gather and product: the same
-    sums in the same order, so the same numbers either way."""
+    sums in the same order, so the same numbers either way (a row's sum runs over the
+    columns in ``cols`` order, however each column's postings are stored)."""
     kernels = _KERNELS.get()
     if kernels is None or _KERNELS.switched_off:
         return np.asarray(csc[:, cols] @ w[cols], dtype=np.float64).ravel()
     m = csc.shape[0]
+    if not csc.has_sorted_indices:  # the row ranges need postings sorted by row
+        csc = csc.sorted_indices()
     args = (csc.indptr, csc.indices, np.asarray(csc.data, np.float64),
             np.ascontiguousarray(cols, np.int64), np.ascontiguousarray(w, np.float64))  # fmt: skip
-    if m < _SPLIT_ROWS or not csc.has_sorted_indices or walk_threads() < 2:
-        return kernels.column_dots(*args, m)
     out = np.zeros(m, np.float64)
+    if m < _SPLIT_ROWS or walk_threads() < 2:
+        kernels.column_dots_rows(*args, 0, m, out)
+        return out
     half = m // 2
     other = _split_pool().submit(kernels.column_dots_rows, *args, half, m, out)
     kernels.column_dots_rows(*args, 0, half, out)

@@ -33,7 +33,7 @@ import numpy as np
 from scipy import ndimage
 
 from ..errors import check_shape
-from ..geometry import plane_frame
+from ..geometry import plane_frame, transform
 from ..labels import FLOOR, WALL
 
 
@@ -132,8 +132,7 @@ def walls_on_floor(
     walls = np.asarray(points, np.float64)[np.asarray(labels).ravel() == WALL]
     if floor is None or len(walls) == 0:
         return 0.0
-    moved = walls @ pose[:3, :3].T + pose[:3, 3]
-    return float(floor.covers(moved).mean())
+    return float(floor.covers(transform(pose, walls)).mean())
 
 
 def wall_contradiction(source, target, pose: np.ndarray, up_source, up_target,

@@ -272,3 +272,20 @@ def test_logit_of_equals_logit_of_the_feature_matrix():
     np.testing.assert_allclose(
         logit_of(z, zs, w, -1.5), logit(candidate_features(z, zs), w, -1.5), rtol=1e-12
     )
+
+
+def test_logit_folded_equals_logit_of_the_standard_scores():
+    from semloc.matching.calibrate import logit_folded, logit_of
+    from semloc.matching.likelihood import zscore
+
+    rng = np.random.default_rng(5)
+    z = {d: rng.random(50) for d in ("bosw", "boswp", "boswd")}
+    z["boswd"][:] = 0.25  # sigma 0: its standard score is 0, its cosine still counts
+    stats = {d: (float(v.mean()), float(v.std())) for d, v in z.items()}
+    zs = {d: zscore(v, *stats[d]) for d, v in z.items()}
+    w = rng.normal(size=6)
+    got = logit_folded(z, stats, w, -1.5)
+    np.testing.assert_allclose(got, logit_of(z, zs, w, -1.5), rtol=1e-12, atol=1e-12)
+    # hand value for one row: bias + sum of w * feature
+    x = [z["bosw"][3], z["boswp"][3], 0.25, zs["bosw"][3], zs["boswp"][3], 0.0]
+    assert got[3] == pytest.approx(-1.5 + float(np.dot(w, x)), abs=1e-12)

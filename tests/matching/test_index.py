@@ -524,3 +524,22 @@ def test_postings_walk_of_unsorted_postings_equals_scipy():
         patch.setattr(I, "_SPLIT_ROWS", 2)
         patch.setattr(I, "walk_threads", lambda: 2)
         np.testing.assert_array_equal(I._column_dots(A, x, cols), want)
+
+
+def test_scores_computed_on_use_equal_the_eq_4_5_6_arrays():
+    from semloc.matching.likelihood import joint_likelihood, zscore
+
+    rng = np.random.default_rng(3)
+    z = {"bosw": rng.random(40), "boswp": rng.random(40) ** 3, "boswd": np.zeros(40)}
+    s = Scores(np.arange(40), z)
+    stats = {d: (float(v.mean()), float(v.std())) for d, v in z.items()}
+    L = {d: likelihood(v, *stats[d]) for d, v in z.items()}
+    assert (L["bosw"] > 1).any() and (L["bosw"] == 1).any()  # both branches of Eq. 4/5
+    for r in range(40):  # the per-row numbers are the arrays' numbers, bit for bit
+        for d in z:
+            assert s.likelihood_at(d, r) == L[d][r]
+        assert s.joint_at(r) == L["bosw"][r] * L["boswp"][r]
+    np.testing.assert_array_equal(s.L_joint, joint_likelihood(L["bosw"], L["boswp"]))
+    np.testing.assert_array_equal(s.zs["bosw"], zscore(z["bosw"], *stats["bosw"]))
+    np.testing.assert_array_equal(s.zs["boswd"], np.zeros(40))  # sigma 0
+    assert s.likelihood_at("boswd", 0) == 1.0  # mu 0: nothing is remarkable

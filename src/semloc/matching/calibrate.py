@@ -47,6 +47,34 @@ def logit_of(
     return out
 
 
+def logit_folded(
+    z: dict[str, np.ndarray],
+    stats: dict[str, tuple[float | None, float | None]],
+    weights: Sequence[float],
+    bias: float,
+) -> np.ndarray:
+    """``logit_of(z, zs, weights, bias)`` with each standard score folded into its
+    similarity's weight: ``w z + w' (z - mu) / sigma = (w + w' / sigma) z - w' mu /
+    sigma``, so one multiply-add per descriptor over the M candidates and no standard
+    scores (equal to ``logit_of`` up to rounding). stats: per descriptor (mu, sigma);
+    a standard score is 0 where sigma <= 0, as :func:`~semloc.matching.likelihood.zscore`
+    has it."""
+    n = len(DESCRIPTOR_ORDER)
+    w_z, w_s = weights[:n], weights[n:]
+    coef, const = [], float(bias)
+    for d, wz, ws in zip(DESCRIPTOR_ORDER, w_z, w_s):
+        mu, sigma = stats[d]
+        a = float(wz)
+        if sigma is not None and sigma > 0:
+            a += float(ws) / sigma
+            const -= float(ws) * mu / sigma
+        coef.append(a)
+    out = np.full(len(z[DESCRIPTOR_ORDER[0]]), const)
+    for d, a in zip(DESCRIPTOR_ORDER, coef):
+        out += a * z[d]
+    return out
+
+
 def sigmoid(x: np.ndarray | float) -> np.ndarray:
     return 1.0 / (1.0 + np.exp(-np.asarray(x, dtype=np.float64)))
 

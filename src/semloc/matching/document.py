@@ -36,8 +36,8 @@ def query_document(match: Any) -> dict[str, Any]:
         scan, place, _ = names[int(r)]
         c: dict[str, Any] = {"scan": scan, "place": place}
         c.update({f"z_{short[d]}": float(z[r]) for d, z in scores.z.items()})
-        c.update({f"L_{short[d]}": float(v[r]) for d, v in scores.L.items()})
-        c["L"] = float(scores.L_joint[r])
+        c.update({f"L_{short[d]}": scores.likelihood_at(d, r) for d in scores.z})
+        c["L"] = scores.joint_at(r)
         c["score"] = float(decision.score[r])
         if r in decision.verified:
             v = decision.verified[r]

@@ -22,7 +22,7 @@ from .._optional import OptionalKernels
 from ..labels import N_WORDS
 from ..labels.vocab import BOSWD_DIM
 from ..types import ScanDescription
-from .calibrate import logit_of, sigmoid
+from .calibrate import logit_folded, logit_of, sigmoid
 from .config import ALL_DESCRIPTORS, MatchConfig, RankConfig
 from .likelihood import best_two_by_group, joint_likelihood, likelihood, ratio_test, zscore
 from .tfidf import idf_weights
@@ -368,19 +368,76 @@ class Decision:
     contradicted: dict[int, float] = field(default_factory=dict)
 
 
-@dataclass
 class Scores:
     """Similarities and likelihoods of one query against the candidate rows.
 
-    rows: (M,) index rows the arrays refer to (all rows but an excluded one); z, L: per
-    descriptor (M,) similarity and Eq. 4/5 likelihood; L_joint (M,) = Eq. 6.
+    rows: (M,) index rows the arrays refer to (all rows but an excluded one); z: per
+    descriptor (M,) similarity; stats: per descriptor (mu, sigma), the mean and
+    population standard deviation of its z over the M rows (None when M = 0).
+
+    L (per descriptor (M,) Eq. 4/5 likelihood), L_joint ((M,) Eq. 6) and zs (per
+    descriptor (M,) standard score) are computed from z and stats on first use and kept:
+    a query ranked by the calibrated logit needs them only at the few rows it reports
+    (:meth:`joint_at`), not over all M. Hand-made scores may pass them instead of stats.
     """
 
-    rows: np.ndarray
-    z: dict[str, np.ndarray]
-    L: dict[str, np.ndarray]
-    L_joint: np.ndarray
-    zs: dict[str, np.ndarray] = field(default_factory=dict)
+    def __init__(
+        self,
+        rows: np.ndarray,
+        z: dict[str, np.ndarray],
+        L: dict[str, np.ndarray] | None = None,
+        L_joint: np.ndarray | None = None,
+        zs: dict[str, np.ndarray] | None = None,
+        stats: dict[str, tuple[float | None, float | None]] | None = None,
+    ) -> None:
+        self.rows = rows
+        self.z = z
+        self.stats = stats
+        self._L, self._L_joint, self._zs = L, L_joint, zs
+
+    def _stats(self, d: str) -> tuple[float | None, float | None]:
+        if self.stats is None:
+            self.stats = {k: _mean_std(v) for k, v in self.z.items()}
+        return self.stats[d]
+
+    @property
+    def L(self) -> dict[str, np.ndarray]:
+        if self._L is None:
+            self._L = {d: likelihood(v, *self._stats(d)) for d, v in self.z.items()}
+        return self._L
+
+    @property
+    def L_joint(self) -> np.ndarray:
+        if self._L_joint is None:
+            self._L_joint = joint_likelihood(self.L["bosw"], self.L["boswp"])
+        return self._L_joint
+
+    @property
+    def zs(self) -> dict[str, np.ndarray]:
+        if self._zs is None:
+            self._zs = {d: zscore(v, *self._stats(d)) for d, v in self.z.items()}
+        return self._zs
+
+    def likelihood_at(self, d: str, r: int) -> float:
+        """Eq. 4/5 of descriptor ``d`` at row position ``r`` (the number ``L[d][r]``
+        holds, without computing all M)."""
+        if self._L is not None:
+            return float(self._L[d][r])
+        mu, sigma = self._stats(d)
+        z = float(self.z[d][r])
+        if mu is None or mu <= 0:  # the scalar form of likelihood(): the same numbers
+            return 1.0
+        return (z - sigma) / mu if z >= mu + sigma else 1.0
+
+    def joint_at(self, r: int) -> float:
+        """Eq. 6 at row position ``r`` (``L_joint[r]``)."""
+        if self._L_joint is not None:
+            return float(self._L_joint[r])
+        return self.likelihood_at("bosw", r) * self.likelihood_at("boswp", r)
+
+
+def _mean_std(z: np.ndarray) -> tuple[float | None, float | None]:
+    return (float(z.mean()), float(z.std())) if z.size else (None, None)
 
 
 class PlaceIndex:
@@ -472,7 +529,7 @@ class PlaceIndex:
         vecs = place_vectors(query, config.needed) if isinstance(query, ScanDescription) else query
         m = len(self)
         rows = np.arange(m) if exclude is None else np.delete(np.arange(m), exclude)
-        z, L, zs = {}, {}, {}
+        z, stats = {}, {}
         for d in config.needed:
             sim = self._desc[d].similarity(
                 np.asarray(vecs[d], dtype=np.float64), config.weighting, config.tf, exclude
@@ -480,10 +537,8 @@ class PlaceIndex:
             if exclude is not None:
                 sim = sim[rows]
             z[d] = sim
-            mu, sigma = (float(sim.mean()), float(sim.std())) if sim.size else (None, None)
-            L[d] = likelihood(sim, mu, sigma)
-            zs[d] = zscore(sim, mu, sigma)
-        return Scores(rows, z, L, joint_likelihood(L["bosw"], L["boswp"]), zs)
+            stats[d] = _mean_std(sim)
+        return Scores(rows, z, stats=stats)
 
     def decide(self, scores: Scores, config: MatchConfig, top_k: int = 5) -> Decision:
         """Apply ``config``'s fusion and acceptance rule to ``scores``."""
@@ -511,6 +566,8 @@ def fused_score(scores: Scores, config: RankConfig) -> np.ndarray:
             out = out * scores.L[d]
         return out
     if config.fusion == "logistic":
+        if scores.stats is not None:
+            return logit_folded(scores.z, scores.stats, config.weights, config.bias)
         return logit_of(scores.z, scores.zs, config.weights, config.bias)
     return sum(scores.zs[d] for d in config.descriptors)
 
@@ -535,8 +592,8 @@ def decide(scores: Scores, groups: np.ndarray, config: MatchConfig, top_k: int =
     if score.size == 0:
         return Decision(None, None, False, 1.0, 0.0, score, np.empty(0, np.int64))
     best, second = best_two_by_group(score, groups)
-    l_best = scores.L_joint[best]
-    l_second = scores.L_joint[second] if second is not None else 1.0
+    l_best = scores.joint_at(best)
+    l_second = scores.joint_at(second) if second is not None else 1.0
     joint_ratio = float(l_second / l_best) if l_best > 0 else 1.0
     s2 = float(score[second]) if second is not None else missing_runner_up(rank)
     margin = float(score[best] - s2)

@@ -535,8 +535,8 @@ class Matcher:
         else:
             second = d.second
         s2 = float(d.score[second]) if second is not None else missing_runner_up(self.config.rank)
-        l2 = float(scores.L_joint[second]) if second is not None else 1.0
-        lb = float(scores.L_joint[best_i])
+        l2 = scores.joint_at(second) if second is not None else 1.0
+        lb = scores.joint_at(best_i)
         order = [best_i] + [int(i) for i in d.order if i != best_i]
         return replace(
             d,

@@ -35,7 +35,29 @@ _MAX_DEPTH = 16  # configs nest a few levels; deeper JSON is not a config
 
 
 def to_json(config: Any) -> dict[str, Any]:
-    """The config tree as plain JSON values (nested dicts; tuples as lists)."""
+    """The config tree as plain JSON values (nested dicts; tuples as lists), a fresh
+    copy on every call. The values of the last few trees are kept, by identity (the
+    trees are frozen; every query echoes its config)."""
+    kept = _KEPT_JSON.get(id(config))
+    if kept is None or kept[0] is not config:
+        if len(_KEPT_JSON) >= 64:
+            _KEPT_JSON.clear()
+        kept = _KEPT_JSON[id(config)] = (config, _tree_to_json(config))
+    return _copied(kept[1])
+
+
+_KEPT_JSON: dict[int, tuple[Any, dict[str, Any]]] = {}
+
+
+def _copied(v: Any) -> Any:
+    if isinstance(v, dict):
+        return {k: _copied(x) for k, x in v.items()}
+    if isinstance(v, list):
+        return [_copied(x) for x in v]
+    return v
+
+
+def _tree_to_json(config: Any) -> dict[str, Any]:
     out: dict[str, Any] = {}
     for f in dataclasses.fields(config):
         out[f.name] = _value_to_json(getattr(config, f.name))
@@ -44,7 +66,7 @@ def to_json(config: Any) -> dict[str, Any]:
 
 def _value_to_json(v: Any) -> Any:
     if dataclasses.is_dataclass(v) and not isinstance(v, type):
-        return to_json(v)
+        return _tree_to_json(v)
     if isinstance(v, tuple | list):
         return [_value_to_json(x) for x in v]
     return v

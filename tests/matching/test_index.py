@@ -362,6 +362,17 @@ def test_match_config_tree_round_trips_through_json():
     assert deep.align.screen.samples == 700 and deep.align.icp == DEFAULT.align.icp
 
 
+def test_config_json_is_a_fresh_copy_of_each_tree():
+    doc = DEFAULT.to_json()
+    doc["rank"]["weights"].append(99.0)
+    doc["verify"]["top"] = -1
+    again = DEFAULT.to_json()  # the values a query echoes cannot be changed by a caller
+    assert again["verify"]["top"] == DEFAULT.verify.top
+    assert again["rank"]["weights"] == list(DEFAULT.rank.weights)
+    deep = DEFAULT.updated({"verify": {"top": 7}})
+    assert deep.to_json()["verify"]["top"] == 7 and DEFAULT.to_json()["verify"]["top"] != 7
+
+
 @pytest.mark.parametrize(
     "doc,message",
     [

@@ -332,8 +332,9 @@ def test_inlier_counts_hand_computed():
 @given(st.integers(0, 10_000))
 def test_compiled_verification_equals_the_numpy_one(seed):
     """A whole verification (hypotheses, inliers, refinement, one-to-one pairs) with the
-    compiled kernels and with numpy alone: the same pairs and the same pose, bit for
-    bit, on random object sets with a few shared words and a partial revisit."""
+    compiled kernels and with numpy alone: the same pairs and the same pose up to
+    rounding (the compiled search sums in loop order), on random object sets with a few
+    shared words and a partial revisit."""
     from semloc.matching import verify as V
 
     if V._KERNELS.get() is None:
@@ -358,7 +359,8 @@ def test_compiled_verification_equals_the_numpy_one(seed):
     if want.pose is None:
         assert got.pose is None
     else:
-        np.testing.assert_array_equal(got.pose, want.pose)
+        np.testing.assert_allclose(got.pose, want.pose, rtol=0, atol=1e-12)
+        assert got.rmse == pytest.approx(want.rmse, abs=1e-12)
 
 
 def test_scaled_distances_by_hand():

@@ -221,7 +221,7 @@ class Matcher:
         if clouds and cfg.align.method == "dense" and cfg.verify.top > 0:
             need = max(need, cfg.align.graph_top)
         if need > 0:
-            cands.prefetch(self._top_places(base.score, groups, need))
+            cands.prefetch(self._top_places(base.score, groups, need, cands))
         if cfg.shortlist.graph_top <= 0:
             return base, base
         score, matches = self._graph_scores(
@@ -261,7 +261,7 @@ class Matcher:
         if cfg.verify.top <= 0 or d.best is None:
             return d
         checks: list[tuple[int, Verification]] = []
-        for i in self._top_places(d.score, groups, cfg.verify.top):
+        for i in self._top_places(d.score, groups, cfg.verify.top, cands):
             c = cands.place(i)
             v = verify(
                 query.objects, c.objects, cfg.verify.ransac, up_query=query.up, up_candidate=c.up
@@ -503,15 +503,20 @@ class Matcher:
 
     # -- helpers
 
-    def _top_places(self, score: np.ndarray, groups: np.ndarray, k: int) -> list[int]:
-        return top_places(score, groups, k, self.config.shortlist.per_place)
+    def _top_places(
+        self, score: np.ndarray, groups: np.ndarray, k: int, cands: _Candidates | None = None
+    ) -> list[int]:
+        per_place = self.config.shortlist.per_place
+        if cands is None:
+            return top_places(score, groups, k, per_place)
+        return cands.ranking(score, groups, per_place).top(k)
 
     def _graph_scores(self, query, base_score, groups, cands, k: int):
         """Graph similarity of the ``k`` best places by ``base_score`` (``shortlist``
         scans each; -inf elsewhere) and the graph matches by candidate."""
         matches = {}
         prepared: dict = {}  # the query's side of every match, computed once
-        for i in self._top_places(base_score, groups, k):
+        for i in self._top_places(base_score, groups, k, cands):
             c = cands.place(i)
             matches[i] = match_graphs(
                 query.objects,
@@ -556,6 +561,15 @@ class _Candidates:
         self.store = store
         self.rows = rows
         self._places: dict[int, ScanDescription] = {}
+        self._rankings: list[PlaceRanking] = []
+
+    def ranking(self, score: np.ndarray, groups: np.ndarray, per_place: int) -> PlaceRanking:
+        """The places ranked by ``score`` (the very array), kept for this query."""
+        for r in self._rankings:
+            if r.score is score and r.groups is groups and r.per_place == per_place:
+                return r
+        self._rankings.append(PlaceRanking(score, groups, per_place))
+        return self._rankings[-1]
 
     def prefetch(self, positions: Sequence[int]) -> None:
         self.store.prefetch([int(self.rows[i]) for i in positions])
@@ -626,8 +640,35 @@ def top_places(score: np.ndarray, groups: np.ndarray, k: int, per_place: int = 3
     """Candidate indices of the ``k`` best places with up to ``per_place`` best scans of
     each (a place scanned several times is verified against each), best score first
     (ties by index). score, groups: (M,)."""
-    if score.size == 0 or k <= 0:
-        return []
+    return PlaceRanking(score, groups, per_place).top(k)
+
+
+class PlaceRanking:
+    """:func:`top_places` of one score array for any k: the places are found once, for
+    the largest k asked so far, and a smaller k takes the first of them (the stages of
+    one query ask for the best 10 places, then the best 3)."""
+
+    def __init__(self, score: np.ndarray, groups: np.ndarray, per_place: int) -> None:
+        self.score, self.groups, self.per_place = score, groups, per_place
+        self._places: list[int] = []  # place codes, best first
+        self._k = 0
+        self._scans: dict[int, list[int]] = {}  # place code -> its best scans
+
+    def top(self, k: int) -> list[int]:
+        if self.score.size == 0 or k <= 0:
+            return []
+        if k > self._k:
+            self._places, self._k = _first_places(self.score, self.groups, k), k
+        out: list[int] = []
+        for g in self._places[:k]:
+            if g not in self._scans:
+                self._scans[g] = _best_scans([g], self.groups, self.score, self.per_place)
+            out.extend(self._scans[g])
+        return sorted(out, key=lambda i: (-self.score[i], i))
+
+
+def _first_places(score: np.ndarray, groups: np.ndarray, k: int) -> list[int]:
+    """The place codes of the first ``k`` places met down the ranking by ``score``."""
     order = top_k_order(score, min(len(score), _PARTIAL_SORT_FACTOR * k + _PARTIAL_SORT_SLACK))
     if len(order) < len(score) and len({int(g) for g in groups[order]}) < k:
         order = np.argsort(-score, kind="stable")
@@ -638,8 +679,7 @@ def top_places(score: np.ndarray, groups: np.ndarray, k: int, per_place: int = 3
             chosen.append(g)
             if len(chosen) == k:
                 break
-    out = _best_scans(chosen, groups, score, per_place)
-    return sorted(out, key=lambda i: (-score[i], i))
+    return chosen
 
 
 def accept_alignment(

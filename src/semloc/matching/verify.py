@@ -195,6 +195,14 @@ def _verify(
             return none
         return _score(r, t, corr, qc, cc, same, tol, config, m, n, none)
     a, b = _pair_draws(k, config.hypotheses, config.seed)
+    kernels = _KERNELS.get()
+    if kernels is not None and not _KERNELS.switched_off:
+        qi, cj = np.ascontiguousarray(corr[:, 0]), np.ascontiguousarray(corr[:, 1])
+        found, r1, t1 = kernels.ransac_yaw(
+            np.ascontiguousarray(qc, np.float64), np.ascontiguousarray(cc, np.float64),
+            qi, cj, a, b, same, tol, tol[qi, cj], float(config.min_span), float(config.tol),
+        )  # fmt: skip
+        return _result(r1, t1, qc, cc, same, tol, m, n) if found else none
     (i1, j1), (i2, j2) = corr[a].T, corr[b].T
     vq = (qc[i2] - qc[i1])[:, :2]
     vc = (cc[j2] - cc[j1])[:, :2]
@@ -248,13 +256,19 @@ def _score(r, t, corr, qc, cc, same, tol, config, m, n, none) -> Verification:
         if new_mask[0].sum() < mask.sum():
             break
         mask, near, r[h], t[h] = new_mask[0], new_near[0], rr, tt
+    return _result(r[h], t[h], qc, cc, same, tol, m, n)
+
+
+def _result(r, t, qc, cc, same, tol, m, n) -> Verification:
+    """The verification of the pose r (3, 3), t (3,): its one-to-one pairs and their
+    RMSE."""
     pose = np.eye(4)
-    pose[:3, :3], pose[:3, 3] = r[h], t[h]
-    pairs = _one_to_one(qc @ r[h].T + t[h], cc, same, tol)
+    pose[:3, :3], pose[:3, 3] = r, t
+    pairs = _one_to_one(qc @ r.T + t, cc, same, tol)
     count = len(pairs)
     rmse = 0.0
     if count:
-        moved = qc[pairs[:, 0]] @ r[h].T + t[h]
+        moved = qc[pairs[:, 0]] @ r.T + t
         rmse = float(np.sqrt(((moved - cc[pairs[:, 1]]) ** 2).sum(axis=1).mean()))
     return Verification(count, count / min(m, n), pose, pairs, rmse)
 

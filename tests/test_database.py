@@ -201,6 +201,29 @@ def test_places_round_trip(db_path):
         assert db.check() == []
 
 
+def test_the_query_store_reads_the_stored_places(db_path):
+    """A query's candidates take their BoSW and BoSWP counts from the index (not decoded
+    again from the rows): the same places as the rows hold, in the order asked, a
+    repeated row included, after an add that the index has not merged yet too."""
+    places = _random_places(9)
+    with PlaceDatabase.open(db_path, create=True) as db:
+        db.add(places[:6])
+        db.index()
+        db.add(places[6:])
+        store = db.store()
+        index = db.index()
+        rows = [7, 2, 2, 5, 0]
+        store.prefetch(rows)
+        for i in [*rows, 8]:
+            got, want = store.place(i), db.get(index.scans[i])
+            assert got.scan == want.scan == places[i].scan
+            assert got.bosw.dtype == np.int64 and got.boswp.shape == (N_WORDS, N_WORDS)
+            np.testing.assert_array_equal(got.bosw, want.bosw)
+            np.testing.assert_array_equal(got.boswp, want.boswp)
+            np.testing.assert_array_equal(got.objects.centers, want.objects.centers)
+            np.testing.assert_array_equal(got.objects.words, want.objects.words)
+
+
 def test_place_without_place_id_uses_scan_name(db_path):
     with PlaceDatabase.open(db_path, create=True) as db:
         db.add([_place("lonely", {0: 5}), _place("other", {1: 5})])

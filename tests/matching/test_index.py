@@ -554,3 +554,17 @@ def test_scores_computed_on_use_equal_the_eq_4_5_6_arrays():
     np.testing.assert_array_equal(s.zs["bosw"], zscore(z["bosw"], *stats["bosw"]))
     np.testing.assert_array_equal(s.zs["boswd"], np.zeros(40))  # sigma 0
     assert s.likelihood_at("boswd", 0) == 1.0  # mu 0: nothing is remarkable
+
+
+def test_counts_of_rows_equals_fancy_row_indexing():
+    rng = np.random.default_rng(8)
+    index = PlaceIndex()
+    for i in range(12):
+        pairs = rng.integers(0, 4, (N_WORDS, N_WORDS)) * (rng.random((N_WORDS, N_WORDS)) < 0.02)
+        index.add(_place(rng.integers(0, 9, N_WORDS), pairs, f"s{i}"))
+    for rows in ([3, 0, 3, 11], [5], []):
+        for d in ("bosw", "boswp"):
+            got = index.counts_of(d, rows)
+            want = index.counts(d)[rows] if rows else index.counts(d)[:0]
+            assert got.dtype == np.int64 and got.shape == want.shape
+            np.testing.assert_array_equal(got.toarray(), want.toarray())

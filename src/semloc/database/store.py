@@ -67,7 +67,7 @@ import sqlite3
 import time
 import zlib
 from collections import OrderedDict
-from collections.abc import Iterable, Iterator, Mapping, Sequence
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass
 from datetime import UTC, datetime
@@ -97,6 +97,9 @@ from .codec import (
     pack_arrays,
     unpack_arrays,
 )
+
+# the BoSW and BoSWP counts (csr, in that order) of the named scans, from the index
+_CountsOf = Callable[[Sequence[str]], tuple[sp.csr_matrix, sp.csr_matrix]]
 
 log = logging.getLogger(__name__)
 
@@ -429,28 +432,45 @@ class PlaceDatabase:
         self._graph_column = any(c[1] == "graph" for c in cols)
         return self._graph_column
 
-    def _load_arrays(self, where: str = "", args: Sequence[Any] = ()) -> PlaceArrays:
+    def _load_arrays(
+        self, where: str = "", args: Sequence[Any] = (), counts: _CountsOf | None = None
+    ) -> PlaceArrays:
+        """The rows ``where`` selects, decoded; counts: where the rows' BoSW and BoSWP
+        counts come from instead of their blobs (the index holds them), given the rows'
+        scan names."""
         graph = "graph" if self._has_graph_column() else "NULL"
+        descriptors = "NULL, NULL" if counts is not None else "bosw, boswp"
         sql = (
-            f"SELECT id, scan, place, condition, bosw, boswp, objects, {graph} FROM places "
+            f"SELECT id, scan, place, condition, {descriptors}, objects, {graph} FROM places "
             f"{where} ORDER BY id"
         )
-        return self._decode_rows(self._execute(sql, args).fetchall())
+        rows = self._execute(sql, args).fetchall()
+        known = None if counts is None else counts([r[1] for r in rows])
+        return self._decode_rows(rows, counts=known)
 
-    def _decode_rows(self, rows: Sequence[Sequence[Any]], graphs: bool = True) -> PlaceArrays:
+    def _decode_rows(
+        self,
+        rows: Sequence[Sequence[Any]],
+        graphs: bool = True,
+        counts: tuple[sp.csr_matrix, sp.csr_matrix] | None = None,
+    ) -> PlaceArrays:
         """``places`` rows (id, scan, place, condition, bosw, boswp, objects, graph) as one
         batch, decoded in bulk. A damaged row (a value of the wrong type, a blob that does
         not decode, an object out of range) is a :class:`DatabaseError` naming the first
         one, as :meth:`check` lists them all. graphs: decode the graph column (else the
-        batch has no extents nor ups)."""
+        batch has no extents nor ups); counts: the rows' BoSW and BoSWP counts (csr, in
+        the rows' order) when known, the rows' bosw and boswp then None and not read."""
         for row in rows:  # the types first: cheap, and the bulk decoders need them
-            problem = _types_problem(row)
+            problem = _types_problem(row, descriptors=counts is None)
             if problem:
                 raise self._damaged_row(row, problem)
         cols = list(zip(*rows)) if rows else [[] for _ in range(8)]
         try:
-            bosw = decode_sparse(cols[4], DIMS["bosw"])
-            boswp = decode_sparse(cols[5], DIMS["boswp"])
+            if counts is not None:
+                bosw, boswp = counts
+            else:
+                bosw = decode_sparse(cols[4], DIMS["bosw"])
+                boswp = decode_sparse(cols[5], DIMS["boswp"])
             indptr, (words, centers, radii, points) = decode_objects(cols[6])
             bad = _objects_problem(words, centers, radii)
             extents, ups = None, None
@@ -846,13 +866,16 @@ class PlaceDatabase:
             out.update(self._execute(sql, part).fetchall())
         return out
 
-    def _places_of(self, scans: Sequence[str]) -> list[ScanDescription | None]:
+    def _places_of(
+        self, scans: Sequence[str], counts: _CountsOf | None = None
+    ) -> list[ScanDescription | None]:
         """The stored places of ``scans`` (None where absent), in that order, without
-        graph edges (what verification needs), read and decoded together."""
+        graph edges (what verification needs), read and decoded together; counts: as
+        in :meth:`_load_arrays`."""
         if not scans:
             return []
         marks = ",".join("?" * len(scans))
-        batch = self._load_arrays(f"WHERE scan IN ({marks})", list(scans))
+        batch = self._load_arrays(f"WHERE scan IN ({marks})", list(scans), counts)
         at = {s: k for k, s in enumerate(batch.scans)}
         return [batch.place(at[s], edges=False) if s in at else None for s in scans]
 
@@ -1146,13 +1169,15 @@ def _names_problem(scan: Any, place: Any, condition: Any) -> str | None:
     return None
 
 
-def _types_problem(row: Sequence[Any]) -> str | None:
-    """A ``places`` row's value of the wrong type (row as in :func:`_row_problem`)."""
+def _types_problem(row: Sequence[Any], descriptors: bool = True) -> str | None:
+    """A ``places`` row's value of the wrong type (row as in :func:`_row_problem`;
+    without ``descriptors``, its bosw and boswp are not read)."""
     _, scan, place, condition, sw, swp, obj, graph = row
     problem = _names_problem(scan, place, condition)
     if problem:
         return problem
-    for name, v in (("bosw", sw), ("boswp", swp), ("objects", obj)):
+    blobs = (("bosw", sw), ("boswp", swp)) if descriptors else ()
+    for name, v in (*blobs, ("objects", obj)):
         if not isinstance(v, bytes):
             return f"{name} is {_kind(v)}, not a blob"
     if graph is not None and not isinstance(graph, bytes):
@@ -1211,7 +1236,14 @@ class DatabaseStore:
 
     def prefetch(self, rows: Sequence[int]) -> None:
         want = [int(i) for i in rows if int(i) not in self._places]
-        found = self.db._places_of([self.index.scans[i] for i in want])
+        at = {self.index.scans[i]: i for i in want}
+
+        def counts(scans: Sequence[str]) -> tuple[sp.csr_matrix, sp.csr_matrix]:
+            # the index holds every row's counts: read from it, not decoded again
+            rows_ = [at[s] for s in scans]
+            return self.index.counts_of("bosw", rows_), self.index.counts_of("boswp", rows_)
+
+        found = self.db._places_of([self.index.scans[i] for i in want], counts)
         self._places.update({i: p for i, p in zip(want, found) if p is not None})
 
     def place(self, i: int) -> ScanDescription:

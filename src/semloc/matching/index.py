@@ -512,6 +512,21 @@ class PlaceIndex:
     def counts(self, descriptor: str) -> sp.csr_matrix:
         return self._desc[descriptor].counts
 
+    def counts_of(self, descriptor: str, rows: Sequence[int]) -> sp.csr_matrix:
+        """(len(rows), W) int64 csr: the counts of ``descriptor`` of the given rows, in
+        that order (a gather of their entries: a few rows out of 100k without scipy's
+        general fancy indexing)."""
+        c = self.counts(descriptor)
+        rows = np.asarray(rows, dtype=np.int64)
+        lo, hi = c.indptr[rows], c.indptr[rows + 1]
+        k = hi - lo
+        indptr = np.zeros(len(rows) + 1, np.int64)
+        np.cumsum(k, out=indptr[1:])
+        at = np.repeat(lo - indptr[:-1], k) + np.arange(indptr[-1])
+        return sp.csr_matrix(
+            (c.data[at].astype(np.int64), c.indices[at], indptr), shape=(len(rows), c.shape[1])
+        )
+
     def scores(
         self,
         query: ScanDescription | dict[str, np.ndarray],

@@ -289,3 +289,21 @@ def test_logit_folded_equals_logit_of_the_standard_scores():
     # hand value for one row: bias + sum of w * feature
     x = [z["bosw"][3], z["boswp"][3], 0.25, zs["bosw"][3], zs["boswp"][3], 0.0]
     assert got[3] == pytest.approx(-1.5 + float(np.dot(w, x)), abs=1e-12)
+
+
+def test_logit_folded_keeps_a_near_constant_descriptor_from_swamping_the_others():
+    """A column of one value has a computed sigma of about 1e-17, not 0: its standard
+    scores are rounding noise times its weight, and folded into large cancelling
+    constants they would bury the other descriptors' terms (a gap of about 2 found)."""
+    from semloc.matching.calibrate import logit_folded, logit_of
+    from semloc.matching.likelihood import zscore
+
+    rng = np.random.default_rng(6)
+    z = {"bosw": rng.random(1000), "boswp": rng.random(1000), "boswd": np.full(1000, 0.1)}
+    stats = {d: (float(v.mean()), float(v.std())) for d, v in z.items()}
+    assert 0 < stats["boswd"][1] < 1e-15
+    zs = {d: zscore(v, *stats[d]) for d, v in z.items()}
+    w = list(DEFAULT.rank.weights)
+    got, want = logit_folded(z, stats, w, -1.0), logit_of(z, zs, w, -1.0)
+    np.testing.assert_allclose(got, want, rtol=0, atol=1e-12)
+    np.testing.assert_array_equal(np.argsort(-got, kind="stable"), np.argsort(-want, kind="stable"))

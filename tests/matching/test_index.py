@@ -568,3 +568,12 @@ def test_counts_of_rows_equals_fancy_row_indexing():
             want = index.counts(d)[rows] if rows else index.counts(d)[:0]
             assert got.dtype == np.int64 and got.shape == want.shape
             np.testing.assert_array_equal(got.toarray(), want.toarray())
+
+
+def test_hand_made_scores_rank_by_their_own_standard_scores_whatever_is_read_first():
+    z = {d: np.array([0.1, 0.5, 0.2]) for d in ("bosw", "boswp", "boswd")}
+    zs = {d: np.array([3.0, -1.0, 0.0]) for d in z}
+    s = Scores(np.arange(3), z, zs=zs)
+    first = fused_score(s, DEFAULT.rank).copy()
+    s.joint_at(1)  # reading a likelihood computes statistics from z ...
+    np.testing.assert_array_equal(fused_score(s, DEFAULT.rank), first)  # ... zs still rank

@@ -376,3 +376,25 @@ def test_scaled_distances_by_hand():
         with V.numpy_counts():
             ref = V._scaled_distances(x, cand, np.array(same), tol)
         assert got.tolist() == want and ref.tolist() == want
+
+
+def test_compiled_verification_takes_a_nan_centre_as_numpy_does():
+    """A NaN distance is the minimum of its row for numpy's min / argmin (the object is
+    no inlier); the compiled search agrees, so both refine the same inliers."""
+    from semloc.matching import verify as V
+
+    if V._KERNELS.get() is None:
+        pytest.skip("needs numba (semloc[fast])")
+    rng = np.random.default_rng(1)
+    qc = rng.normal(size=(8, 3)) * 2
+    shift = np.array([1.0, 2.0, 0.0])
+    cc = qc @ _motion(0.7, shift)[:3, :3].T + shift + rng.normal(size=(8, 3)) * 0.05
+    cc = np.r_[cc, [[np.nan, 0.0, 0.0]]]
+    q = Objects(np.zeros(8, np.int64), qc, np.full(8, 0.3), np.ones(8, np.int64))
+    c = Objects(np.zeros(9, np.int64), cc, np.full(9, 0.3), np.ones(9, np.int64))
+    cfg = VerifyConfig(size_ratio=0)
+    got = verify(q, c, cfg)
+    with V.numpy_counts():
+        want = verify(q, c, cfg)
+    assert got.inliers == want.inliers
+    np.testing.assert_allclose(got.pose, want.pose, rtol=0, atol=1e-12)

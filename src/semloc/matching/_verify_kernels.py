@@ -84,6 +84,9 @@ def _nearest(qc, cc, same, tol, r, t, mask, near):  # pragma: no cover
                 e = x[k] - cc[j, k]
                 d2 += e * e
             d = np.sqrt(d2) / tol[i, j]
+            if np.isnan(d):  # as numpy's min / argmin: a NaN is the minimum
+                best, arg = d, j
+                break
             if d < best:
                 best, arg = d, j
         mask[i] = best < 1.0

@@ -53,26 +53,41 @@ def logit_folded(
     weights: Sequence[float],
     bias: float,
 ) -> np.ndarray:
-    """``logit_of(z, zs, weights, bias)`` with each standard score folded into its
-    similarity's weight: ``w z + w' (z - mu) / sigma = (w + w' / sigma) z - w' mu /
-    sigma``, so one multiply-add per descriptor over the M candidates and no standard
-    scores (equal to ``logit_of`` up to rounding). stats: per descriptor (mu, sigma);
-    a standard score is 0 where sigma <= 0, as :func:`~semloc.matching.likelihood.zscore`
-    has it."""
+    """``logit_of(z, zs, weights, bias)`` without the standard scores: per descriptor
+    ``w z + w' (z - mu) / sigma = (w + w' / sigma) z - (w' / sigma) mu``, one
+    multiply-add over the M candidates, the constants summed once (equal to ``logit_of``
+    up to rounding). Where ``(w' / sigma) mu`` is large (a sigma tiny against mu: a
+    column of one value has a computed sigma of about 1e-17), the descriptor is centred
+    on mu first, ``w mu + (w + w' / sigma) (z - mu)``, so that no large constants cancel.
+    stats: per descriptor (mu, sigma); a standard score is 0 where sigma <= 0, as
+    :func:`~semloc.matching.likelihood.zscore` has it."""
     n = len(DESCRIPTOR_ORDER)
-    w_z, w_s = weights[:n], weights[n:]
-    coef, const = [], float(bias)
-    for d, wz, ws in zip(DESCRIPTOR_ORDER, w_z, w_s):
+    m = len(z[DESCRIPTOR_ORDER[0]])
+    const, terms = float(bias), []
+    for d, wz, ws in zip(DESCRIPTOR_ORDER, weights[:n], weights[n:]):
         mu, sigma = stats[d]
-        a = float(wz)
-        if sigma is not None and sigma > 0:
-            a += float(ws) / sigma
-            const -= float(ws) * mu / sigma
-        coef.append(a)
-    out = np.full(len(z[DESCRIPTOR_ORDER[0]]), const)
-    for d, a in zip(DESCRIPTOR_ORDER, coef):
-        out += a * z[d]
+        if m == 0 or mu is None:
+            continue
+        a = float(ws) / sigma if sigma is not None and sigma > 0 else 0.0
+        coef = float(wz) + a
+        centred = abs(a * mu) > _FOLD_LIMIT
+        const += float(wz) * mu if centred else -a * mu
+        terms.append((d, mu if centred else 0.0, coef))
+    out = np.full(m, const)
+    tmp = np.empty(m)
+    for d, shift, coef in terms:
+        if shift:
+            np.subtract(z[d], shift, out=tmp)
+            tmp *= coef
+        else:
+            np.multiply(z[d], coef, out=tmp)
+        out += tmp
     return out
+
+
+# a folded constant up to this size loses at most ~1e-13 to rounding; above it the
+# descriptor is centred first
+_FOLD_LIMIT = 1e3
 
 
 def sigmoid(x: np.ndarray | float) -> np.ndarray:

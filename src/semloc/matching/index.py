@@ -392,13 +392,16 @@ class Scores:
     ) -> None:
         self.rows = rows
         self.z = z
-        self.stats = stats
+        self.stats = stats  # as given: hand-made scores without it keep their own zs
         self._L, self._L_joint, self._zs = L, L_joint, zs
+        self._computed: dict[str, tuple[float | None, float | None]] = {}
 
     def _stats(self, d: str) -> tuple[float | None, float | None]:
-        if self.stats is None:
-            self.stats = {k: _mean_std(v) for k, v in self.z.items()}
-        return self.stats[d]
+        if self.stats is not None:
+            return self.stats[d]
+        if d not in self._computed:
+            self._computed[d] = _mean_std(self.z[d])
+        return self._computed[d]
 
     @property
     def L(self) -> dict[str, np.ndarray]:

@@ -224,6 +224,22 @@ def test_the_query_store_reads_the_stored_places(db_path):
             np.testing.assert_array_equal(got.objects.words, want.objects.words)
 
 
+def test_a_query_store_names_the_row_whose_objects_are_damaged(db_path):
+    """The store reads no descriptor blobs, and blames none: a damaged objects blob of a
+    candidate is named as such (the row and the objects), after the index was built."""
+    with PlaceDatabase.open(db_path, create=True) as db:
+        db.add(_random_places(4))
+        db.index()
+        conn = sqlite3.connect(db_path)
+        conn.execute("UPDATE places SET objects = ? WHERE scan = 'p2'", (b"\x00\xff",))
+        conn.commit()
+        conn.close()
+        store = db.store()
+        with pytest.raises(DatabaseError, match=r"p2.*undecodable") as err:
+            store.prefetch([0, 2, 3])
+        assert "bosw" not in str(err.value)
+
+
 def test_place_without_place_id_uses_scan_name(db_path):
     with PlaceDatabase.open(db_path, create=True) as db:
         db.add([_place("lonely", {0: 5}), _place("other", {1: 5})])

@@ -488,7 +488,7 @@ class PlaceDatabase:
             bad = f"undecodable ({exc})"
         if bad is not None:
             for row in rows:  # which row: the first one that fails on its own
-                problem = _row_problem(row if graphs else (*row[:7], None))
+                problem = _row_problem(row if graphs else (*row[:7], None), counts is None)
                 if problem:
                     raise self._damaged_row(row, problem)
             raise DatabaseError(
@@ -1200,17 +1200,18 @@ def _objects_problem(words: np.ndarray, centers: np.ndarray, radii: np.ndarray) 
     return None
 
 
-def _row_problem(row: Sequence[Any]) -> str | None:
+def _row_problem(row: Sequence[Any], descriptors: bool = True) -> str | None:
     """What is wrong with one ``places`` row (id, scan, place, condition, bosw, boswp,
     objects, graph), or None: every column of its type, every blob decodable, every
-    object in range."""
-    problem = _types_problem(row)
+    object in range (without ``descriptors``, its bosw and boswp are not read)."""
+    problem = _types_problem(row, descriptors)
     if problem:
         return problem
     _, _, _, _, sw, swp, obj, graph = row
     try:
-        decode_sparse([sw], DIMS["bosw"])
-        decode_sparse([swp], DIMS["boswp"])
+        if descriptors:
+            decode_sparse([sw], DIMS["bosw"])
+            decode_sparse([swp], DIMS["boswp"])
         _, (words, centers, radii, _) = decode_objects([obj])
         problem = _objects_problem(words, centers, radii)
         if problem:

@@ -31,6 +31,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..color import N_HIST
+from ..configs import check
 from ..descriptors.graph import LINK_RADIUS, node_signatures
 from ..types import Objects
 
@@ -52,8 +53,6 @@ class GraphConfig:
     radius: float = LINK_RADIUS
 
     def __post_init__(self) -> None:
-        from ..configs import check
-
         check(self.size_sigma > 0 and self.sigma > 0 and self.radius > 0,
               "graph size_sigma, sigma and radius must be > 0")  # fmt: skip
         check(0 <= self.neighbourhood_floor <= 1, "graph.neighbourhood_floor must lie in [0, 1]")

@@ -28,6 +28,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from .._optional import OptionalKernels
+from ..configs import check
 from ..errors import check_shape
 from ..geometry import estimate_normals, rigid, so3_exp, transform, unique_values, voxel_indices
 from ..geometry.nearest import RadiusGrid, compiled
@@ -74,8 +75,6 @@ class IcpConfig:
     seed: int = 0
 
     def __post_init__(self) -> None:
-        from ..configs import check
-
         check(self.voxel >= 0, "icp.voxel must be >= 0")
         check(self.samples >= 1 and self.overlap_samples >= 1, "icp samples must be >= 1")
         check(bool(self.radii) and all(r > 0 for r in self.radii), "icp.radii must be > 0")

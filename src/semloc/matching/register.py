@@ -31,6 +31,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .._optional import OptionalKernels
+from ..configs import check
 from ..errors import ShapeError, check_shape
 from ..geometry import plane_frame, unique_values
 from ..labels import CEILING, FLOOR, WALL
@@ -54,8 +55,6 @@ class RegisterConfig:
     seed: int = 0
 
     def __post_init__(self) -> None:
-        from ..configs import check
-
         check(self.cell > 0, "register.cell must be > 0")
         check(0 < self.yaw_step <= 180, "register.yaw_step must lie in (0, 180]")
         check(self.hypotheses >= 1, "register.hypotheses must be >= 1")

@@ -31,6 +31,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .._optional import OptionalKernels
+from ..configs import check
 from ..errors import check_shape
 from ..geometry import kabsch, rigid, rotation_between
 from ..types import Objects
@@ -55,8 +56,6 @@ class VerifyConfig:
     seed: int = 0
 
     def __post_init__(self) -> None:
-        from ..configs import check
-
         check(self.tol > 0, "verify.ransac.tol must be > 0")
         check(self.hypotheses >= 1, "verify.ransac.hypotheses must be >= 1")
         check(self.min_span >= 0 and self.size_ratio >= 0 and self.tol_radius >= 0,

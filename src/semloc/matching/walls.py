@@ -32,6 +32,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import ndimage
 
+from ..configs import check
 from ..errors import check_shape
 from ..geometry import plane_frame, transform
 from ..labels import FLOOR, WALL
@@ -59,8 +60,6 @@ class WallsConfig:
     max_self: float = 0.01
 
     def __post_init__(self) -> None:
-        from ..configs import check
-
         share = self.max_share
         check(0 <= share <= 1, f"accept.walls.max_share={share!r} must lie in [0, 1]")
         check(self.cell > 0, "accept.walls.cell must be > 0")

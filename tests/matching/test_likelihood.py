@@ -12,6 +12,7 @@ from semloc.matching.likelihood import (
     best_two_by_group,
     joint_likelihood,
     likelihood,
+    likelihood_at,
     ratio_test,
     zscore,
 )
@@ -61,6 +62,21 @@ def test_likelihood_properties(z):
         hit[:] = False
     assert (out[~hit] == 1.0).all()
     assert (out >= 1.0 - 1e-12).all()  # (z - sigma) / mu >= 1 when z >= mu + sigma
+
+
+@given(hnp.arrays(np.float64, st.integers(1, 30), elements=st.floats(-1, 1)))
+def test_likelihood_at_is_the_arrays_number_bit_for_bit(z):
+    mu, sigma = float(z.mean()), float(z.std())
+    want = likelihood(z, mu, sigma)
+    for r in range(len(z)):
+        assert likelihood_at(float(z[r]), mu, sigma) == want[r]
+
+
+def test_likelihood_at_hand_values():
+    assert likelihood_at(0.7, 0.25, 0.25) == pytest.approx((0.7 - 0.25) / 0.25)
+    assert likelihood_at(0.5, 0.25, 0.25) == 1.0  # (0.5 - 0.25) / 0.25 = 1 at the threshold
+    assert likelihood_at(0.3, 0.25, 0.25) == 1.0  # below mu + sigma: Eq. 5
+    assert likelihood_at(0.9, 0.0, 0.1) == 1.0 and likelihood_at(0.9, None, None) == 1.0
 
 
 def test_zscore():

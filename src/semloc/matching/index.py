@@ -24,7 +24,14 @@ from ..labels.vocab import BOSWD_DIM
 from ..types import ScanDescription
 from .calibrate import logit_folded, logit_of, sigmoid
 from .config import ALL_DESCRIPTORS, MatchConfig, RankConfig
-from .likelihood import best_two_by_group, joint_likelihood, likelihood, ratio_test, zscore
+from .likelihood import (
+    best_two_by_group,
+    joint_likelihood,
+    likelihood,
+    likelihood_at,
+    ratio_test,
+    zscore,
+)
 from .tfidf import idf_weights
 
 DIMS = {"bosw": N_WORDS, "boswp": N_WORDS * N_WORDS, "boswd": BOSWD_DIM}
@@ -426,11 +433,7 @@ class Scores:
         holds, without computing all M)."""
         if self._L is not None:
             return float(self._L[d][r])
-        mu, sigma = self._stats(d)
-        z = float(self.z[d][r])
-        if mu is None or mu <= 0:  # the scalar form of likelihood(): the same numbers
-            return 1.0
-        return (z - sigma) / mu if z >= mu + sigma else 1.0
+        return likelihood_at(float(self.z[d][r]), *self._stats(d))
 
     def joint_at(self, r: int) -> float:
         """Eq. 6 at row position ``r`` (``L_joint[r]``)."""

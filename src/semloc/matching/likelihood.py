@@ -39,6 +39,15 @@ def likelihood(z: np.ndarray, mu: float | None = None, sigma: float | None = Non
     return out
 
 
+def likelihood_at(z: float, mu: float | None, sigma: float | None) -> float:
+    """Eq. 4/5 of one similarity ``z`` given the database's ``mu`` and ``sigma``: the
+    number :func:`likelihood` gives that row, bit for bit (one subtraction and one
+    division, as there). None (an empty database) or ``mu <= 0``: 1."""
+    if mu is None or sigma is None or mu <= 0:
+        return 1.0
+    return (z - sigma) / mu if z >= mu + sigma else 1.0
+
+
 def zscore(z: np.ndarray, mu: float | None = None, sigma: float | None = None) -> np.ndarray:
     """Standard score ``(z - mu) / sigma`` (0 everywhere when ``sigma == 0``). (M,) -> (M,)."""
     z = np.asarray(z, dtype=np.float64)

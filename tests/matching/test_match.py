@@ -49,6 +49,31 @@ def _reference(score, groups, k, per_place):
     return out
 
 
+@settings(max_examples=100, deadline=None)
+@given(
+    data=st.data(),
+    m=st.integers(1, 80),
+    n_groups=st.integers(1, 30),
+    ks=st.lists(st.integers(0, 12), min_size=1, max_size=5),
+    per_place=st.integers(1, 4),
+)
+def test_a_place_ranking_kept_for_a_query_answers_every_k_as_the_full_sort(
+    data, m, n_groups, ks, per_place
+):
+    """One ranking asked for several k in turn (a larger k first, then a smaller one,
+    or the reverse: the best 10 places to prefetch, then the best 3 to verify) gives
+    each time the full sort's answer."""
+    from semloc.matching.matcher import PlaceRanking
+
+    score = np.asarray(data.draw(st.lists(st.integers(0, 8), min_size=m, max_size=m)), float)
+    groups = np.asarray(
+        data.draw(st.lists(st.integers(0, n_groups - 1), min_size=m, max_size=m)), np.int64
+    )
+    ranking = PlaceRanking(score, groups, per_place)
+    for k in ks:
+        assert ranking.top(k) == _reference(score, groups, k, per_place)
+
+
 @settings(max_examples=150, deadline=None)
 @given(
     data=st.data(),

@@ -6,9 +6,15 @@ import json
 
 import numpy as np
 
-from semloc.bench.register import direct_scores
+from semloc.bench.register import direct_scores, direct_seen
 from semloc.cli.app import main
-from semloc.matching.register import RegisterConfig, Source, _prepare, correlation_scores
+from semloc.matching.register import (
+    RegisterConfig,
+    Source,
+    _prepare,
+    correlation_scores,
+    seen_scores,
+)
 
 
 def test_bench_register_reports_and_finds_the_pose(capsys):
@@ -16,6 +22,7 @@ def test_bench_register_reports_and_finds_the_pose(capsys):
     doc = json.loads(capsys.readouterr().out)
     assert {"ms_per_registration", "reference_ms", "speedup_vs_reference"} <= doc.keys()
     assert doc["max_score_difference"] < 1e-4
+    assert doc["seen_hypotheses"] == 1 and doc["max_seen_difference"] < 1e-4
     err = doc["closest_hypothesis_error"]
     assert err["rotation_deg"] < 5.0 and err["translation_m"] < 0.3
 
@@ -47,6 +54,8 @@ def test_fft_correlation_equals_direct_correlation_on_odd_grids(monkeypatch):
     assert g.shape[0] % 2 == 1 and g.shape[1] % 2 == 1
     yaws = np.radians([0.0, 35.0, 190.0])
     fft = correlation_scores(g, yaws)
+    seen = seen_scores(g, yaws)
     for k, yaw in enumerate(yaws):
         np.testing.assert_allclose(fft[k], direct_scores(g, float(yaw)), atol=1e-5)
-    assert fft[0].max() > 0
+        np.testing.assert_allclose(seen[k], direct_seen(g, float(yaw)), atol=1e-5)
+    assert fft[0].max() > 0 and seen[0].max() > 0

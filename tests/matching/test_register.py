@@ -95,7 +95,9 @@ def test_register_finds_a_known_motion(box_room, yaw, shift):
     assert hyps, "no hypothesis"
     rot, tr = pose_error(hyps[0].pose, truth)
     assert rot <= 5.0 and tr <= 0.25  # a 0.15 m grid and 5-degree yaw steps
-    assert [h.score for h in hyps] == sorted((h.score for h in hyps), reverse=True)
+    plain = [h.score for h in hyps if not h.seen]
+    assert plain == sorted(plain, reverse=True)
+    assert [h.seen for h in hyps] == sorted(h.seen for h in hyps)  # S's first, then S_seen's
 
 
 def test_register_works_about_any_up(box_room):
@@ -127,9 +129,10 @@ def test_register_checks_shapes():
 
 def test_hypotheses_are_distinct(box_room):
     pts, labs = box_room()
-    cfg = RegisterConfig(hypotheses=4, min_yaw=20.0, min_shift=0.6)
+    cfg = RegisterConfig(hypotheses=4, seen_hypotheses=2, min_yaw=20.0, min_shift=0.6)
     hyps = register(pts, labs, pts, labs, config=cfg)
-    assert len(hyps) == 4  # 72 yaws leave plenty of distinct peaks
+    assert len(hyps) == 6  # 72 yaws leave plenty of distinct peaks
+    assert [h.seen for h in hyps] == [False] * 4 + [True] * 2
     for a in range(len(hyps)):
         for b in range(a):
             rot, tr = pose_error(hyps[a].pose, hyps[b].pose)
@@ -322,3 +325,121 @@ def test_dense_decision_the_same_with_and_without_abandon(box_room, make_place):
     best = fast.decision.best
     a, b = fast.decision.screened[best], slow.decision.screened[best]
     assert a.object_overlap == b.object_overlap
+
+
+def test_footprint_mask_hand_computed():
+    """A ring of 8 cells around (2, 2) in a 5 x 5 box: one closing step fills the hole,
+    no closing leaves it; the hole in a ring around a 3 x 3 block stays open after one
+    step (it fills holes up to two steps wide) and closes after two."""
+    from semloc.matching.register import footprint_mask
+
+    ring = [[r, c] for r in (1, 2, 3) for c in (1, 2, 3) if (r, c) != (2, 2)]
+    box = np.array([5, 5])
+    assert np.argwhere(footprint_mask(np.array(ring), box, 0)).tolist() == ring
+    filled = footprint_mask(np.array(ring), box, 1)
+    assert filled[1:4, 1:4].all() and filled.sum() == 9
+    big = [[r, c] for r in range(1, 6) for c in range(1, 6) if not (2 <= r <= 4 and 2 <= c <= 4)]
+    one = footprint_mask(np.array(big), np.array([7, 7]), 1)
+    assert not one[3, 3] and one[2, 2]
+    assert footprint_mask(np.array(big), np.array([7, 7]), 2)[1:6, 1:6].all()
+    assert footprint_mask(np.zeros((0, 2), np.int64), box, 2).shape == (5, 5)
+
+
+def test_seen_scores_equal_the_direct_correlation(box_room):
+    """V by FFT equals the direct sum over occupied cells, for a few yaws and every
+    shift, and it is a share: within [0, 1] (float error aside)."""
+    from semloc.bench.register import direct_seen
+    from semloc.matching.register import Source, _prepare, seen_scores
+
+    pts, labs = box_room()
+    src = Source(transform(rigid(_yaw(25.0), np.array([0.5, -0.2, 0.0])), pts), labs)
+    g = _prepare(src, pts, labs.astype(np.int64))
+    yaws = np.radians([0.0, 335.0, 115.0])
+    V = seen_scores(g, yaws)
+    for y, v in zip(yaws, V):
+        np.testing.assert_allclose(v, direct_seen(g, float(y)), atol=2e-6)
+    assert V.min() >= -1e-5 and V.max() <= 1 + 1e-5
+
+
+def test_seen_share_is_one_for_a_source_inside_the_footprint():
+    """A 1 m block (label 5) alone, against a 6 x 6 m floor walled on its four sides with
+    that block in it: where the block meets itself every occupied cell lies well inside
+    the footprint (smoothed to exactly 1 there), so the largest V is 1; shifted off the
+    footprint it falls to 0."""
+    from semloc.labels import FLOOR, WALL
+    from semloc.matching.register import Source, _prepare, seen_scores
+
+    g1 = np.arange(0.0, 6.0, 0.05)
+    fx, fy = np.meshgrid(g1, g1)
+    floor = np.column_stack([fx.ravel(), fy.ravel(), np.zeros(fx.size)])
+    edge = np.concatenate([g1, g1, np.zeros_like(g1), np.full_like(g1, 5.95)])
+    other = np.concatenate([np.zeros_like(g1), np.full_like(g1, 5.95), g1, g1])
+    walls = np.column_stack([edge, other, np.full(edge.size, 1.0)])
+    b = np.arange(2.0, 3.0, 0.05)
+    bx, by = np.meshgrid(b, b)
+    block = np.column_stack([bx.ravel(), by.ravel(), np.full(bx.size, 0.5)])
+    target = np.vstack([floor, walls, block])
+    labels = np.concatenate([np.full(len(floor), FLOOR), np.full(len(walls), WALL),
+                             np.full(len(block), 5)])  # fmt: skip
+    g = _prepare(Source(block, np.full(len(block), 5)), target, labels)
+    V = seen_scores(g, np.zeros(1))[0]
+    assert V.max() == pytest.approx(1.0, abs=1e-5)
+    assert V.min() == pytest.approx(0.0, abs=1e-5)
+
+
+def test_seen_scores_need_a_footprint(box_room):
+    from semloc.matching.register import Source, _prepare, seen_scores
+
+    pts, labs = box_room()
+    g = _prepare(Source(pts, labs, None, RegisterConfig(seen_hypotheses=0)), pts, labs)
+    assert g.FS is None
+    with pytest.raises(ValueError, match="footprint"):
+        seen_scores(g, np.zeros(1))
+
+
+def test_seen_hypotheses_only_add_to_the_plain_ones(box_room):
+    """With S_seen's hypotheses on, the first ones are exactly those of S alone."""
+    pts, labs = box_room()
+    src = transform(rigid(_yaw(-60.0), np.array([1.0, 2.0, 0.0])), pts)
+    plain = register(src, labs, pts, labs, config=RegisterConfig(seen_hypotheses=0))
+    both = register(src, labs, pts, labs, config=RegisterConfig(seen_hypotheses=1))
+    assert len(both) == len(plain) + 1 and both[-1].seen and not any(h.seen for h in plain)
+    for a, b in zip(plain, both):
+        np.testing.assert_array_equal(a.pose, b.pose)
+
+
+@pytest.mark.parametrize("seed", [29, 33])
+def test_seen_hypothesis_registers_two_partial_views(seed):
+    """Two views of one simulated office, each 58% of its width, sharing a 16% strip:
+    both hypotheses of the plain correlation lay one view over the other (off by about
+    180 degrees and metres); the footprint-judged one finds the true pose."""
+    from semloc.sim.scan import sample_surfaces
+    from semloc.sim.scene import make_room
+
+    rng = np.random.default_rng(seed)
+    room = make_room(rng, ["bedroom", "office", "kitchen", "living_room"][seed % 4])
+    s = sample_surfaces(room, rng, 400.0)
+    P, L = np.asarray(s.points, float), np.asarray(s.labels).astype(np.int64)
+    a, b = P[:, 0] <= 0.58 * room.size[0], P[:, 0] >= 0.42 * room.size[0]
+    truth = rigid(_yaw(rng.uniform(-180, 180)), np.array([*rng.uniform(-3, 3, 2), 0.0]))
+    src = transform(np.linalg.inv(truth), P[b])
+
+    def right(h):
+        rot, tr = pose_error(h.pose, truth)
+        return rot <= 5.0 and tr <= 0.3
+
+    plain = register(src, L[b], P[a], L[a], config=RegisterConfig(seen_hypotheses=0))
+    assert len(plain) == 2 and not any(map(right, plain))
+    hyps = register(src, L[b], P[a], L[a])
+    assert hyps[-1].seen and right(hyps[-1])
+
+
+_BAD_SEEN = [("seen_hypotheses", -1), ("min_seen", 0.0), ("min_seen", 1.5), ("seen_close", -0.1)]
+
+
+@pytest.mark.parametrize(("field", "value"), _BAD_SEEN)
+def test_seen_options_are_checked(field, value):
+    from semloc.errors import InputError
+
+    with pytest.raises(InputError, match=field):
+        RegisterConfig(**{field: value})

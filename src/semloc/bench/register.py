@@ -3,8 +3,9 @@
 Two simulated scans of one room, each in its own frame (random yaw and translation), no
 initial guess. The fast path is :func:`semloc.matching.register.register`: the source's
 top-down maps turned through every yaw step and correlated with the target's over all
-translations by FFT. The reference computes the same scores the plain way, as a sum of
-the target's maps shifted under every occupied source cell, for a few yaws (its time for
+translations by FFT, and the share of the source on the target's footprint (V) the same
+way. The reference computes the same scores the plain way, as a sum of the target's maps
+(and footprint) shifted under every occupied source cell, for a few yaws (its time for
 all yaws is extrapolated); both give the same scores, which the run checks.
 """
 
@@ -17,7 +18,14 @@ from typing import Any
 import numpy as np
 
 from ..geometry import pose_error
-from ..matching.register import RegisterConfig, Source, _prepare, correlation_scores, register
+from ..matching.register import (
+    RegisterConfig,
+    Source,
+    _prepare,
+    correlation_scores,
+    register,
+    seen_scores,
+)
 from .icp import revisit_pair
 
 
@@ -32,6 +40,18 @@ def direct_scores(g, yaw: float) -> np.ndarray:
             # S[k] += Re(conj(Q[n]) D[n + k]) for every shift k
             S += (np.conj(Q[ch, r, c]) * np.roll(D, (-r, -c), axis=(0, 1))).real
     return S
+
+
+def direct_seen(g, yaw: float) -> np.ndarray:
+    """V (H, W) for one yaw by direct circular correlation (the reference)."""
+    import scipy.fft as sfft
+
+    F = sfft.irfft2(g.FS, s=g.shape).astype(np.float64)
+    small = g.source.occupied_map(yaw)
+    V = np.zeros(g.shape, np.float64)
+    for r, c in zip(*np.nonzero(small)):
+        V += float(small[r, c]) * np.roll(F, (-r, -c), axis=(0, 1))
+    return V
 
 
 def run(repeats: int = 3, seed: int = 0, reference_yaws: int = 2) -> dict[str, Any]:
@@ -54,9 +74,12 @@ def run(repeats: int = 3, seed: int = 0, reference_yaws: int = 2) -> dict[str, A
     yaws = np.radians(np.arange(reference_yaws) * (360.0 / max(reference_yaws, 1)))
     t0 = time.perf_counter()
     ref = [direct_scores(g, float(y)) for y in yaws]
+    ref_seen = [direct_seen(g, float(y)) for y in yaws] if config.seen_hypotheses else []
     ref_s = (time.perf_counter() - t0) / max(reference_yaws, 1) * n_yaws
     fft = correlation_scores(g, yaws)
     diff = max((float(np.abs(f - r).max()) for f, r in zip(fft, ref)), default=0.0)
+    seen = seen_scores(g, yaws) if config.seen_hypotheses else []
+    seen_diff = max((float(np.abs(f - r).max()) for f, r in zip(seen, ref_seen)), default=0.0)
     rot, tr = np.asarray(errors).max(axis=0)
     return {
         "points": [len(pa), len(pb)],
@@ -68,7 +91,9 @@ def run(repeats: int = 3, seed: int = 0, reference_yaws: int = 2) -> dict[str, A
         "reference_yaws_timed": reference_yaws,
         "speedup_vs_reference": round(ref_s / fast, 1),
         "max_score_difference": float(f"{diff:.3g}"),
+        "max_seen_difference": float(f"{seen_diff:.3g}"),
         "hypotheses": config.hypotheses,
+        "seen_hypotheses": config.seen_hypotheses,
         "closest_hypothesis_error": {"rotation_deg": round(float(rot), 3),
                                   "translation_m": round(float(tr), 4)},
     }  # fmt: skip

@@ -21,6 +21,22 @@ target's (smoothed by a 3 x 3 binomial kernel) over all translations at once, by
 ``n_ch`` being the query's occupied cells in the channel. The best ``hypotheses`` peaks
 at least ``min_yaw`` degrees or ``min_shift`` metres apart become 4-DoF poses (the
 height offset from the floors), for ICP to refine.
+
+S counts what the two maps share, so two partial views of one room (each saw a part of
+it, and they overlap in a strip) score low at their true pose: most of the query lies
+where the target saw nothing. A pose that lays the query's part over the target's part
+(walls on walls, furniture on furniture, as two rooms of one kind allow) scores higher.
+So ``seen_hypotheses`` more peaks come from S judged against what the target could have
+seen there. The target's *footprint* F is the set of cells any of its points fall in,
+holes up to twice ``seen_close`` metres closed (smoothed like D); O_y is the query's
+occupied cells (wall or object) turned by ``yaw``, n_O of them:
+
+    V(yaw, t) = 1 / n_O * sum_x O_y(x) F(x + t)          (the share of the query inside)
+    S_seen(yaw, t) = S(yaw, t) / max(V(yaw, t), min_seen)
+
+i.e. how well the query matches where the target saw the room; ``min_seen`` keeps a pose
+that leaves almost all of the query outside from winning on the little left inside.
+Both are correlations, taken by FFT with S.
 """
 
 from __future__ import annotations
@@ -40,13 +56,22 @@ from ..labels import CEILING, FLOOR, WALL
 @dataclass(frozen=True)
 class RegisterConfig:
     """cell: grid cell, metres; yaw_step: degrees between tried yaws; hypotheses: poses
-    returned; min_yaw / min_shift: two hypotheses differ by at least this yaw (degrees)
-    or shift (metres); wall_weight / object_weight / label_weight: weight of each
-    channel in the score; seed: of the class phases."""
+    returned from the peaks of S; seen_hypotheses: poses added from the peaks of S_seen
+    (module doc; 0: none); min_seen: its floor of the query's share inside the target's
+    footprint; seen_close: holes in the footprint up to twice this wide (metres) are
+    closed; min_yaw / min_shift: two hypotheses differ by at least this yaw (degrees) or
+    shift (metres); wall_weight / object_weight / label_weight: weight of each channel in
+    the score; seed: of the class phases.
+
+    seen_hypotheses 1 and min_seen 0.2 were chosen on two partial-view development sets
+    (docs/benchmarks.md, "Partial views: registration judged where the target saw")."""
 
     cell: float = 0.15
     yaw_step: float = 5.0
     hypotheses: int = 2
+    seen_hypotheses: int = 1
+    min_seen: float = 0.2
+    seen_close: float = 0.3
     min_yaw: float = 20.0
     min_shift: float = 0.6
     wall_weight: float = 1.0
@@ -58,6 +83,9 @@ class RegisterConfig:
         check(self.cell > 0, "register.cell must be > 0")
         check(0 < self.yaw_step <= 180, "register.yaw_step must lie in (0, 180]")
         check(self.hypotheses >= 1, "register.hypotheses must be >= 1")
+        check(self.seen_hypotheses >= 0, "register.seen_hypotheses must be >= 0")
+        check(0 < self.min_seen <= 1, "register.min_seen must lie in (0, 1]")
+        check(self.seen_close >= 0, "register.seen_close must be >= 0")
         check(self.min_yaw >= 0 and self.min_shift >= 0, "register min_yaw, min_shift >= 0")
         check(min(self.wall_weight, self.object_weight, self.label_weight) >= 0,
               "register weights must be >= 0")  # fmt: skip
@@ -65,11 +93,13 @@ class RegisterConfig:
 
 @dataclass
 class Hypothesis:
-    """pose: (4, 4) source -> target; score: S of the peak (module doc); yaw: degrees."""
+    """pose: (4, 4) source -> target; score: S of the peak, or S_seen when ``seen``
+    (the hypothesis comes from the footprint-judged score, module doc); yaw: degrees."""
 
     pose: np.ndarray
     score: float
     yaw: float
+    seen: bool = False  # from S_seen
 
 
 def _floor_height(h: np.ndarray, labels: np.ndarray) -> float:
@@ -188,6 +218,8 @@ class Source:
         self.nq = math.ceil(2 * self.radius / cell) + 1
         self._spectra: dict[tuple, np.ndarray] = {}
         self._small: dict[float, np.ndarray] = {}
+        self._occupied: dict[float, np.ndarray] = {}
+        self._occupied_spectra: dict[tuple, np.ndarray] = {}
 
     def maps(self, yaw: float, shape: tuple[int, int]) -> np.ndarray:
         """(2, H, W) complex64 source maps turned by ``yaw`` (radians), each channel
@@ -219,7 +251,29 @@ class Source:
         ) * q[0].imag
         out[1] = (config.label_weight / n_lab) * q[1]
         self._small[yaw] = out
+        occupied = (q[0].real != 0) | (q[0].imag != 0)
+        self._occupied[yaw] = occupied.astype(np.float32) / max(int(occupied.sum()), 1)
         return out
+
+    def occupied_map(self, yaw: float) -> np.ndarray:
+        """(nq, nq) float32: O_y / n_O of the module doc, the source's occupied cells
+        (wall or object) turned by ``yaw`` (radians), each 1 / their count."""
+        if yaw not in self._occupied:
+            self._small_maps(yaw)
+        return self._occupied[yaw]
+
+    def occupied_spectra(self, yaws: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
+        """(Y, H, W // 2 + 1) complex64 real 2-D spectra of :meth:`occupied_map` for
+        each of ``yaws``, zero-padded to ``shape`` (kept like :meth:`spectra`)."""
+        import scipy.fft as sfft
+
+        key = (shape, np.asarray(yaws, np.float64).tobytes())
+        if key not in self._occupied_spectra:
+            occupied = np.stack([self.occupied_map(float(y)) for y in yaws])
+            while len(self._occupied_spectra) >= _SPECTRA_KEPT:
+                self._occupied_spectra.pop(next(iter(self._occupied_spectra)))
+            self._occupied_spectra[key] = sfft.rfft2(occupied, s=shape, workers=1)
+        return self._occupied_spectra[key]
 
     def spectra(self, yaws: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
         """(Y, 4, H, W // 2 + 1) complex64 real 2-D spectra of :meth:`maps` for each of
@@ -278,6 +332,7 @@ class _Grids:
     D: np.ndarray  # (2, H, W) complex64 target maps, smoothed
     FD: np.ndarray  # their real 2-D spectra, four channels (4, H, W // 2 + 1)
     dz: float  # height offset target - source floors
+    FS: np.ndarray | None = None  # the footprint's spectrum (H, W // 2 + 1), if wanted
 
 
 def _prepare(
@@ -303,11 +358,17 @@ def _prepare(
             lo = txy.min(axis=0) - cell
             span = txy.max(axis=0) + cell - lo
             cells = _unique_cells(np.floor((txy - lo) / cell).astype(np.int64), tl[tkeep])
-            memo[frame] = (lo, span, cells, _floor_height(t3[:, 2], tl), {})
+            # every point's cell inside the box of the useful ones: the footprint
+            seen = np.floor((t3[:, :2] - lo) / cell)
+            n = np.ceil(span / cell).astype(np.int64)
+            inside = np.isfinite(seen).all(axis=1)
+            seen = seen[inside].astype(np.int64)
+            inside = ((seen >= 0) & (seen < n)).all(axis=1)
+            memo[frame] = (lo, span, cells, _floor_height(t3[:, 2], tl), {}, seen[inside], {})
     found = memo[frame]
     if found is None:
         return None
-    lo, span, (ti, tlab), floor, grids = found
+    lo, span, (ti, tlab), floor, grids, seen, footprints = found
     shape = tuple(_grid_len(math.ceil(s / cell) + source.nq + 1) for s in span)
     key = (shape, source.config.seed)
     if key not in grids:
@@ -316,11 +377,63 @@ def _prepare(
             grids.pop(next(iter(grids)))
         grids[key] = (D, sfft.rfft2(_real_channels(D), workers=1))
     D, FD = grids[key]
-    return _Grids(source, lo, shape, D, FD, floor - source.floor)
+    FS = None
+    if source.config.seen_hypotheses:
+        close = round(source.config.seen_close / cell)
+        fkey = (shape, close)
+        if fkey not in footprints:
+            F = footprint_map(seen, np.ceil(span / cell).astype(np.int64), shape, close)
+            while len(footprints) >= _TARGET_GRIDS_KEPT:
+                footprints.pop(next(iter(footprints)))
+            footprints[fkey] = sfft.rfft2(F, workers=1)
+        FS = footprints[fkey]
+    return _Grids(source, lo, shape, D, FD, floor - source.floor, FS)
 
 
-# grid shapes whose target maps and spectrum a target keeps (queries of a few sizes)
+def footprint_mask(cells: np.ndarray, box: np.ndarray, close: int) -> np.ndarray:
+    """(box[0], box[1]) bool: the cells (K, 2) a target's points fall in (all inside
+    ``box`` (2,)), holes closed by ``close`` steps of dilation then erosion (4-connected;
+    no closing when 0): the footprint of the module doc before smoothing."""
+    from scipy import ndimage
+
+    pad = close + 1  # room for the closing at the edges of the box
+    mask = np.zeros((int(box[0]) + 2 * pad, int(box[1]) + 2 * pad), bool)
+    if len(cells):
+        mask[cells[:, 0] + pad, cells[:, 1] + pad] = True
+    if close:
+        mask = ndimage.binary_closing(mask, iterations=close)
+    return mask[pad:-pad, pad:-pad]
+
+
+def footprint_map(
+    cells: np.ndarray, box: np.ndarray, shape: tuple[int, int], close: int
+) -> np.ndarray:
+    """F of the module doc, (H, W) float32: :func:`footprint_mask` on a grid of
+    ``shape`` (which holds ``box``), smoothed like the target's maps."""
+    out = np.zeros(shape, np.float32)
+    out[: int(box[0]), : int(box[1])] = footprint_mask(cells, box, close)
+    return _smooth(out)
+
+
+# grid shapes whose target maps and spectrum (and footprint) a target keeps (queries of
+# a few sizes)
 _TARGET_GRIDS_KEPT = 2
+
+
+def seen_scores(g: _Grids, yaws: np.ndarray) -> np.ndarray:
+    """V (Y, H, W) float32 of the module doc for each of ``yaws`` (radians) over every
+    circular shift, by FFT: ``V[y, k] = sum_n O_y[n] F[n + k]``, the share of the
+    source's occupied cells on the target's footprint (``g`` prepared with
+    ``seen_hypotheses`` > 0)."""
+    import scipy.fft as sfft
+
+    if g.FS is None:
+        raise ValueError("seen_scores: the grids were prepared without a footprint")
+    FO = g.source.occupied_spectra(yaws, g.shape)
+    out = np.empty((len(yaws), *g.shape), np.float32)
+    for chunk in np.array_split(np.arange(len(yaws)), max(1, len(yaws) // 12)):
+        out[chunk] = sfft.irfft2(np.conj(FO[chunk]) * g.FS, s=g.shape, workers=1)
+    return out
 
 
 def correlation_scores(g: _Grids, yaws: np.ndarray) -> np.ndarray:
@@ -353,7 +466,8 @@ def register(
     source_points: (N, 3), source_labels: (N,) sunrgbd37 ids (0 unlabelled); target
     likewise (M, 3), (M,); up: (3,) gravity direction shared by both (z when None). The
     clouds may be in any frames that share ``up``. Returns up to ``config.hypotheses``
-    hypotheses (module doc); empty when either cloud has no wall or object points.
+    hypotheses from S, then up to ``config.seen_hypotheses`` from S_seen (module doc);
+    empty when either cloud has no wall or object points.
     To register one source against many targets, prepare it once with :class:`Source`
     and call :func:`register_source`.
     """
@@ -380,17 +494,41 @@ def register_source(
     if g is None:
         return []
     yaws = np.radians(np.arange(0.0, 360.0, config.yaw_step))
-    S = correlation_scores(g, yaws).reshape(len(yaws), -1)
-    best = S.argmax(axis=1)
-    W = g.shape[1]
-    peaks = sorted(
-        ((float(S[k, j]), float(yaws[k]), int(j) // W, int(j) % W) for k, j in enumerate(best)),
-        key=lambda p: -p[0],
-    )
+    S = correlation_scores(g, yaws)
     out: list[Hypothesis] = []
     shifts: list[np.ndarray] = []
+    _add_peaks(g, _peaks(S, yaws), config.hypotheses, out, shifts, False)
+    if config.seen_hypotheses:
+        V = seen_scores(g, yaws)
+        seen = S / np.maximum(V, np.float32(config.min_seen))
+        _add_peaks(g, _peaks(seen, yaws), config.seen_hypotheses, out, shifts, True)
+    return out
+
+
+def _peaks(S: np.ndarray, yaws: np.ndarray) -> list[tuple[float, float, int, int]]:
+    """The best shift of each yaw of scores S (Y, H, W): (score, yaw, row, column), best
+    first (ties in yaw order)."""
+    flat = S.reshape(len(yaws), -1)
+    best = flat.argmax(axis=1)
+    W = S.shape[2]
+    return sorted(
+        ((float(flat[k, j]), float(yaws[k]), int(j) // W, int(j) % W) for k, j in enumerate(best)),
+        key=lambda p: -p[0],
+    )
+
+
+def _add_peaks(
+    g: _Grids, peaks, n: int, out: list[Hypothesis], shifts: list[np.ndarray], seen: bool
+) -> None:
+    """Append to ``out`` (and their plane translations to ``shifts``) the poses of the
+    first ``n`` of ``peaks`` (:func:`_peaks`) at least ``min_yaw`` or ``min_shift``
+    from every hypothesis already there; ``seen``: they come from S_seen."""
+    config = g.source.config
     src = g.source
+    added = 0
     for score, yaw, kr, kc in peaks:
+        if added >= n:
+            break
         # circular shift -> signed translation in cells
         kr = kr - g.shape[0] if kr > g.shape[0] - src.nq - 1 else kr
         kc = kc - g.shape[1] if kc > g.shape[1] - src.nq - 1 else kc
@@ -408,11 +546,9 @@ def register_source(
         T = np.eye(4)
         T[:3, :3] = src.B.T @ R3 @ src.B
         T[:3, 3] = src.B.T @ np.array([t2[0], t2[1], g.dz])
-        out.append(Hypothesis(T, score, math.degrees(yaw)))
+        out.append(Hypothesis(T, score, math.degrees(yaw), seen))
         shifts.append(t2)
-        if len(out) >= config.hypotheses:
-            break
-    return out
+        added += 1
 
 
 def _yaw_gap(a: float, b: float) -> float:

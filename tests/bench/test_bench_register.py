@@ -27,6 +27,15 @@ def test_bench_register_reports_and_finds_the_pose(capsys):
     assert err["rotation_deg"] < 5.0 and err["translation_m"] < 0.3
 
 
+def test_bench_register_partial_views(capsys):
+    """Two partial-view pairs (rooms seeded 0 and 1): the footprint-judged hypothesis
+    registers one that the plain correlation does not."""
+    args = ["bench", "register", "--repeats", "1", "--reference-yaws", "1", "--partial", "2"]
+    assert main([*args, "--json"]) == 0
+    doc = json.loads(capsys.readouterr().out)["partial"]
+    assert doc["pairs"] == 2 and doc["found_with_seen"] > doc["found_plain"]
+
+
 def test_fft_correlation_equals_direct_correlation_hand_grid():
     """A source of three labelled points against a target holding the same points moved
     by two cells: both ways give the same scores."""

@@ -408,30 +408,53 @@ def test_seen_hypotheses_only_add_to_the_plain_ones(box_room):
         np.testing.assert_array_equal(a.pose, b.pose)
 
 
+def _partial_views(seed: int):
+    from semloc.bench.register import partial_views
+
+    return partial_views(seed)
+
+
 @pytest.mark.parametrize("seed", [29, 33])
 def test_seen_hypothesis_registers_two_partial_views(seed):
-    """Two views of one simulated office, each 58% of its width, sharing a 16% strip:
-    both hypotheses of the plain correlation lay one view over the other (off by about
-    180 degrees and metres); the footprint-judged one finds the true pose."""
-    from semloc.sim.scan import sample_surfaces
-    from semloc.sim.scene import make_room
-
-    rng = np.random.default_rng(seed)
-    room = make_room(rng, ["bedroom", "office", "kitchen", "living_room"][seed % 4])
-    s = sample_surfaces(room, rng, 400.0)
-    P, L = np.asarray(s.points, float), np.asarray(s.labels).astype(np.int64)
-    a, b = P[:, 0] <= 0.58 * room.size[0], P[:, 0] >= 0.42 * room.size[0]
-    truth = rigid(_yaw(rng.uniform(-180, 180)), np.array([*rng.uniform(-3, 3, 2), 0.0]))
-    src = transform(np.linalg.inv(truth), P[b])
+    """Two partial views of one office: both hypotheses of the plain correlation lay one
+    view over the other (off by about 180 degrees and metres); the footprint-judged one
+    finds the true pose."""
+    src, sl, tgt, tl, truth = _partial_views(seed)
 
     def right(h):
         rot, tr = pose_error(h.pose, truth)
         return rot <= 5.0 and tr <= 0.3
 
-    plain = register(src, L[b], P[a], L[a], config=RegisterConfig(seen_hypotheses=0))
+    plain = register(src, sl, tgt, tl, config=RegisterConfig(seen_hypotheses=0))
     assert len(plain) == 2 and not any(map(right, plain))
-    hyps = register(src, L[b], P[a], L[a])
+    hyps = register(src, sl, tgt, tl)
     assert hyps[-1].seen and right(hyps[-1])
+
+
+def test_align_clouds_screens_the_seen_hypotheses_when_the_others_fail(monkeypatch):
+    """The partial office: aligned with the footprint-judged starts (``seen_below`` 1,
+    and the default 0.5, since the plain starts leave it poorly aligned) it is at its
+    true pose to centimetres; without them (0) it is not. A room the plain starts align
+    well (the default) never computes them."""
+    from semloc.matching.register import Registration
+
+    src, sl, tgt, tl, truth = _partial_views(29)
+    source, target = LabelledCloud(src, sl), LabelledCloud(tgt, tl)
+    errors = {}
+    for below in (0.0, 0.5, 1.0):
+        m = Matcher(DEFAULT.updated({"align": {"seen_below": below}}))
+        errors[below] = pose_error(m.align_clouds(source, target, None, None).pose, truth)
+    assert errors[0.0][0] > 20.0
+    for below in (0.5, 1.0):
+        assert errors[below][0] <= 1.0 and errors[below][1] <= 0.05
+
+    calls = []
+    seen = Registration.seen_hypotheses
+    monkeypatch.setattr(Registration, "seen_hypotheses", lambda r: calls.append(1) or seen(r))
+    full_src, full_l, *_ = _partial_views(33)  # any room: aligned on itself
+    whole = LabelledCloud(full_src, full_l)
+    r = Matcher(DEFAULT).align_clouds(whole, whole, None, None)
+    assert r.covisible_overlap > 0.9 and calls == []
 
 
 _BAD_SEEN = [("seen_hypotheses", -1), ("min_seen", 0.0), ("min_seen", 1.5), ("seen_close", -0.1)]

@@ -7,6 +7,10 @@ translations by FFT, and the share of the source on the target's footprint (V) t
 way. The reference computes the same scores the plain way, as a sum of the target's maps
 (and footprint) shifted under every occupied source cell, for a few yaws (its time for
 all yaws is extrapolated); both give the same scores, which the run checks.
+
+With ``--partial N`` it also registers N pairs of partial views (:func:`partial_views`):
+how many get a hypothesis within 5 degrees and 30 cm of the truth from the plain
+correlation alone, and with the footprint-judged hypothesis added.
 """
 
 from __future__ import annotations
@@ -54,9 +58,59 @@ def direct_seen(g, yaw: float) -> np.ndarray:
     return V
 
 
-def run(repeats: int = 3, seed: int = 0, reference_yaws: int = 2) -> dict[str, Any]:
+_KINDS = ("bedroom", "office", "kitchen", "living_room")
+
+
+def partial_views(seed: int, share: float = 0.58, density: float = 400.0):
+    """Two views of one simulated room (kind by ``seed``), each keeping ``share`` of its
+    width from opposite ends (0.58: they share a 16% strip), the second moved by a
+    random yaw and shift: (source points (N, 3), labels (N,), target points (M, 3),
+    labels (M,), the true pose (4, 4) source -> target)."""
+    from ..geometry import rigid, so3_exp, transform
+    from ..sim.scan import sample_surfaces
+    from ..sim.scene import make_room
+
+    rng = np.random.default_rng(seed)
+    room = make_room(rng, _KINDS[seed % len(_KINDS)])
+    s = sample_surfaces(room, rng, density)
+    P, L = np.asarray(s.points, float), np.asarray(s.labels).astype(np.int64)
+    a, b = P[:, 0] <= share * room.size[0], P[:, 0] >= (1 - share) * room.size[0]
+    yaw = so3_exp(np.array([0.0, 0.0, math.radians(rng.uniform(-180, 180))]))
+    truth = rigid(yaw, np.array([*rng.uniform(-3, 3, 2), 0.0]))
+    return transform(np.linalg.inv(truth), P[b]), L[b], P[a], L[a], truth
+
+
+def _near(hyps, truth: np.ndarray) -> bool:
+    """Whether any of ``hyps`` lies within 5 degrees and 0.3 m of ``truth`` (4, 4)."""
+    return any(r <= 5.0 and t <= 0.3 for r, t in (pose_error(h.pose, truth) for h in hyps))
+
+
+def partial_recall(pairs: int, seed: int = 0) -> dict[str, Any]:
+    """Of ``pairs`` partial-view pairs (seeds ``seed`` ...), how many have a hypothesis
+    within 5 degrees and 0.3 m of the truth: the plain hypotheses alone, and with the
+    footprint-judged ones."""
+    from ..matching.register import prepare_registration
+
+    plain = both = 0
+    config = RegisterConfig()
+    for k in range(pairs):
+        src, sl, tgt, tl, truth = partial_views(seed + k)
+        reg = prepare_registration(Source(src, sl, None, config), tgt, tl)
+        if reg is None:
+            continue
+
+        p = _near(reg.hypotheses(), truth)
+        plain += p
+        both += p or _near(reg.seen_hypotheses(), truth)
+    return {"pairs": pairs, "found_plain": plain, "found_with_seen": both}
+
+
+def run(
+    repeats: int = 3, seed: int = 0, reference_yaws: int = 2, partial: int = 0
+) -> dict[str, Any]:
     """Time ``repeats`` registrations of one revisit pair, and the reference on
-    ``reference_yaws`` yaws (extrapolated to all)."""
+    ``reference_yaws`` yaws (extrapolated to all); ``partial``: also
+    :func:`partial_recall` over that many pairs."""
     (pa, la), (pb, lb), truth = revisit_pair(seed)
     config = RegisterConfig()
     register(pa[:50], la[:50], pb[:50], lb[:50])  # warm-up: imports
@@ -96,4 +150,5 @@ def run(repeats: int = 3, seed: int = 0, reference_yaws: int = 2) -> dict[str, A
         "seen_hypotheses": config.seen_hypotheses,
         "closest_hypothesis_error": {"rotation_deg": round(float(rot), 3),
                                   "translation_m": round(float(tr), 4)},
+        **({"partial": partial_recall(partial, seed)} if partial else {}),
     }  # fmt: skip

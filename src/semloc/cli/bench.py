@@ -300,6 +300,17 @@ def register_cmd(
         ),
     ] = 2,
     seed: Annotated[int, typer.Option("--seed", help="Seed of the simulated room.")] = 0,
+    partial: Annotated[
+        int,
+        typer.Option(
+            "--partial",
+            min=0,
+            help="Also register this many pairs of partial views (each 58% of a simulated "
+            "room, sharing a 16% strip; rooms seeded from --seed): how many get a "
+            "hypothesis within 5 degrees and 30 cm, without and with the footprint-judged "
+            "one. 0: none.",
+        ),
+    ] = 0,
     json_out: JsonDoc = False,
 ) -> None:
     """Register two scans of a simulated room globally (no initial pose): ms per
@@ -307,7 +318,7 @@ def register_cmd(
     correlation over direct correlation of the same maps (same scores, checked)."""
     from ..bench.register import run
 
-    doc = run(repeats, seed, reference_yaws)
+    doc = run(repeats, seed, reference_yaws, partial)
     _print_doc(doc, json_out)
 
 

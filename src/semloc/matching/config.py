@@ -151,6 +151,10 @@ class AlignConfig:
       :func:`semloc.matching.matcher.weak_shortlist`), the next places up to
       ``wide_top`` in all are screened too (a partial revisit is often ranked low by
       its descriptors). wide_top <= top or widen_below = 0: a fixed shortlist.
+    seen_below: with ``dense``, a candidate's footprint-judged registration hypotheses
+      (``register.seen_hypotheses``) are screened only when its other starts leave it
+      with a co-visible overlap below this (1: always; 0: never): a revisit the plain
+      correlation aligns needs no more.
     """
 
     method: str = "none"
@@ -159,6 +163,7 @@ class AlignConfig:
     graph_top: int = 10
     wide_top: int = 0
     widen_below: float = 0.0
+    seen_below: float = 0.5
     admit_fraction: float = 0.15
     max_drop: float = 0.05
     resume: bool = True
@@ -175,6 +180,7 @@ class AlignConfig:
         check(self.max_drop >= 0, "align.max_drop must be >= 0")
         check(self.wide_top >= 0, "align.wide_top must be >= 0")
         check(0 <= self.widen_below <= 1, "align.widen_below must lie in [0, 1]")
+        check(0 <= self.seen_below <= 1, "align.seen_below must lie in [0, 1]")
 
 
 @dataclass(frozen=True)

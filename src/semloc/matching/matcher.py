@@ -40,7 +40,7 @@ from .graph import match_graphs
 from .icp import IcpConfig, IcpResult, LabelledCloud, icp
 from .index import Decision, PlaceIndex, Scores, decide, missing_runner_up, top_k_order
 from .likelihood import best_two_by_group
-from .register import Source, register_source
+from .register import Source, prepare_registration
 from .verify import Verification, verify
 from .walls import wall_contradiction
 
@@ -466,19 +466,31 @@ class Matcher:
         """The best coarse alignment of ``source`` onto ``target``: global registration
         hypotheses (the source first turned so that its up meets the target's) plus
         ``seeds`` ((4, 4) poses source -> target), each refined by ``align.screen`` about
-        the target's up; the one whose object points overlap most (None: nothing to
-        align). prepared: a dict kept across calls with one source (its registration
-        maps, one per target up)."""
+        the target's up, then, when the best of those has a co-visible overlap below
+        ``align.seen_below``, the footprint-judged hypotheses too
+        (:meth:`semloc.matching.register.Registration.seen_hypotheses`); the one whose
+        object points overlap most (None: nothing to align). prepared: a dict kept
+        across calls with one source (its registration maps, one per target up)."""
         cfg = self.config.align
         ut, R0, maps = self.source_maps(source, up_source, up_target, prepared)
-        hyps = register_source(maps, target.points, target.labels, memo=target.memo)
-        inits = [h.pose @ rigid(R0, np.zeros(3)) for h in hyps]
+        reg = prepare_registration(maps, target.points, target.labels, memo=target.memo)
+        turn = rigid(R0, np.zeros(3))
+        inits = [] if reg is None else [h.pose @ turn for h in reg.hypotheses()]
         inits.extend(np.asarray(T, float) for T in seeds)
         best: IcpResult | None = None
-        for T0 in inits:
-            r = icp(source, target, T0, cfg.screen, up=ut)
-            if best is None or _overlap(r) > _overlap(best):
-                best = r
+
+        def screen(starts) -> None:
+            nonlocal best
+            for T0 in starts:
+                r = icp(source, target, T0, cfg.screen, up=ut)
+                if best is None or _overlap(r) > _overlap(best):
+                    best = r
+
+        screen(inits)
+        # the footprint-judged starts (two partial views at their true pose) only when
+        # the others left the candidate poorly aligned
+        if reg is not None and (best is None or _covisible(best) < cfg.seen_below):
+            screen(h.pose @ turn for h in reg.seen_hypotheses())
         return best
 
     def source_maps(

@@ -485,24 +485,62 @@ def register_source(
     """:func:`register` of a prepared source (its up and config) against one target.
     memo: a dict kept with the target across calls (:func:`_prepare`); the hypotheses
     are the same with or without it."""
-    config = source.config
+    reg = prepare_registration(source, target_points, target_labels, memo=memo)
+    return [] if reg is None else reg.hypotheses() + reg.seen_hypotheses()
+
+
+def prepare_registration(
+    source: Source,
+    target_points: np.ndarray,
+    target_labels: np.ndarray,
+    *,
+    memo: dict | None = None,
+) -> Registration | None:
+    """The scores S of a prepared source against one target (:class:`Registration`),
+    None when either has no wall or object points; memo as in :func:`register_source`."""
     tp = np.asarray(target_points, np.float64)
     check_shape("target_points", tp, (None, 3))
     tl = np.asarray(target_labels).ravel().astype(np.int64)
     check_shape("target_labels", tl, (len(tp),))
     g = _prepare(source, tp, tl, memo)
     if g is None:
-        return []
-    yaws = np.radians(np.arange(0.0, 360.0, config.yaw_step))
-    S = correlation_scores(g, yaws)
-    out: list[Hypothesis] = []
-    shifts: list[np.ndarray] = []
-    _add_peaks(g, _peaks(S, yaws), config.hypotheses, out, shifts, False)
-    if config.seen_hypotheses:
-        V = seen_scores(g, yaws)
-        seen = S / np.maximum(V, np.float32(config.min_seen))
-        _add_peaks(g, _peaks(seen, yaws), config.seen_hypotheses, out, shifts, True)
-    return out
+        return None
+    return Registration(g)
+
+
+class Registration:
+    """One source against one target: S over every yaw and shift, computed once; its
+    peaks as hypotheses (:meth:`hypotheses`), and on demand the peaks of S_seen apart
+    from them (:meth:`seen_hypotheses`, which computes V), so that a caller can try
+    those only when the first ones do not align (module doc)."""
+
+    def __init__(self, g: _Grids) -> None:
+        self.g = g
+        config = g.source.config
+        self.yaws = np.radians(np.arange(0.0, 360.0, config.yaw_step))
+        self.S = correlation_scores(g, self.yaws)
+        self._out: list[Hypothesis] = []
+        self._shifts: list[np.ndarray] = []
+        _add_peaks(g, _peaks(self.S, self.yaws), config.hypotheses, self._out, self._shifts,
+                   False)  # fmt: skip
+        self._seen: list[Hypothesis] | None = None
+
+    def hypotheses(self) -> list[Hypothesis]:
+        """Up to ``hypotheses`` poses from the peaks of S, best first."""
+        return [h for h in self._out if not h.seen]
+
+    def seen_hypotheses(self) -> list[Hypothesis]:
+        """Up to ``seen_hypotheses`` poses from the peaks of S_seen, each ``min_yaw`` or
+        ``min_shift`` from every other hypothesis (none when ``seen_hypotheses`` is 0)."""
+        if self._seen is None:
+            config = self.g.source.config
+            if config.seen_hypotheses:
+                V = seen_scores(self.g, self.yaws)
+                seen = self.S / np.maximum(V, np.float32(config.min_seen))
+                _add_peaks(self.g, _peaks(seen, self.yaws), config.seen_hypotheses,
+                           self._out, self._shifts, True)  # fmt: skip
+            self._seen = [h for h in self._out if h.seen]
+        return self._seen
 
 
 def _peaks(S: np.ndarray, yaws: np.ndarray) -> list[tuple[float, float, int, int]]:

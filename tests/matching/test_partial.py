@@ -178,11 +178,13 @@ _FINAL = np.eye(4)
 _FINAL[0, 3] = 1.0  # the pose the canned full ICP returns (the screens return the identity)
 
 
-def _run(places, query, monkeypatch, covisible, walls=None, final_walls=None, **align):
+def _run(places, query, monkeypatch, covisible, walls=None, final_walls=None, seen=None,
+         seen_calls=None, **align):  # fmt: skip
     """Match ``query`` with canned alignments (co-visible overlap by place name, or
-    (object, co-visible) overlaps) and
-    canned wall-through-floor shares (by place name, 0 when not given); the places that
-    were screened, and the decision."""
+    (object, co-visible) overlaps), canned alignments from the footprint-judged starts
+    (``seen``, by place name: kept when they overlap more; ``seen_calls`` collects the
+    places asked) and canned wall-through-floor shares (by place name, 0 when not
+    given); the places that were screened, and the decision."""
     calls: list[str] = []
 
     def canned(target):  # a number: both overlaps; a pair: (object, co-visible)
@@ -193,6 +195,14 @@ def _run(places, query, monkeypatch, covisible, walls=None, final_walls=None, **
         calls.append(target)
         return canned(target)
 
+    def fake_seen(self, source, target, up_s, up_t, best, **k):
+        if seen_calls is not None:
+            seen_calls.append(target)
+        if seen is None or target not in seen:
+            return best
+        r = _r(*seen[target]) if isinstance(seen[target], tuple) else _r(seen[target], seen[target])
+        return r if r.object_overlap > best.object_overlap else best
+
     def fake_icp(source, target, init, config=None, *, up=None):
         return replace(canned(target), pose=_FINAL)
 
@@ -202,6 +212,7 @@ def _run(places, query, monkeypatch, covisible, walls=None, final_walls=None, **
         return (walls or {}).get(t, 0.0)
 
     monkeypatch.setattr(Matcher, "align_clouds", fake_align)
+    monkeypatch.setattr(Matcher, "align_seen", fake_seen)
     monkeypatch.setattr(matcher_module, "icp", fake_icp)
     monkeypatch.setattr(matcher_module, "shared_space", lambda *a: 1.0)
     monkeypatch.setattr(matcher_module, "wall_contradiction", fake_walls)
@@ -231,11 +242,33 @@ def test_adaptive_shortlist_widens_only_when_weak(ranked, monkeypatch):
         assert len(calls) == 2 and "E" not in calls and not d.accepted
 
 
+def test_footprint_starts_only_when_no_candidate_aligns_well(ranked, monkeypatch):
+    """A place aligned at 0.8 co-visible: no candidate is aligned again. Every one weak
+    (under ``align.seen_below`` 0.5): each screened candidate is aligned again from its
+    footprint-judged starts, and the revisit those find (B, 0.6) is accepted; with
+    ``seen_below`` 0 they are never tried, and the query is a new place."""
+    places, query = ranked
+    strong = dict(zip(PLACES, [0.8, 0.1, 0.05, 0.0, 0.0, 0.0]))
+    asked: list[str] = []
+    _, d = _run(places, query, monkeypatch, strong, seen={"B": 0.9}, seen_calls=asked)
+    assert asked == [] and d.accepted and PLACES[int(d.best)] == "A"
+    weak = dict(zip(PLACES, [0.2, 0.1, 0.05, 0.15, 0.0, 0.0]))
+    calls, d = _run(places, query, monkeypatch, weak, seen={"B": 0.6}, seen_calls=asked)
+    assert sorted(asked) == sorted(calls) and len(asked) == 4
+    assert d.accepted and PLACES[int(d.best)] == "B"
+    asked.clear()
+    _, d = _run(places, query, monkeypatch, weak, seen={"B": 0.6}, seen_calls=asked,
+                seen_below=0.0)  # fmt: skip
+    assert asked == [] and not d.accepted
+
+
 def test_adaptive_shortlist_options_are_checked():
     with pytest.raises(InputError, match=r"align\.widen_below"):
         MatchConfig.from_json({"align": {"widen_below": 2}})
     with pytest.raises(InputError, match=r"align\.wide_top"):
         MatchConfig.from_json({"align": {"wide_top": -1}})
+    with pytest.raises(InputError, match=r"align\.seen_below"):
+        MatchConfig.from_json({"align": {"seen_below": 1.5}})
 
 
 def test_partial_preset_is_the_default_with_the_covisible_rival_test():

@@ -151,10 +151,11 @@ class AlignConfig:
       :func:`semloc.matching.matcher.weak_shortlist`), the next places up to
       ``wide_top`` in all are screened too (a partial revisit is often ranked low by
       its descriptors). wide_top <= top or widen_below = 0: a fixed shortlist.
-    seen_below: with ``dense``, a candidate's footprint-judged registration hypotheses
-      (``register.seen_hypotheses``) are screened only when its other starts leave it
-      with a co-visible overlap below this (1: always; 0: never): a revisit the plain
-      correlation aligns needs no more.
+    seen_below: with ``dense``, the candidates' footprint-judged registration hypotheses
+      (``register.seen_hypotheses``) are screened only when no candidate's other starts
+      (uncontradicted) reach a co-visible overlap of this (1: always; 0: never): a
+      query the plain correlation aligns with a place needs no more. Aligning one pair
+      (``Matcher.align_clouds``), the same test on that pair alone.
     """
 
     method: str = "none"

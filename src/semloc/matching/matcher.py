@@ -351,7 +351,9 @@ class Matcher:
         """Candidates: the first ``align.top`` places met walking down the graph
         ranking (over the base ranking's ``align.graph_top`` best places; the decision's
         own score when it is a graph decision) and the base ranking in turn. Each is
-        aligned (:meth:`align_clouds`, seeded also by its RANSAC pose); the
+        aligned (:meth:`align_clouds`, seeded also by its RANSAC pose; when no
+        uncontradicted one reaches a co-visible overlap of ``align.seen_below``, every
+        one is aligned again from its footprint-judged starts, :meth:`align_seen`); the
         best-overlapping one is refined by a full ICP and judged by
         :func:`accept_alignment` (its object and co-visible overlaps, and the runner-up
         place's best screened one). An alignment the wall-through-floor test contradicts
@@ -389,12 +391,26 @@ class Matcher:
             def one(job):
                 _, target, up, seeds = job
                 return self.align_clouds(
-                    query_cloud, target, query.up, up, seeds, prepared=prepared
+                    query_cloud, target, query.up, up, seeds, prepared=prepared, seen=False
                 )
 
             for (i, *_), r in zip(jobs, _run_all(one, jobs, self.threads), strict=True):
                 if r is not None:
                     screened[i] = r
+
+        def screen_seen() -> None:
+            jobs = [(i, cands.cloud(i), cands.place(i).up) for i in screened]
+
+            def one(job):
+                i, target, up = job
+                return self.align_seen(
+                    query_cloud, target, query.up, up, screened[i], prepared=prepared
+                )
+
+            for (i, *_), r in zip(jobs, _run_all(one, jobs, self.threads), strict=True):
+                if r is not screened[i]:
+                    screened[i] = r
+                    walls.pop(i, None)  # tested again at the new pose
 
         def contradiction(i: int, pose: np.ndarray) -> float:
             if not acc.walls.on:
@@ -416,6 +432,12 @@ class Matcher:
         screen(first)
         if rest and weak_shortlist(usable_now(), groups, cfg.align.widen_below):
             screen(rest)
+        # no candidate aligned well: two partial views may meet only in a strip, which
+        # the footprint-judged starts find (docs/graph.md step 2)
+        below = cfg.align.seen_below
+        if screened and below > 0:
+            if max((_covisible(r) for r in usable_now().values()), default=0.0) < below:
+                screen_seen()
         if not screened:
             v = d.verification
             ok = v is not None and v.fraction >= acc.min_fraction
@@ -462,36 +484,51 @@ class Matcher:
         seeds: Sequence[np.ndarray] = (),
         *,
         prepared: dict | None = None,
+        seen: bool = True,
     ) -> IcpResult | None:
         """The best coarse alignment of ``source`` onto ``target``: global registration
         hypotheses (the source first turned so that its up meets the target's) plus
         ``seeds`` ((4, 4) poses source -> target), each refined by ``align.screen`` about
-        the target's up, then, when the best of those has a co-visible overlap below
-        ``align.seen_below``, the footprint-judged hypotheses too
-        (:meth:`semloc.matching.register.Registration.seen_hypotheses`); the one whose
-        object points overlap most (None: nothing to align). prepared: a dict kept
-        across calls with one source (its registration maps, one per target up)."""
+        the target's up, then, when ``seen`` and the best of those has a co-visible
+        overlap below ``align.seen_below``, the footprint-judged hypotheses too
+        (:meth:`align_seen`); the one whose object points overlap most (None: nothing to
+        align). prepared: a dict kept across calls with one source (its registration
+        maps, one per target up)."""
         cfg = self.config.align
         ut, R0, maps = self.source_maps(source, up_source, up_target, prepared)
         reg = prepare_registration(maps, target.points, target.labels, memo=target.memo)
         turn = rigid(R0, np.zeros(3))
         inits = [] if reg is None else [h.pose @ turn for h in reg.hypotheses()]
         inits.extend(np.asarray(T, float) for T in seeds)
-        best: IcpResult | None = None
-
-        def screen(starts) -> None:
-            nonlocal best
-            for T0 in starts:
-                r = icp(source, target, T0, cfg.screen, up=ut)
-                if best is None or _overlap(r) > _overlap(best):
-                    best = r
-
-        screen(inits)
-        # the footprint-judged starts (two partial views at their true pose) only when
-        # the others left the candidate poorly aligned
-        if reg is not None and (best is None or _covisible(best) < cfg.seen_below):
-            screen(h.pose @ turn for h in reg.seen_hypotheses())
+        best = _best_screen(source, target, inits, cfg.screen, ut, None)
+        if seen and reg is not None and (best is None or _covisible(best) < cfg.seen_below):
+            best = _best_screen(source, target, (h.pose @ turn for h in reg.seen_hypotheses()),
+                                cfg.screen, ut, best)  # fmt: skip
         return best
+
+    def align_seen(
+        self,
+        source: LabelledCloud,
+        target: LabelledCloud,
+        up_source: np.ndarray | None,
+        up_target: np.ndarray | None,
+        best: IcpResult | None,
+        *,
+        prepared: dict | None = None,
+    ) -> IcpResult | None:
+        """``best`` (an alignment of ``source`` onto ``target``, or None) against the
+        footprint-judged registration hypotheses (``register.seen_hypotheses``: two
+        partial views of one room at their true pose,
+        :meth:`semloc.matching.register.Registration.seen_hypotheses`), each refined
+        by ``align.screen``: whichever overlaps the most object points (``best`` on
+        ties)."""
+        ut, R0, maps = self.source_maps(source, up_source, up_target, prepared)
+        reg = prepare_registration(maps, target.points, target.labels, memo=target.memo)
+        if reg is None:
+            return best
+        turn = rigid(R0, np.zeros(3))
+        starts = (h.pose @ turn for h in reg.seen_hypotheses())
+        return _best_screen(source, target, starts, self.config.align.screen, ut, best)
 
     def source_maps(
         self,
@@ -638,6 +675,17 @@ def _positions(d: Decision) -> list[int]:
     for extra in ([d.best, d.second], d.verified, d.graph, d.screened):
         out.extend(int(i) for i in extra if i is not None)
     return list(dict.fromkeys(out))
+
+
+def _best_screen(source, target, starts, config, up, best: IcpResult | None):
+    """The best of ``best`` and ``source`` screened onto ``target`` by ICP (``config``,
+    about ``up``) from each of ``starts`` ((4, 4) poses): most object overlap, the
+    earlier on ties."""
+    for T0 in starts:
+        r = icp(source, target, T0, config, up=up)
+        if best is None or _overlap(r) > _overlap(best):
+            best = r
+    return best
 
 
 def _overlap(r: IcpResult) -> float:

@@ -332,7 +332,28 @@ class _Grids:
     D: np.ndarray  # (2, H, W) complex64 target maps, smoothed
     FD: np.ndarray  # their real 2-D spectra, four channels (4, H, W // 2 + 1)
     dz: float  # height offset target - source floors
-    FS: np.ndarray | None = None  # the footprint's spectrum (H, W // 2 + 1), if wanted
+    # what the footprint needs: the target's point cells, its box, and its footprints'
+    # spectra kept per (shape, closing) in the target's memo (None: not wanted)
+    seen_cells: np.ndarray | None = None
+    box: np.ndarray | None = None
+    footprints: dict | None = None
+
+    @property
+    def FS(self) -> np.ndarray | None:
+        """The footprint's real 2-D spectrum (H, W // 2 + 1), computed on first use and
+        kept with the target; None when the source's config wants no footprint."""
+        import scipy.fft as sfft
+
+        if self.footprints is None or self.seen_cells is None or self.box is None:
+            return None
+        close = round(self.source.config.seen_close / self.source.config.cell)
+        key = (self.shape, close)
+        if key not in self.footprints:
+            F = footprint_map(self.seen_cells, self.box, self.shape, close)
+            while len(self.footprints) >= _TARGET_GRIDS_KEPT:
+                self.footprints.pop(next(iter(self.footprints)))
+            self.footprints[key] = sfft.rfft2(F, workers=1)
+        return self.footprints[key]
 
 
 def _prepare(
@@ -377,17 +398,10 @@ def _prepare(
             grids.pop(next(iter(grids)))
         grids[key] = (D, sfft.rfft2(_real_channels(D), workers=1))
     D, FD = grids[key]
-    FS = None
-    if source.config.seen_hypotheses:
-        close = round(source.config.seen_close / cell)
-        fkey = (shape, close)
-        if fkey not in footprints:
-            F = footprint_map(seen, np.ceil(span / cell).astype(np.int64), shape, close)
-            while len(footprints) >= _TARGET_GRIDS_KEPT:
-                footprints.pop(next(iter(footprints)))
-            footprints[fkey] = sfft.rfft2(F, workers=1)
-        FS = footprints[fkey]
-    return _Grids(source, lo, shape, D, FD, floor - source.floor, FS)
+    if not source.config.seen_hypotheses:
+        return _Grids(source, lo, shape, D, FD, floor - source.floor)
+    box = np.ceil(span / cell).astype(np.int64)
+    return _Grids(source, lo, shape, D, FD, floor - source.floor, seen, box, footprints)
 
 
 def footprint_mask(cells: np.ndarray, box: np.ndarray, close: int) -> np.ndarray:
@@ -427,12 +441,13 @@ def seen_scores(g: _Grids, yaws: np.ndarray) -> np.ndarray:
     ``seen_hypotheses`` > 0)."""
     import scipy.fft as sfft
 
-    if g.FS is None:
+    FS = g.FS
+    if FS is None:
         raise ValueError("seen_scores: the grids were prepared without a footprint")
     FO = g.source.occupied_spectra(yaws, g.shape)
     out = np.empty((len(yaws), *g.shape), np.float32)
     for chunk in np.array_split(np.arange(len(yaws)), max(1, len(yaws) // 12)):
-        out[chunk] = sfft.irfft2(np.conj(FO[chunk]) * g.FS, s=g.shape, workers=1)
+        out[chunk] = sfft.irfft2(np.conj(FO[chunk]) * FS, s=g.shape, workers=1)
     return out
 
 

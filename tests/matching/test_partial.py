@@ -244,7 +244,7 @@ def test_adaptive_shortlist_widens_only_when_weak(ranked, monkeypatch):
 
 def test_footprint_starts_only_when_no_candidate_aligns_well(ranked, monkeypatch):
     """A place aligned at 0.8 co-visible: no candidate is aligned again. Every one weak
-    (under ``align.seen_below`` 0.5): each screened candidate is aligned again from its
+    (under ``align.seen_below``, 0.28): each screened candidate is aligned again from its
     footprint-judged starts, and the revisit those find (B, 0.6) is accepted; with
     ``seen_below`` 0 they are never tried, and the query is a new place."""
     places, query = ranked

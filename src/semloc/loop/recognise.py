@@ -31,8 +31,12 @@ from ..types import ScanDescription
 
 #: the default decision with 2 candidate places aligned per query, one submap each (the
 #: default aligns 4 places x 2 scans: a loop closer queries every few seconds, and two
-#: earlier submaps of one place are two "places" here)
-LOOP_MATCH = DEFAULT.updated({"align": {"top": 2, "per_place": 1}})
+#: earlier submaps of one place are two "places" here), without the footprint-judged
+#: registration starts (``align.seen_below`` 0): most of a loop closer's queries are new
+#: places, every candidate of which aligns weakly, so they would be screened for nearly
+#: every query (81 of 141 alignments on the default trajectory), and on that trajectory
+#: they find no other loop (docs/benchmarks.md)
+LOOP_MATCH = DEFAULT.updated({"align": {"top": 2, "per_place": 1, "seen_below": 0.0}})
 
 
 @dataclass(frozen=True)

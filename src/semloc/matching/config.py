@@ -153,9 +153,10 @@ class AlignConfig:
       its descriptors). wide_top <= top or widen_below = 0: a fixed shortlist.
     seen_below: with ``dense``, the candidates' footprint-judged registration hypotheses
       (``register.seen_hypotheses``) are screened only when no candidate's other starts
-      (uncontradicted) reach a co-visible overlap of this (1: always; 0: never): a
-      query the plain correlation aligns with a place needs no more. Aligning one pair
-      (``Matcher.align_clouds``), the same test on that pair alone.
+      (uncontradicted) reach a co-visible overlap of this (1: always; 0: never; 0.28,
+      the acceptance's ``min_covisible``: a query with a place it could accept needs no
+      more; 0.28, 0.35, 0.5 and 1 gave the same decisions on three partial development
+      sets). Aligning one pair (``Matcher.align_clouds``), the same test on that pair.
     """
 
     method: str = "none"
@@ -164,7 +165,7 @@ class AlignConfig:
     graph_top: int = 10
     wide_top: int = 0
     widen_below: float = 0.0
-    seen_below: float = 0.5
+    seen_below: float = 0.28
     admit_fraction: float = 0.15
     max_drop: float = 0.05
     resume: bool = True

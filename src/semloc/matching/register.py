@@ -231,6 +231,14 @@ class Source:
         out[:, : self.nq, : self.nq] = self._small_maps(yaw)
         return out
 
+    def _turned(self, yaw: float) -> np.ndarray:
+        """(2, nq, nq) complex64: the unweighted maps (:func:`_rasterise`) of the source's
+        cells turned by ``yaw`` (radians)."""
+        c, s = math.cos(yaw), math.sin(yaw)
+        rot = self.qxy @ np.array([[c, s], [-s, c]])  # rows: R @ x
+        cells = np.floor((rot + self.radius) / self.config.cell).astype(np.int64)
+        return _cell_maps(cells, self.qlab, (self.nq, self.nq), self.phases)
+
     def _small_maps(self, yaw: float) -> np.ndarray:
         """:meth:`maps` on the (nq, nq) grid that holds every turned cell (a larger grid
         only adds zeros), computed once per yaw and kept."""
@@ -238,10 +246,7 @@ class Source:
         if found is not None:
             return found
         config = self.config
-        c, s = math.cos(yaw), math.sin(yaw)
-        rot = self.qxy @ np.array([[c, s], [-s, c]])  # rows: R @ x
-        cells = np.floor((rot + self.radius) / config.cell).astype(np.int64)
-        q = _cell_maps(cells, self.qlab, (self.nq, self.nq), self.phases)
+        q = self._turned(yaw)
         n_wall = max(int(np.count_nonzero(q[0].real)), 1)
         n_obj = max(int(np.count_nonzero(q[0].imag)), 1)
         n_lab = max(int(np.count_nonzero(q[1])), 1)
@@ -251,16 +256,18 @@ class Source:
         ) * q[0].imag
         out[1] = (config.label_weight / n_lab) * q[1]
         self._small[yaw] = out
-        occupied = (q[0].real != 0) | (q[0].imag != 0)
-        self._occupied[yaw] = occupied.astype(np.float32) / max(int(occupied.sum()), 1)
         return out
 
     def occupied_map(self, yaw: float) -> np.ndarray:
         """(nq, nq) float32: O_y / n_O of the module doc, the source's occupied cells
-        (wall or object) turned by ``yaw`` (radians), each 1 / their count."""
-        if yaw not in self._occupied:
-            self._small_maps(yaw)
-        return self._occupied[yaw]
+        (wall or object) turned by ``yaw`` (radians), each 1 / their count; kept."""
+        found = self._occupied.get(yaw)
+        if found is None:
+            q = self._turned(yaw)
+            occupied = (q[0].real != 0) | (q[0].imag != 0)
+            found = occupied.astype(np.float32) / max(int(occupied.sum()), 1)
+            self._occupied[yaw] = found
+        return found
 
     def occupied_spectra(self, yaws: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
         """(Y, H, W // 2 + 1) complex64 real 2-D spectra of :meth:`occupied_map` for
@@ -332,9 +339,9 @@ class _Grids:
     D: np.ndarray  # (2, H, W) complex64 target maps, smoothed
     FD: np.ndarray  # their real 2-D spectra, four channels (4, H, W // 2 + 1)
     dz: float  # height offset target - source floors
-    # what the footprint needs: the target's point cells, its box, and its footprints'
-    # spectra kept per (shape, closing) in the target's memo (None: not wanted)
-    seen_cells: np.ndarray | None = None
+    # what the footprint needs: the target's points, its box (cells), and a dict kept in
+    # the target's memo for its cells and spectra (None: no footprint wanted)
+    target_points: np.ndarray | None = None
     box: np.ndarray | None = None
     footprints: dict | None = None
 
@@ -344,16 +351,33 @@ class _Grids:
         kept with the target; None when the source's config wants no footprint."""
         import scipy.fft as sfft
 
-        if self.footprints is None or self.seen_cells is None or self.box is None:
+        if self.footprints is None or self.target_points is None or self.box is None:
             return None
-        close = round(self.source.config.seen_close / self.source.config.cell)
+        config = self.source.config
+        close = round(config.seen_close / config.cell)
         key = (self.shape, close)
         if key not in self.footprints:
-            F = footprint_map(self.seen_cells, self.box, self.shape, close)
-            while len(self.footprints) >= _TARGET_GRIDS_KEPT:
-                self.footprints.pop(next(iter(self.footprints)))
+            if "cells" not in self.footprints:
+                self.footprints["cells"] = footprint_cells(
+                    self.target_points, self.source.B, self.lo, config.cell, self.box
+                )
+            F = footprint_map(self.footprints["cells"], self.box, self.shape, close)
+            kept = [k for k in self.footprints if k != "cells"]
+            while len(kept) >= _TARGET_GRIDS_KEPT:
+                self.footprints.pop(kept.pop(0))
             self.footprints[key] = sfft.rfft2(F, workers=1)
         return self.footprints[key]
+
+
+def footprint_cells(
+    points: np.ndarray, frame: np.ndarray, lo: np.ndarray, cell: float, box: np.ndarray
+) -> np.ndarray:
+    """(K, 2) int64: the cells of side ``cell`` (origin ``lo`` (2,) in the plane of
+    ``frame`` (3, 3)) that ``points`` (N, 3) fall in, those inside ``box`` (2,) cells
+    only, repeats kept; non-finite points are ignored."""
+    ij = np.floor((points @ frame[:2].T - lo) / cell)
+    ij = ij[np.isfinite(ij).all(axis=1)].astype(np.int64)
+    return ij[((ij >= 0) & (ij < box)).all(axis=1)]
 
 
 def _prepare(
@@ -379,17 +403,12 @@ def _prepare(
             lo = txy.min(axis=0) - cell
             span = txy.max(axis=0) + cell - lo
             cells = _unique_cells(np.floor((txy - lo) / cell).astype(np.int64), tl[tkeep])
-            # every point's cell inside the box of the useful ones: the footprint
-            seen = np.floor((t3[:, :2] - lo) / cell)
-            n = np.ceil(span / cell).astype(np.int64)
-            inside = np.isfinite(seen).all(axis=1)
-            seen = seen[inside].astype(np.int64)
-            inside = ((seen >= 0) & (seen < n)).all(axis=1)
-            memo[frame] = (lo, span, cells, _floor_height(t3[:, 2], tl), {}, seen[inside], {})
+            # the points stay for the footprint, whose cells are found on first use
+            memo[frame] = (lo, span, cells, _floor_height(t3[:, 2], tl), {}, tp, {})
     found = memo[frame]
     if found is None:
         return None
-    lo, span, (ti, tlab), floor, grids, seen, footprints = found
+    lo, span, (ti, tlab), floor, grids, points, footprints = found
     shape = tuple(_grid_len(math.ceil(s / cell) + source.nq + 1) for s in span)
     key = (shape, source.config.seed)
     if key not in grids:
@@ -401,7 +420,7 @@ def _prepare(
     if not source.config.seen_hypotheses:
         return _Grids(source, lo, shape, D, FD, floor - source.floor)
     box = np.ceil(span / cell).astype(np.int64)
-    return _Grids(source, lo, shape, D, FD, floor - source.floor, seen, box, footprints)
+    return _Grids(source, lo, shape, D, FD, floor - source.floor, points, box, footprints)
 
 
 def footprint_mask(cells: np.ndarray, box: np.ndarray, close: int) -> np.ndarray:

@@ -466,3 +466,23 @@ def test_seen_options_are_checked(field, value):
 
     with pytest.raises(InputError, match=field):
         RegisterConfig(**{field: value})
+
+
+def test_align_seen_reuses_the_registration_align_clouds_kept(monkeypatch):
+    """The dense decision's second pass (align_seen after align_clouds with ``seen``
+    False, one ``prepared`` dict) correlates the pair once, and gives what one call
+    with the starts gives."""
+    import semloc.matching.register as reg_module
+
+    src, sl, tgt, tl, _ = _partial_views(29)
+    source, target = LabelledCloud(src, sl), LabelledCloud(tgt, tl)
+    m = Matcher(DEFAULT.updated({"align": {"seen_below": 1.0}}))
+    once = m.align_clouds(source, target, None, None)
+    calls = []
+    scores = reg_module.correlation_scores
+    monkeypatch.setattr(reg_module, "correlation_scores", lambda *a: calls.append(1) or scores(*a))
+    prepared: dict = {}
+    first = m.align_clouds(source, target, None, None, prepared=prepared, seen=False)
+    both = m.align_seen(source, target, None, None, first, prepared=prepared)
+    assert len(calls) == 1
+    np.testing.assert_array_equal(both.pose, once.pose)

@@ -27,6 +27,7 @@ from ..matching.register import (
     Source,
     _prepare,
     correlation_scores,
+    prepare_registration,
     register,
     seen_scores,
 )
@@ -89,8 +90,6 @@ def partial_recall(pairs: int, seed: int = 0) -> dict[str, Any]:
     """Of ``pairs`` partial-view pairs (seeds ``seed`` ...), how many have a hypothesis
     within 5 degrees and 0.3 m of the truth: the plain hypotheses alone, and with the
     footprint-judged ones."""
-    from ..matching.register import prepare_registration
-
     plain = both = 0
     config = RegisterConfig()
     for k in range(pairs):

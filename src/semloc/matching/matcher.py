@@ -501,9 +501,14 @@ class Matcher:
         inits = [] if reg is None else [h.pose @ turn for h in reg.hypotheses()]
         inits.extend(np.asarray(T, float) for T in seeds)
         best = _best_screen(source, target, inits, cfg.screen, ut, None)
-        if seen and reg is not None and (best is None or _covisible(best) < cfg.seen_below):
-            best = _best_screen(source, target, (h.pose @ turn for h in reg.seen_hypotheses()),
-                                cfg.screen, ut, best)  # fmt: skip
+        if reg is None:
+            return best
+        if not seen:
+            if prepared is not None:  # kept for align_seen: S is not computed again
+                prepared[("registration", id(target))] = (target, reg)
+            return best
+        if best is None or _covisible(best) < cfg.seen_below:
+            best = self._screen_seen(source, target, reg, turn, ut, best)
         return best
 
     def align_seen(
@@ -521,14 +526,23 @@ class Matcher:
         partial views of one room at their true pose,
         :meth:`semloc.matching.register.Registration.seen_hypotheses`), each refined
         by ``align.screen``: whichever overlaps the most object points (``best`` on
-        ties)."""
+        ties). The registration kept in ``prepared`` by :meth:`align_clouds` with
+        ``seen`` False is reused."""
         ut, R0, maps = self.source_maps(source, up_source, up_target, prepared)
-        reg = prepare_registration(maps, target.points, target.labels, memo=target.memo)
+        kept = (prepared or {}).get(("registration", id(target)))
+        if kept is not None and kept[0] is target:
+            reg = kept[1]
+        else:
+            reg = prepare_registration(maps, target.points, target.labels, memo=target.memo)
         if reg is None:
             return best
-        turn = rigid(R0, np.zeros(3))
+        return self._screen_seen(source, target, reg, rigid(R0, np.zeros(3)), ut, best)
+
+    def _screen_seen(self, source, target, reg, turn, up, best):
+        """:func:`_best_screen` of ``best`` and the footprint-judged starts of ``reg``
+        (a :class:`~semloc.matching.register.Registration`), turned by ``turn`` (4, 4)."""
         starts = (h.pose @ turn for h in reg.seen_hypotheses())
-        return _best_screen(source, target, starts, self.config.align.screen, ut, best)
+        return _best_screen(source, target, starts, self.config.align.screen, up, best)
 
     def source_maps(
         self,

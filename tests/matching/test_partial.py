@@ -16,6 +16,7 @@ from semloc.matching.matcher import (
     ListStore,
     Matcher,
     accept_alignment,
+    seen_space,
     shared_space,
     split_shortlist,
     weak_shortlist,
@@ -121,9 +122,28 @@ def test_shared_space_by_hand():
     pose[0, 3] = 100.0
     assert shared_space(source, target, pose, 1.0) == 0.0
     assert shared_space(target, target, np.eye(4), 1.0) == 1.0
+    # judged where both saw (no closing, no floor): at +1.5 m the source's voxels 2 and
+    # 3 stand on the target's floor plan (x = 0..3) and 9, 10, 11 do not; the target's 2
+    # and 3 stand on the source's: 2 common / min(2, 2) = 1
+    acc = AcceptConfig(shared_voxel=1.0, seen_close=0.0, seen_floor=0.0)
+    pose[0, 3] = 1.5
+    assert seen_space(source, target, pose, acc) == pytest.approx(1.0)
+    # the floor counts the co-visible voxels as at least this share of the smaller
+    # cloud's: 2 / max(2, 1.0 * 4) = the plain share
+    assert seen_space(source, target, pose, replace(acc, seen_floor=1.0)) == pytest.approx(2 / 4)
 
 
-@pytest.mark.parametrize(("key", "value"), [("min_shared", 1.5), ("shared_voxel", 0.0)])
+@pytest.mark.parametrize(
+    ("key", "value"),
+    [
+        ("min_shared", 1.5),
+        ("shared_voxel", 0.0),
+        ("seen_shared", 1.5),
+        ("seen_ratio", -0.1),
+        ("seen_close", -0.1),
+        ("seen_floor", 1.5),
+    ],
+)
 def test_shared_options_are_checked(key, value):
     with pytest.raises(InputError, match=rf"accept\.{key}"):
         MatchConfig.from_json({"accept": {key: value}})
@@ -179,12 +199,15 @@ _FINAL[0, 3] = 1.0  # the pose the canned full ICP returns (the screens return t
 
 
 def _run(places, query, monkeypatch, covisible, walls=None, final_walls=None, seen=None,
-         seen_calls=None, **align):  # fmt: skip
+         seen_calls=None, shared=1.0, seen_space=None, space_calls=None, accept=None,
+         **align):  # fmt: skip
     """Match ``query`` with canned alignments (co-visible overlap by place name, or
     (object, co-visible) overlaps), canned alignments from the footprint-judged starts
     (``seen``, by place name: kept when they overlap more; ``seen_calls`` collects the
     places asked) and canned wall-through-floor shares (by place name, 0 when not
-    given); the places that were screened, and the decision."""
+    given), a canned shared space (``shared``) and space shared where both saw
+    (``seen_space``, by place name; ``space_calls`` collects the places measured); the
+    places that were screened, and the decision."""
     calls: list[str] = []
 
     def canned(target):  # a number: both overlaps; a pair: (object, co-visible)
@@ -214,10 +237,17 @@ def _run(places, query, monkeypatch, covisible, walls=None, final_walls=None, se
     monkeypatch.setattr(Matcher, "align_clouds", fake_align)
     monkeypatch.setattr(Matcher, "align_seen", fake_seen)
     monkeypatch.setattr(matcher_module, "icp", fake_icp)
-    monkeypatch.setattr(matcher_module, "shared_space", lambda *a: 1.0)
+    monkeypatch.setattr(matcher_module, "shared_space", lambda *a: shared)
+
+    def fake_space(q, t, *a):
+        if space_calls is not None:
+            space_calls.append(t)
+        return (seen_space or {}).get(t, 0.0)
+
+    monkeypatch.setattr(matcher_module, "seen_space", fake_space)
     monkeypatch.setattr(matcher_module, "wall_contradiction", fake_walls)
     monkeypatch.setattr(Matcher, "source_maps", lambda self, *a: None)
-    cfg = DEFAULT.updated({"align": {"per_place": 1, **align}})
+    cfg = DEFAULT.updated({"align": {"per_place": 1, **align}, "accept": accept or {}})
     index = PlaceIndex.from_places(places)
     store = ListStore(places, lambda i: PLACES[i])  # a "cloud" is the place's name
     d = Matcher(cfg, threads=1).match(query, index, store, query_cloud=object()).decision
@@ -260,6 +290,63 @@ def test_footprint_starts_only_when_no_candidate_aligns_well(ranked, monkeypatch
     _, d = _run(places, query, monkeypatch, weak, seen={"B": 0.6}, seen_calls=asked,
                 seen_below=0.0)  # fmt: skip
     assert asked == [] and not d.accepted
+
+
+def test_accept_alignment_with_the_space_shared_where_both_saw():
+    """seen_shared 0.9, seen_ratio 0.8 over min_shared 0.3, overlap_ratio 0.6: a match
+    sharing 10% of its space passes once 90% of what both saw agrees (not at 89%, nor
+    unmeasured); a runner-up at 0.7 of its overlap passes only then, one at 0.85 never."""
+    acc = AcceptConfig(min_covisible=0.28, overlap_ratio=0.6, min_shared=0.3,
+                       seen_shared=0.9, seen_ratio=0.8)  # fmt: skip
+    best = _r(0.5, 0.5)
+    assert not accept_alignment(best, {}, GROUPS, 0, acc, shared=0.1)
+    assert not accept_alignment(best, {}, GROUPS, 0, acc, shared=0.1, seen=0.89)
+    assert accept_alignment(best, {}, GROUPS, 0, acc, shared=0.1, seen=0.9)
+    rival = {2: _r(0.35, 0.35)}  # 0.7 of 0.5
+    assert not accept_alignment(best, rival, GROUPS, 0, acc, shared=1.0)
+    assert not accept_alignment(best, rival, GROUPS, 0, acc, shared=1.0, seen=0.89)
+    assert accept_alignment(best, rival, GROUPS, 0, acc, shared=1.0, seen=0.95)
+    far = {2: _r(0.425, 0.425)}  # 0.85 of 0.5
+    assert not accept_alignment(best, far, GROUPS, 0, acc, shared=1.0, seen=1.0)
+    # off (seen_shared 0): the measure is ignored
+    off = replace(acc, seen_shared=0.0)
+    assert not accept_alignment(best, rival, GROUPS, 0, off, shared=1.0, seen=1.0)
+    assert not accept_alignment(best, {}, GROUPS, 0, off, shared=0.1, seen=1.0)
+    # seen_ratio below overlap_ratio never tightens the runner-up test
+    low = replace(acc, seen_ratio=0.1)
+    assert accept_alignment(best, {2: _r(0.25, 0.25)}, GROUPS, 0, low, shared=1.0, seen=1.0)
+
+
+def test_space_shared_where_both_saw_is_measured_only_when_it_decides(ranked, monkeypatch):
+    """A (0.8) against B (0.1): sharing 50% of its space, A is accepted and the space
+    where both saw is not measured; sharing 10%, it is measured once, for A, and decides
+    (0.95: accepted, 0.85: a new place). Against B at 0.56 (a runner-up at 0.7), the
+    measure decides too; against B at 0.7 (0.875) no measure could, and none is made;
+    nor with the rule off."""
+    places, query = ranked
+    strong = dict(zip(PLACES, [0.8, 0.1, 0.05, 0.0, 0.0, 0.0]))
+    asked: list[str] = []
+
+    def run(overlaps, shared, seen, **accept):
+        asked.clear()
+        _, d = _run(places, query, monkeypatch, overlaps, shared=shared,
+                    seen_space={"A": seen}, space_calls=asked, accept=accept)  # fmt: skip
+        assert PLACES[int(d.best)] == "A"
+        return d
+
+    d = run(strong, 0.5, 0.95)
+    assert d.accepted and asked == [] and np.isnan(d.seen_shared)
+    d = run(strong, 0.1, 0.95)
+    assert d.accepted and asked == ["A"] and d.seen_shared == 0.95
+    d = run(strong, 0.1, 0.85)
+    assert not d.accepted and asked == ["A"] and d.seen_shared == 0.85
+    close = {**strong, "B": 0.56}
+    assert run(close, 1.0, 0.95).accepted and asked == ["A"]
+    assert not run(close, 1.0, 0.85).accepted
+    d = run({**strong, "B": 0.7}, 1.0, 1.0)
+    assert not d.accepted and asked == []
+    d = run(strong, 0.1, 1.0, seen_shared=0.0)
+    assert not d.accepted and asked == []
 
 
 def test_adaptive_shortlist_options_are_checked():

@@ -331,7 +331,7 @@ def test_footprint_mask_hand_computed():
     """A ring of 8 cells around (2, 2) in a 5 x 5 box: one closing step fills the hole,
     no closing leaves it; the hole in a ring around a 3 x 3 block stays open after one
     step (it fills holes up to two steps wide) and closes after two."""
-    from semloc.matching.register import footprint_mask
+    from semloc.geometry.footprint import footprint_mask
 
     ring = [[r, c] for r in (1, 2, 3) for c in (1, 2, 3) if (r, c) != (2, 2)]
     box = np.array([5, 5])

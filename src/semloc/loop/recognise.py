@@ -35,8 +35,12 @@ from ..types import ScanDescription
 #: registration starts (``align.seen_below`` 0): most of a loop closer's queries are new
 #: places, every candidate of which aligns weakly, so they would be screened for nearly
 #: every query (81 of 141 alignments on the default trajectory), and on that trajectory
-#: they find no other loop (docs/benchmarks.md)
-LOOP_MATCH = DEFAULT.updated({"align": {"top": 2, "per_place": 1, "seen_below": 0.0}})
+#: they find no other loop (docs/benchmarks.md); and with the shared-space test on the
+#: whole space only (``accept.seen_shared`` 0: the loop closer's own runner-up test is
+#: applied between place groups, at ``accept.overlap_ratio``)
+LOOP_MATCH = DEFAULT.updated(
+    {"align": {"top": 2, "per_place": 1, "seen_below": 0.0}, "accept": {"seen_shared": 0.0}}
+)
 
 
 @dataclass(frozen=True)

@@ -208,6 +208,16 @@ class AcceptConfig:
       smaller cloud's voxels of side ``shared_voxel`` (metres) occupied by both once
       aligned (:func:`semloc.geometry.voxels.shared_fraction`): a look-alike aligned on a
       few objects of another room leaves most of its space outside that room.
+    seen_shared, seen_ratio: the space shared where both saw
+      (:func:`semloc.geometry.footprint.covisible_shared`: the same share over only the
+      voxels standing on the other side's floor plan). Two partial views of one room
+      share little space, but agree on nearly all of what both saw, where a look-alike
+      disagrees. A dense alignment whose co-visible shared space reaches
+      ``seen_shared`` needs no ``min_shared``, and its runner-up place may come up to
+      ``seen_ratio`` (when larger than ``overlap_ratio``) times its overlap (0: off).
+      seen_close: holes in a floor plan up to twice this wide are closed (metres);
+      seen_floor: the co-visible voxels count as at least this share of the smaller
+      cloud's (a sliver of common floor plan is not full agreement).
     walls: the wall-through-floor test of a dense alignment
       (:mod:`semloc.matching.walls`): a candidate whose walls, once aligned, stand on
       the open floor the other side saw (or the other way round) is out of the
@@ -228,18 +238,25 @@ class AcceptConfig:
     rival_on: str = "object"
     min_shared: float = 0.0
     shared_voxel: float = 0.2
+    seen_shared: float = 0.0
+    seen_ratio: float = 0.0
+    seen_close: float = 0.6
+    seen_floor: float = 0.1
     walls: WallsConfig = field(default_factory=WallsConfig)
 
     def __post_init__(self) -> None:
         check_choice("accept.rule", self.rule, ("ratio", "margin", "probability"))
         check_choice("accept.rival_on", self.rival_on, ("object", "covisible"))
-        for name in ("min_prob", "min_fraction", "min_overlap", "min_covisible", "min_shared"):
+        names = ("min_prob", "min_fraction", "min_overlap", "min_covisible", "min_shared")
+        for name in (*names, "seen_shared", "seen_floor"):
             v = getattr(self, name)
             check(0 <= v <= 1, f"accept.{name}={v!r} must lie in [0, 1]")
         check(self.max_ratio >= 0, "accept.max_ratio must be >= 0")
         check(self.overlap_ratio >= 0, "accept.overlap_ratio must be >= 0")
+        check(self.seen_ratio >= 0, "accept.seen_ratio must be >= 0")
         check(self.min_inliers >= 0, "accept.min_inliers must be >= 0")
         check(self.shared_voxel > 0, "accept.shared_voxel must be > 0")
+        check(self.seen_close >= 0, "accept.seen_close must be >= 0")
 
 
 @dataclass(frozen=True)
@@ -301,7 +318,11 @@ PAPER = MatchConfig()
 # calibration set, seed 100: docs/graph.md), and the two clouds must share 30% of the
 # smaller one's 0.2 m voxels once aligned (the loop closer's test, chosen on the loop
 # walk of seed 1; no true match under 0.38 on the calibration sets: docs/benchmarks.md);
-# the pose is the ICP one. Weights and
+# the pose is the ICP one. Two views that agree on at least 90% of the space both saw
+# (accept.seen_shared, chosen on three partial development sets, seeds 501-503: no true
+# match of them under 0.93 was refused, no wrong place over 0.82 accepted) need no
+# shared 30%, and their runner-up may reach 0.8 of their overlap (docs/benchmarks.md,
+# "Partial views: the space shared where both saw"). Weights and
 # thresholds come from
 # `semloc sim cal --rooms 80 --scans 3 --seed 100 --once 0.4` then
 # `semloc calibrate cal --verify-tol 0.1 --max-false-accept 0.01`, and are tested on
@@ -324,6 +345,8 @@ DEFAULT = MatchConfig(
         min_covisible=0.28,
         overlap_ratio=0.6,
         min_shared=0.3,
+        seen_shared=0.9,
+        seen_ratio=0.8,
         walls=WallsConfig(max_share=0.02),
     ),
 )

@@ -73,6 +73,7 @@ def query_document(match: Any) -> dict[str, Any]:
             "object_overlap": _round_or_none(r.object_overlap),  # what the decision uses
             "covisible_overlap": _round_or_none(r.covisible_overlap),
             "shared": _round_or_none(decision.shared),
+            "seen_shared": _round_or_none(decision.seen_shared),
             "walls": _round_or_none(decision.walls),
             "rmse": float(r.rmse),
             "iterations": int(r.iterations),

@@ -353,8 +353,9 @@ class Decision:
     verification / verified: set by the verify stage of
     :class:`semloc.matching.matcher.Matcher`; refinement: by its align stage (which, for
     ``align.method == "dense"``, also sets ``screened``: the
-    coarse ICP result of every candidate it aligned, and ``contradicted``: those of them
-    the wall-through-floor test ruled out, with their shares).
+    coarse ICP result of every candidate it aligned, ``contradicted``: those of them
+    the wall-through-floor test ruled out, with their shares, ``shared`` and
+    ``seen_shared``: the space shared with ``best``, and the same where both saw).
     """
 
     best: int | None
@@ -370,6 +371,8 @@ class Decision:
     graph: dict[int, Any] = field(default_factory=dict)  # candidate -> GraphMatch
     screened: dict[int, Any] = field(default_factory=dict)  # candidate -> IcpResult (dense)
     shared: float = float("nan")  # space shared with ``best`` once aligned (dense)
+    # the same where both saw, when measured (dense, ``accept.seen_shared`` > 0)
+    seen_shared: float = float("nan")
     walls: float = float("nan")  # wall-through-floor share with ``best`` (dense, test on)
     # candidate -> its share, for the screened alignments the wall test ruled out (dense)
     contradicted: dict[int, float] = field(default_factory=dict)

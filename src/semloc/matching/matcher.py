@@ -32,6 +32,7 @@ import numpy as np
 
 from ..errors import InputError
 from ..geometry import rigid, rotation_between
+from ..geometry.footprint import covisible_shared
 from ..geometry.voxels import shared_fraction, voxel_set
 from ..types import ScanDescription
 from .calibrate import sigmoid
@@ -455,12 +456,20 @@ class Matcher:
             wall_share = contradiction(best_i, final.pose)
         else:  # every alignment is contradicted: a new place
             final, wall_share = screened[best_i], walls[best_i]
-        shared = shared_space(query_cloud, cands.cloud(best_i), final.pose, acc.shared_voxel)
-        accepted = (
-            bool(usable)
-            and wall_share <= acc.walls.max_share
-            and accept_alignment(final, usable, groups, best_i, acc, shared=shared)
-        )
+        target = cands.cloud(best_i)
+        shared = shared_space(query_cloud, target, final.pose, acc.shared_voxel)
+        seen = float("nan")
+        accepted = bool(usable) and wall_share <= acc.walls.max_share
+        if accepted:
+
+            def judged(seen: float) -> bool:
+                return accept_alignment(final, usable, groups, best_i, acc, shared=shared,
+                                        seen=seen)  # fmt: skip
+
+            # the space shared where both saw, only when it can change the decision
+            if not judged(seen) and acc.seen_shared > 0 and judged(1.0):
+                seen = seen_space(query_cloud, target, final.pose, acc, cands.place(best_i).up)
+            accepted = judged(seen)
         v = d.verified.get(best_i)
         if v is None:
             v = Verification(0, 0.0, final.pose, np.zeros((0, 2), np.int64), float("nan"))
@@ -471,6 +480,7 @@ class Matcher:
             refinement=final,
             screened=screened,
             shared=shared,
+            seen_shared=seen,
             walls=wall_share if acc.walls.on else float("nan"),
             contradicted={i: w for i, w in walls.items() if w > acc.walls.max_share},
         )
@@ -764,6 +774,7 @@ def accept_alignment(
     accept: AcceptConfig,
     *,
     shared: float,
+    seen: float = float("nan"),
 ) -> bool:
     """The accept stage of a dense alignment: candidate ``best``, refined to ``final``,
     against the best screened alignment of every other place (``screened``: candidate
@@ -777,18 +788,23 @@ def accept_alignment(
     object points lying where
     the other side saw the room that agree: it does not fall with how little two
     partial views share, so two partial views of one room are judged against an
-    impostor as two full views are; on full views both measures are the same)."""
+    impostor as two full views are; on full views both measures are the same).
+    seen: the space shared where both saw (:func:`seen_space`; NaN: not measured); when
+    ``accept.seen_shared`` > 0 and it reaches that, the shared-space test passes and the
+    runner-up may come up to ``max(overlap_ratio, seen_ratio)`` times its own."""
     measure = _covisible if accept.rival_on == "covisible" else _overlap
     own = measure(final)
     rival = max(
         (measure(r) for i, r in screened.items() if groups[i] != groups[best]),
         default=0.0,
     )
+    agreed = accept.seen_shared > 0 and seen >= accept.seen_shared
+    ratio = max(accept.overlap_ratio, accept.seen_ratio) if agreed else accept.overlap_ratio
     return bool(
         _overlap(final) >= accept.min_overlap
         and _covisible(final) >= accept.min_covisible
-        and shared >= accept.min_shared
-        and rival <= accept.overlap_ratio * own
+        and (shared >= accept.min_shared or agreed)
+        and rival <= ratio * own
     )
 
 
@@ -801,6 +817,30 @@ def shared_space(
     aligned objects leave the rest of it outside the other room."""
     return shared_fraction(
         voxel_set(source.points, pose, voxel), voxel_set(target.points, np.eye(4), voxel)
+    )
+
+
+def seen_space(
+    source: LabelledCloud,
+    target: LabelledCloud,
+    pose: np.ndarray,
+    accept: AcceptConfig,
+    up: np.ndarray | None = None,
+) -> float:
+    """The same share counted only over the voxels that stand on the other cloud's
+    floor plan (:func:`semloc.geometry.footprint.covisible_shared`, on voxels of side
+    ``accept.shared_voxel``, holes up to twice ``accept.seen_close`` closed, the floor
+    ``accept.seen_floor``; up: the target's, z when None): two partial views of one
+    room agree on nearly all the space both saw, however little that is; a look-alike
+    does not."""
+    return covisible_shared(
+        source.points,
+        target.points,
+        pose,
+        accept.shared_voxel,
+        up,
+        close=round(accept.seen_close / accept.shared_voxel),
+        min_seen=accept.seen_floor,
     )
 
 

@@ -50,6 +50,7 @@ from .._optional import OptionalKernels
 from ..configs import check
 from ..errors import ShapeError, check_shape
 from ..geometry import plane_frame, unique_values
+from ..geometry.footprint import footprint_mask
 from ..labels import CEILING, FLOOR, WALL
 
 
@@ -421,21 +422,6 @@ def _prepare(
         return _Grids(source, lo, shape, D, FD, floor - source.floor)
     box = np.ceil(span / cell).astype(np.int64)
     return _Grids(source, lo, shape, D, FD, floor - source.floor, points, box, footprints)
-
-
-def footprint_mask(cells: np.ndarray, box: np.ndarray, close: int) -> np.ndarray:
-    """(box[0], box[1]) bool: the cells (K, 2) a target's points fall in (all inside
-    ``box`` (2,)), holes closed by ``close`` steps of dilation then erosion (4-connected;
-    no closing when 0): the footprint of the module doc before smoothing."""
-    from scipy import ndimage
-
-    pad = close + 1  # room for the closing at the edges of the box
-    mask = np.zeros((int(box[0]) + 2 * pad, int(box[1]) + 2 * pad), bool)
-    if len(cells):
-        mask[cells[:, 0] + pad, cells[:, 1] + pad] = True
-    if close:
-        mask = ndimage.binary_closing(mask, iterations=close)
-    return mask[pad:-pad, pad:-pad]
 
 
 def footprint_map(

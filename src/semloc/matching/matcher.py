@@ -356,8 +356,10 @@ class Matcher:
         uncontradicted one reaches a co-visible overlap of ``align.seen_below``, every
         one is aligned again from its footprint-judged starts, :meth:`align_seen`); the
         best-overlapping one is refined by a full ICP and judged by
-        :func:`accept_alignment` (its object and co-visible overlaps, and the runner-up
-        place's best screened one). An alignment the wall-through-floor test contradicts
+        :func:`accept_alignment` (its object and co-visible overlaps, the runner-up
+        place's best screened one, the space the two share, and, only where it can
+        change the decision, the space shared where both saw: :func:`seen_space`). An
+        alignment the wall-through-floor test contradicts
         (:mod:`semloc.matching.walls`, ``accept.walls``) is neither the best nor a
         runner-up, at its screened pose, and the best is tested again at the full ICP's;
         every alignment contradicted: a new place. When ``align.wide_top`` >

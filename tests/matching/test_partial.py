@@ -200,22 +200,25 @@ _FINAL[0, 3] = 1.0  # the pose the canned full ICP returns (the screens return t
 
 def _run(places, query, monkeypatch, covisible, walls=None, final_walls=None, seen=None,
          seen_calls=None, shared=1.0, seen_space=None, space_calls=None, accept=None,
-         **align):  # fmt: skip
+         seeded=None, **align):  # fmt: skip
     """Match ``query`` with canned alignments (co-visible overlap by place name, or
     (object, co-visible) overlaps), canned alignments from the footprint-judged starts
     (``seen``, by place name: kept when they overlap more; ``seen_calls`` collects the
     places asked) and canned wall-through-floor shares (by place name, 0 when not
     given), a canned shared space (``shared``) and space shared where both saw
-    (``seen_space``, by place name; ``space_calls`` collects the places measured); the
-    places that were screened, and the decision."""
+    (``seen_space``, by place name; ``space_calls`` collects the places measured);
+    ``seeded`` (a dict) collects the seeds each place was aligned from; the places that
+    were screened, and the decision."""
     calls: list[str] = []
 
     def canned(target):  # a number: both overlaps; a pair: (object, co-visible)
         v = covisible[target]
         return _r(*v) if isinstance(v, tuple) else _r(v, v)
 
-    def fake_align(self, source, target, *a, **k):
+    def fake_align(self, source, target, up_s, up_t, seeds=(), **k):
         calls.append(target)
+        if seeded is not None:
+            seeded[target] = list(seeds)
         return canned(target)
 
     def fake_seen(self, source, target, up_s, up_t, best, **k):
@@ -347,6 +350,33 @@ def test_space_shared_where_both_saw_is_measured_only_when_it_decides(ranked, mo
     assert not d.accepted and asked == []
     d = run(strong, 0.1, 1.0, seen_shared=0.0)
     assert not d.accepted and asked == []
+
+
+def test_every_aligned_candidate_can_be_seeded_by_its_ransac_pose(ranked, monkeypatch):
+    """The verify stage checks the 3 best places; the dense stage aligns 4. With
+    ``align.ransac_all`` the fourth is verified too, and its RANSAC pose seeds its
+    alignment (a canned RANSAC, one pose per candidate place); without, it has no seed."""
+    from semloc.matching.verify import Verification
+
+    places, query = ranked
+    poses = {}
+
+    def fake_verify(q, c, config=None, *, up_query=None, up_candidate=None):
+        pose = np.eye(4)
+        pose[1, 3] = len(poses)
+        poses[id(c)] = pose
+        return Verification(3, 0.5, pose, np.zeros((0, 2), np.int64), 0.01)
+
+    monkeypatch.setattr(matcher_module, "verify", fake_verify)
+    overlaps = dict(zip(PLACES, [0.8, 0.1, 0.05, 0.04, 0.0, 0.0]))
+    for on in (False, True):
+        poses.clear()
+        seeded: dict[str, list] = {}
+        _run(places, query, monkeypatch, overlaps, seeded=seeded, ransac_all=on)
+        assert sorted(seeded) == ["A", "B", "C", "D"]
+        assert all(len(seeded[p]) == 1 for p in "ABC")  # verified by the verify stage
+        assert len(seeded["D"]) == (1 if on else 0)
+        assert len(poses) == (4 if on else 3)
 
 
 def test_adaptive_shortlist_options_are_checked():

@@ -157,6 +157,12 @@ class AlignConfig:
       the acceptance's ``min_covisible``: a query with a place it could accept needs no
       more; 0.28, 0.35, 0.5 and 1 gave the same decisions on three partial development
       sets). Aligning one pair (``Matcher.align_clouds``), the same test on that pair.
+    ransac_all: with ``dense``, every candidate aligned is also started from its
+      object-centre RANSAC pose (``verify.ransac``), those the verify stage did not
+      check (it checks the ``verify.top`` best places) verified first; False (the
+      default): only the verify stage's poses seed the alignment. On: 234 / 4 against
+      231 / 4 correct / wrong on three partial development sets, but one more wrong
+      place on the full-view calibration set (docs/benchmarks.md).
     """
 
     method: str = "none"
@@ -166,6 +172,7 @@ class AlignConfig:
     wide_top: int = 0
     widen_below: float = 0.0
     seen_below: float = 0.28
+    ransac_all: bool = False
     admit_fraction: float = 0.15
     max_drop: float = 0.05
     resume: bool = True

@@ -386,6 +386,10 @@ class Matcher:
                 if target is None:
                     continue
                 v = d.verified.get(i)
+                if v is None and cfg.align.ransac_all:  # the verify stage did not see it
+                    c = cands.place(i)
+                    v = verify(query.objects, c.objects, cfg.verify.ransac, up_query=query.up,
+                               up_candidate=c.up)  # fmt: skip
                 seeds = [v.pose] if v is not None and v.pose is not None else []
                 jobs.append((i, target, cands.place(i).up, seeds))
             for _, _, up, _ in jobs:  # the query's maps, before the threads share them

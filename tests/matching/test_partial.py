@@ -139,6 +139,7 @@ def test_shared_space_by_hand():
         ("min_shared", 1.5),
         ("shared_voxel", 0.0),
         ("seen_shared", 1.5),
+        ("seen_rivals", "yes"),
         ("seen_ratio", -0.1),
         ("seen_close", -0.1),
         ("seen_floor", 1.5),
@@ -324,8 +325,8 @@ def test_space_shared_where_both_saw_is_measured_only_when_it_decides(ranked, mo
     """A (0.8) against B (0.1): sharing 50% of its space, A is accepted and the space
     where both saw is not measured; sharing 10%, it is measured once, for A, and decides
     (0.95: accepted, 0.85: a new place). Against B at 0.56 (a runner-up at 0.7), the
-    measure decides too; against B at 0.7 (0.875) no measure could, and none is made;
-    nor with the rule off."""
+    measure decides too; against B at 0.7 (0.875) no measure of A's could, and none is
+    made (``seen_rivals`` off: B's own is not asked either); nor with the rule off."""
     places, query = ranked
     strong = dict(zip(PLACES, [0.8, 0.1, 0.05, 0.0, 0.0, 0.0]))
     asked: list[str] = []
@@ -346,10 +347,65 @@ def test_space_shared_where_both_saw_is_measured_only_when_it_decides(ranked, mo
     close = {**strong, "B": 0.56}
     assert run(close, 1.0, 0.95).accepted and asked == ["A"]
     assert not run(close, 1.0, 0.85).accepted
-    d = run({**strong, "B": 0.7}, 1.0, 1.0)
+    d = run({**strong, "B": 0.7}, 1.0, 1.0, seen_rivals=False)
     assert not d.accepted and asked == []
     d = run(strong, 0.1, 1.0, seen_shared=0.0)
     assert not d.accepted and asked == []
+
+
+def test_agreed_place_by_hand():
+    """Three places: 0 (object overlap 0.5), 1 (0.45: above 0.8 of 0.5) and 2 (0.1, at a
+    co-visible 0.1, under 0.28). A rival counts only when it agrees on what both saw as
+    well as the match must (0.9)."""
+    from semloc.matching.matcher import agreed_place
+
+    acc = AcceptConfig(min_covisible=0.28, overlap_ratio=0.6, seen_shared=0.9, seen_ratio=0.8)
+    groups = np.array([0, 1, 2, 0])
+    results = {0: _r(0.5, 0.5), 1: _r(0.45, 0.45), 2: _r(0.1, 0.1), 3: _r(0.2, 0.2)}
+    asked: list[int] = []
+
+    def agreeing(values):
+        def agreement(i):
+            asked.append(i)
+            return values[i]
+
+        return agreement
+
+    # 1 disagrees where both saw: no rival; 0 is taken, 2 (below 0.4) never asked
+    assert agreed_place(results, groups, agreeing({0: 0.95, 1: 0.5, 2: 0.99}), acc) == 0
+    assert sorted(asked) == [0, 1]
+    # 1 agrees too: it vetoes 0, and 0 vetoes it; 2 fails its co-visible overlap
+    assert agreed_place(results, groups, agreeing({0: 0.95, 1: 0.93, 2: 0.99}), acc) is None
+    # 0 disagrees: it is neither the match nor 1's rival
+    assert agreed_place(results, groups, agreeing({0: 0.8, 1: 0.95, 2: 0.0}), acc) == 1
+    # candidate 3, of place 0 with a lower overlap, is never walked
+    asked.clear()
+    agreed_place(results, groups, agreeing({0: 0.0, 1: 0.0, 2: 0.0, 3: 1.0}), acc)
+    assert 3 not in asked
+    assert agreed_place({}, groups, agreeing({}), acc) is None
+
+
+def test_a_refused_query_takes_the_place_that_agrees_where_both_saw(ranked, monkeypatch):
+    """A (0.8) against B (0.7, above 0.8 of A): refused by the runner-up test. With
+    ``accept.seen_rivals``: B disagrees where both saw (0.5), so it is no rival, and A,
+    agreeing (0.95), is accepted; A disagreeing and B agreeing, B is refined by the
+    full ICP and accepted in its stead, A being no rival of it."""
+    places, query = ranked
+    overlaps = {**dict(zip(PLACES, [0.8, 0.7, 0.05, 0.0, 0.0, 0.0]))}
+
+    def run(seen, on):
+        _, d = _run(places, query, monkeypatch, overlaps, seen_space=seen,
+                    accept={"seen_rivals": on})  # fmt: skip
+        return d
+
+    assert not run({"A": 0.95, "B": 0.5}, False).accepted
+    d = run({"A": 0.95, "B": 0.5}, True)
+    assert d.accepted and PLACES[int(d.best)] == "A" and d.seen_shared == 0.95
+    d = run({"A": 0.5, "B": 0.95}, True)
+    assert d.accepted and PLACES[int(d.best)] == "B"
+    np.testing.assert_array_equal(d.verification.pose, _FINAL)  # the full ICP's pose
+    assert not run({"A": 0.5, "B": 0.95}, False).accepted
+    assert not run({"A": 0.95, "B": 0.95}, True).accepted  # both agree: still a tie
 
 
 def test_every_aligned_candidate_can_be_seeded_by_its_ransac_pose(ranked, monkeypatch):

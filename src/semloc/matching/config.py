@@ -222,6 +222,11 @@ class AcceptConfig:
       disagrees. A dense alignment whose co-visible shared space reaches
       ``seen_shared`` needs no ``min_shared``, and its runner-up place may come up to
       ``seen_ratio`` (when larger than ``overlap_ratio``) times its overlap (0: off).
+      seen_rivals: when the best place is refused, the first place (by object overlap)
+      that agrees on ``seen_shared`` of what both saw is accepted instead if no place
+      that agrees as well comes within that ratio of it: a rival whose alignment
+      disagrees where both saw is no evidence of another place
+      (:func:`semloc.matching.matcher.agreed_place`).
       seen_close: holes in a floor plan up to twice this wide are closed (metres);
       seen_floor: the co-visible voxels count as at least this share of the smaller
       cloud's (a sliver of common floor plan is not full agreement).
@@ -247,6 +252,7 @@ class AcceptConfig:
     shared_voxel: float = 0.2
     seen_shared: float = 0.0
     seen_ratio: float = 0.0
+    seen_rivals: bool = False
     seen_close: float = 0.6
     seen_floor: float = 0.1
     walls: WallsConfig = field(default_factory=WallsConfig)
@@ -328,8 +334,9 @@ PAPER = MatchConfig()
 # the pose is the ICP one. Two views that agree on at least 90% of the space both saw
 # (accept.seen_shared, chosen on three partial development sets, seeds 501-503: no true
 # match of them under 0.93 was refused, no wrong place over 0.82 accepted) need no
-# shared 30%, and their runner-up may reach 0.8 of their overlap (docs/benchmarks.md,
-# "Partial views: the space shared where both saw"). Weights and
+# shared 30%, and their runner-up may reach 0.8 of their overlap, counting only rival
+# places that agree as well (docs/benchmarks.md, "Partial views: the space shared where
+# both saw"). Weights and
 # thresholds come from
 # `semloc sim cal --rooms 80 --scans 3 --seed 100 --once 0.4` then
 # `semloc calibrate cal --verify-tol 0.1 --max-false-accept 0.01`, and are tested on
@@ -354,6 +361,7 @@ DEFAULT = MatchConfig(
         min_shared=0.3,
         seen_shared=0.9,
         seen_ratio=0.8,
+        seen_rivals=True,
         walls=WallsConfig(max_share=0.02),
     ),
 )

@@ -476,6 +476,43 @@ class Matcher:
             if not judged(seen) and acc.seen_shared > 0 and judged(1.0):
                 seen = seen_space(query_cloud, target, final.pose, acc, cands.place(best_i).up)
             accepted = judged(seen)
+        if not accepted and usable and acc.seen_shared > 0 and acc.seen_rivals:
+            # refused: a place that agrees on what both saw, against the rivals that do
+            results = dict(usable)
+            agree: dict[int, float] = {}
+            if wall_share <= acc.walls.max_share:
+                results[best_i] = final
+                if np.isfinite(seen):
+                    agree[best_i] = seen
+            else:
+                results.pop(best_i)
+
+            def agreement(i: int) -> float:
+                if i not in agree:
+                    agree[i] = seen_space(query_cloud, cands.cloud(i), results[i].pose, acc,
+                                          cands.place(i).up)  # fmt: skip
+                return agree[i]
+
+            chosen = agreed_place(results, groups, agreement, acc)
+            if chosen is not None and chosen != best_i:  # refined as the best would be
+                start = results[chosen]
+                refined = icp(query_cloud, cands.cloud(chosen), start.pose, final_icp(cfg.align),
+                              up=cands.place(chosen).up)  # fmt: skip
+                if not _overlap(refined) >= _overlap(start) - cfg.align.max_drop:
+                    refined = start
+                chosen_walls = contradiction(chosen, refined.pose)
+                results[chosen] = refined
+                agree.pop(chosen)
+                if chosen_walls > acc.walls.max_share or (
+                    agreed_place(results, groups, agreement, acc) != chosen
+                ):
+                    chosen = None
+                else:
+                    best_i, final, wall_share = chosen, refined, chosen_walls
+                    shared = shared_space(query_cloud, cands.cloud(chosen), final.pose,
+                                          acc.shared_voxel)  # fmt: skip
+            if chosen is not None:
+                seen, accepted = agree[best_i], True
         v = d.verified.get(best_i)
         if v is None:
             v = Verification(0, 0.0, final.pose, np.zeros((0, 2), np.int64), float("nan"))
@@ -812,6 +849,41 @@ def accept_alignment(
         and (shared >= accept.min_shared or agreed)
         and rival <= ratio * own
     )
+
+
+def agreed_place(
+    results: dict[int, IcpResult],
+    groups: np.ndarray,
+    agreement: Callable[[int], float],
+    accept: AcceptConfig,
+) -> int | None:
+    """The candidate a dense decision accepts on the space shared where both saw, when
+    the plain tests (:func:`accept_alignment`) refused its best: walking each place's
+    best alignment (``results``: candidate -> result, uncontradicted; groups: place code
+    by candidate) by object overlap, the first whose object and co-visible overlaps
+    pass (``min_overlap``, ``min_covisible``), that agrees on at least
+    ``accept.seen_shared`` of what both saw (``agreement(i)``, :func:`seen_space` at its
+    pose), and whose runner-up place is at most ``max(overlap_ratio, seen_ratio)`` times
+    its object overlap, counting as runners-up only the places that agree as well (a
+    rival whose alignment disagrees where both saw is no evidence of another place);
+    None when there is none. ``agreement`` is asked only where it decides."""
+    per_place: dict[int, int] = {}
+    for i, r in results.items():
+        g = int(groups[i])
+        if g not in per_place or _overlap(r) > _overlap(results[per_place[g]]):
+            per_place[g] = i
+    order = sorted(per_place.values(), key=lambda i: (-_overlap(results[i]), i))
+    ratio = max(accept.overlap_ratio, accept.seen_ratio)
+    for i in order:
+        r = results[i]
+        if _overlap(r) < accept.min_overlap or _covisible(r) < accept.min_covisible:
+            continue
+        if not agreement(i) >= accept.seen_shared:
+            continue
+        rivals = (j for j in order if j != i and _overlap(results[j]) > ratio * _overlap(r))
+        if not any(agreement(j) >= accept.seen_shared for j in rivals):
+            return i
+    return None
 
 
 def shared_space(

@@ -332,8 +332,9 @@ PAPER = MatchConfig()
 # smaller one's 0.2 m voxels once aligned (the loop closer's test, chosen on the loop
 # walk of seed 1; no true match under 0.38 on the calibration sets: docs/benchmarks.md);
 # the pose is the ICP one. Two views that agree on at least 90% of the space both saw
-# (accept.seen_shared, chosen on three partial development sets, seeds 501-503: no true
-# match of them under 0.93 was refused, no wrong place over 0.82 accepted) need no
+# (accept.seen_shared, chosen on three partial development sets, seeds 501-503: the
+# true matches refused before agreed on 0.93-0.99 but one, the wrong places accepted on
+# 0.75-0.82) need no
 # shared 30%, and their runner-up may reach 0.8 of their overlap, counting only rival
 # places that agree as well (docs/benchmarks.md, "Partial views: the space shared where
 # both saw"). Weights and

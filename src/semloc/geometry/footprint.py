@@ -28,7 +28,7 @@ import numpy as np
 
 from ..errors import check_shape
 from . import plane_frame, transform, unique_values
-from .voxels import pack_keys
+from .voxels import voxel_keys
 
 
 def footprint_mask(cells: np.ndarray, box: np.ndarray, close: int) -> np.ndarray:
@@ -70,7 +70,7 @@ def covisible_shared(
     b = b[np.isfinite(b).all(axis=1)]
     if len(a) == 0 or len(b) == 0:
         return 0.0
-    keys_a, keys_b = _keys(a, voxel), _keys(b, voxel)
+    keys_a, keys_b = voxel_keys(a, voxel), voxel_keys(b, voxel)
     frame = plane_frame(up)
     cells_a = np.floor(a @ frame[:2].T / voxel).astype(np.int64)
     cells_b = np.floor(b @ frame[:2].T / voxel).astype(np.int64)
@@ -86,10 +86,3 @@ def covisible_shared(
     common = np.intersect1d(all_a, all_b, assume_unique=True).size
     floor = min_seen * min(all_a.size, all_b.size)
     return min(1.0, common / max(min(seen_a.size, seen_b.size), floor, 1))
-
-
-def _keys(points: np.ndarray, voxel: float) -> np.ndarray:
-    keys = pack_keys(np.floor(points / voxel).astype(np.int64))
-    if keys is None:
-        raise ValueError("covisible_shared: a point lies beyond 2^20 voxels of the origin")
-    return keys

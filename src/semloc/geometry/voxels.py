@@ -145,16 +145,22 @@ def _unpack(packed: np.ndarray) -> np.ndarray:
     )
 
 
+def voxel_keys(points: np.ndarray, voxel: float) -> np.ndarray:
+    """(M,) int64: the packed key (:func:`pack_keys`) of the voxel of side ``voxel``
+    (metres) each of ``points`` (M, 3) falls in, repeats kept."""
+    keys = pack_keys(np.floor(np.asarray(points, np.float64) / voxel).astype(np.int64))
+    if keys is None:
+        raise ValueError("voxel_keys: a point lies beyond 2^20 voxels of the origin")
+    return keys
+
+
 def voxel_set(points: np.ndarray, pose: np.ndarray, voxel: float) -> np.ndarray:
     """The voxels of side ``voxel`` (metres) that ``points`` (M, 3) occupy once moved by
     ``pose`` (4, 4): (K,) sorted unique int64 keys, one per voxel (:func:`pack_keys`)."""
     check_shape("points", points, (None, 3))
     check_shape("pose", pose, (4, 4))
     moved = np.asarray(points, np.float64) @ pose[:3, :3].T + pose[:3, 3]
-    keys = pack_keys(np.floor(moved / voxel).astype(np.int64))
-    if keys is None:
-        raise ValueError("voxel_set: a point lies beyond 2^20 voxels of the origin")
-    return unique_values(keys)
+    return unique_values(voxel_keys(moved, voxel))
 
 
 def shared_fraction(a: np.ndarray, b: np.ndarray) -> float:

@@ -449,17 +449,21 @@ class Matcher:
             v = d.verification
             ok = v is not None and v.fraction >= acc.min_fraction
             return replace(d, accepted=bool(d.accepted and ok))
+
+        def refine(i: int, start: IcpResult) -> tuple[IcpResult, float]:
+            """The full ICP of candidate i from its screened ``start``, and its wall
+            share there."""
+            up = cands.place(i).up
+            final = icp(query_cloud, cands.cloud(i), start.pose, final_icp(cfg.align), up=up)
+            if not _overlap(final) >= _overlap(start) - cfg.align.max_drop:
+                final = start  # the full ICP drifted off: keep the screen
+            return final, contradiction(i, final.pose)
+
         usable = usable_now()
         pool = usable or screened
         best_i = max(pool, key=lambda i: (_overlap(pool[i]), -i))
         if usable:
-            up = cands.place(best_i).up
-            final = icp(
-                query_cloud, cands.cloud(best_i), usable[best_i].pose, final_icp(cfg.align), up=up
-            )
-            if not _overlap(final) >= _overlap(usable[best_i]) - cfg.align.max_drop:
-                final = usable[best_i]  # the full ICP drifted off: keep the screen
-            wall_share = contradiction(best_i, final.pose)
+            final, wall_share = refine(best_i, usable[best_i])
         else:  # every alignment is contradicted: a new place
             final, wall_share = screened[best_i], walls[best_i]
         target = cands.cloud(best_i)
@@ -495,12 +499,7 @@ class Matcher:
 
             chosen = agreed_place(results, groups, agreement, acc)
             if chosen is not None and chosen != best_i:  # refined as the best would be
-                start = results[chosen]
-                refined = icp(query_cloud, cands.cloud(chosen), start.pose, final_icp(cfg.align),
-                              up=cands.place(chosen).up)  # fmt: skip
-                if not _overlap(refined) >= _overlap(start) - cfg.align.max_drop:
-                    refined = start
-                chosen_walls = contradiction(chosen, refined.pose)
+                refined, chosen_walls = refine(chosen, results[chosen])
                 results[chosen] = refined
                 agree.pop(chosen)
                 if chosen_walls > acc.walls.max_share or (

@@ -354,14 +354,15 @@ def test_space_shared_where_both_saw_is_measured_only_when_it_decides(ranked, mo
 
 
 def test_agreed_place_by_hand():
-    """Three places: 0 (object overlap 0.5), 1 (0.45: above 0.8 of 0.5) and 2 (0.1, at a
-    co-visible 0.1, under 0.28). A rival counts only when it agrees on what both saw as
-    well as the match must (0.9)."""
+    """Three places: 0 (object overlap 0.5, and a second scan at 0.3), 1 (0.45: above 0.8
+    of 0.5) and 2 (0.1, at a co-visible 0.1, under 0.28). A rival counts only when it
+    agrees on what both saw as well as the match must (0.9); every scan of a place is
+    walked, and a scan of the same place is no rival."""
     from semloc.matching.matcher import agreed_place
 
     acc = AcceptConfig(min_covisible=0.28, overlap_ratio=0.6, seen_shared=0.9, seen_ratio=0.8)
-    groups = np.array([0, 1, 2, 0])
-    results = {0: _r(0.5, 0.5), 1: _r(0.45, 0.45), 2: _r(0.1, 0.1), 3: _r(0.2, 0.2)}
+    groups = np.array([0, 1, 2, 0, 1])
+    results = {0: _r(0.5, 0.5), 1: _r(0.45, 0.45), 2: _r(0.1, 0.1), 3: _r(0.3, 0.3)}
     asked: list[int] = []
 
     def agreeing(values):
@@ -371,17 +372,24 @@ def test_agreed_place_by_hand():
 
         return agreement
 
-    # 1 disagrees where both saw: no rival; 0 is taken, 2 (below 0.4) never asked
+    # 1 disagrees where both saw: no rival; 0 is taken, 2 and 3 (below 0.4) never asked
     assert agreed_place(results, groups, agreeing({0: 0.95, 1: 0.5, 2: 0.99}), acc) == 0
     assert sorted(asked) == [0, 1]
-    # 1 agrees too: it vetoes 0, and 0 vetoes it; 2 fails its co-visible overlap
-    assert agreed_place(results, groups, agreeing({0: 0.95, 1: 0.93, 2: 0.99}), acc) is None
+    # 1 agrees too: it vetoes 0, and 0 vetoes it; 3's rival 1 (0.45 > 0.24) agrees; 2
+    # fails its co-visible overlap
+    got = agreed_place(results, groups, agreeing({0: 0.95, 1: 0.93, 2: 0.99, 3: 1.0}), acc)
+    assert got is None
     # 0 disagrees: it is neither the match nor 1's rival
     assert agreed_place(results, groups, agreeing({0: 0.8, 1: 0.95, 2: 0.0}), acc) == 1
-    # candidate 3, of place 0 with a lower overlap, is never walked
-    asked.clear()
-    agreed_place(results, groups, agreeing({0: 0.0, 1: 0.0, 2: 0.0, 3: 1.0}), acc)
-    assert 3 not in asked
+    # place 0's best scan disagrees, its second agrees: the second is taken
+    assert agreed_place(results, groups, agreeing({0: 0.0, 1: 0.0, 2: 0.0, 3: 1.0}), acc) == 3
+    # a second scan of place 1 (0.42 > 0.4) that agrees vetoes 0, though 1's best does not
+    results[4] = _r(0.42, 0.42)
+    values = {0: 0.95, 1: 0.0, 2: 0.0, 3: 0.95, 4: 0.95}
+    assert agreed_place(results, groups, agreeing(values), acc) is None
+    # ... while a scan of place 0 is never 0's rival
+    groups[4] = 0
+    assert agreed_place(results, groups, agreeing(values), acc) == 0
     assert agreed_place({}, groups, agreeing({}), acc) is None
 
 

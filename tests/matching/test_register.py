@@ -280,6 +280,37 @@ def test_source_spectra_equal_those_of_the_padded_maps(box_room):
         src.maps(0.0, (src.nq - 1, src.nq + 10))
 
 
+def test_source_caches_filled_from_threads_stay_right_and_bounded(box_room, monkeypatch):
+    """Eight threads asking one source for the spectra of many grid shapes at once (the
+    matcher aligns its candidates on threads that share the query's source), with room
+    for only two shapes: every answer equals the one computed alone, and the cache never
+    holds more than two shapes."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    from semloc.matching import register as reg
+
+    monkeypatch.setattr(reg, "_SPECTRA_KEPT", 2)
+    pts, labs = box_room()
+    yaws = np.radians(np.arange(0.0, 360.0, 90.0))
+    lone = reg.Source(pts, labs)
+    shapes = [(lone.nq + k, lone.nq + 2 * k) for k in range(1, 7)]
+    expected = {s: lone.spectra(yaws, s).copy() for s in shapes}
+    shared = reg.Source(pts, labs)
+    sizes: list[int] = []
+
+    def ask(shape):
+        got = shared.spectra(yaws, shape)
+        seen = shared.occupied_spectra(yaws, shape)
+        sizes.append(max(len(shared._spectra), len(shared._occupied_spectra)))
+        return shape, got, seen
+
+    with ThreadPoolExecutor(8) as pool:
+        for shape, got, seen in pool.map(ask, shapes * 8):
+            np.testing.assert_array_equal(got, expected[shape])
+            np.testing.assert_array_equal(seen, lone.occupied_spectra(yaws, shape))
+    assert max(sizes) <= 2
+
+
 def test_target_memo_gives_the_same_hypotheses(box_room):
     """register_source with a target memo kept across sources (its cells, maps and
     spectra reused) returns exactly the hypotheses computed afresh for each source."""

@@ -857,21 +857,18 @@ def agreed_place(
     accept: AcceptConfig,
 ) -> int | None:
     """The candidate a dense decision accepts on the space shared where both saw, when
-    the plain tests (:func:`accept_alignment`) refused its best: walking each place's
-    best alignment (``results``: candidate -> result, uncontradicted; groups: place code
-    by candidate) by object overlap, the first whose object and co-visible overlaps
-    pass (``min_overlap``, ``min_covisible``), that agrees on at least
+    the plain tests (:func:`accept_alignment`) refused its best: walking every
+    candidate's alignment (``results``: candidate -> result, uncontradicted; groups:
+    place code by candidate) by object overlap, the first whose object and co-visible
+    overlaps pass (``min_overlap``, ``min_covisible``), that agrees on at least
     ``accept.seen_shared`` of what both saw (``agreement(i)``, :func:`seen_space` at its
-    pose), and whose runner-up place is at most ``max(overlap_ratio, seen_ratio)`` times
-    its object overlap, counting as runners-up only the places that agree as well (a
+    pose), and that no candidate of another place both overlaps more than
+    ``max(overlap_ratio, seen_ratio)`` times its object overlap and agrees as well (a
     rival whose alignment disagrees where both saw is no evidence of another place);
-    None when there is none. ``agreement`` is asked only where it decides."""
-    per_place: dict[int, int] = {}
-    for i, r in results.items():
-        g = int(groups[i])
-        if g not in per_place or _overlap(r) > _overlap(results[per_place[g]]):
-            per_place[g] = i
-    order = sorted(per_place.values(), key=lambda i: (-_overlap(results[i]), i))
+    None when there is none. A place's every scan is walked, not only its best: a
+    partial view may overlap one scan more at a pose shifted off the room and agree
+    only with another. ``agreement`` is asked only where it decides."""
+    order = sorted(results, key=lambda i: (-_overlap(results[i]), i))
     ratio = max(accept.overlap_ratio, accept.seen_ratio)
     for i in order:
         r = results[i]
@@ -879,7 +876,8 @@ def agreed_place(
             continue
         if not agreement(i) >= accept.seen_shared:
             continue
-        rivals = (j for j in order if j != i and _overlap(results[j]) > ratio * _overlap(r))
+        bar = ratio * _overlap(r)
+        rivals = (j for j in order if groups[j] != groups[i] and _overlap(results[j]) > bar)
         if not any(agreement(j) >= accept.seen_shared for j in rivals):
             return i
     return None

@@ -42,6 +42,7 @@ Both are correlations, taken by FFT with S.
 from __future__ import annotations
 
 import math
+import threading
 from dataclasses import dataclass
 
 import numpy as np
@@ -221,6 +222,7 @@ class Source:
         self._small: dict[float, np.ndarray] = {}
         self._occupied: dict[float, np.ndarray] = {}
         self._occupied_spectra: dict[tuple, np.ndarray] = {}
+        self._lock = threading.Lock()  # the caches above are filled from threads
 
     def maps(self, yaw: float, shape: tuple[int, int]) -> np.ndarray:
         """(2, H, W) complex64 source maps turned by ``yaw`` (radians), each channel
@@ -256,7 +258,7 @@ class Source:
             config.object_weight / n_obj
         ) * q[0].imag
         out[1] = (config.label_weight / n_lab) * q[1]
-        self._small[yaw] = out
+        self._keep(self._small, yaw, out)
         return out
 
     def occupied_map(self, yaw: float) -> np.ndarray:
@@ -267,7 +269,7 @@ class Source:
             q = self._turned(yaw)
             occupied = (q[0].real != 0) | (q[0].imag != 0)
             found = occupied.astype(np.float32) / max(int(occupied.sum()), 1)
-            self._occupied[yaw] = found
+            self._keep(self._occupied, yaw, found)
         return found
 
     def occupied_spectra(self, yaws: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
@@ -276,12 +278,12 @@ class Source:
         import scipy.fft as sfft
 
         key = (shape, np.asarray(yaws, np.float64).tobytes())
-        if key not in self._occupied_spectra:
+        found = self._occupied_spectra.get(key)
+        if found is None:
             occupied = np.stack([self.occupied_map(float(y)) for y in yaws])
-            while len(self._occupied_spectra) >= _SPECTRA_KEPT:
-                self._occupied_spectra.pop(next(iter(self._occupied_spectra)))
-            self._occupied_spectra[key] = sfft.rfft2(occupied, s=shape, workers=1)
-        return self._occupied_spectra[key]
+            found = sfft.rfft2(occupied, s=shape, workers=1)
+            self._keep(self._occupied_spectra, key, found, _SPECTRA_KEPT)
+        return found
 
     def spectra(self, yaws: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
         """(Y, 4, H, W // 2 + 1) complex64 real 2-D spectra of :meth:`maps` for each of
@@ -291,15 +293,25 @@ class Source:
         import scipy.fft as sfft
 
         key = (shape, np.asarray(yaws, np.float64).tobytes())
-        if key not in self._spectra:
+        F = self._spectra.get(key)
+        if F is None:
             F = np.empty((len(yaws), 4, shape[0], shape[1] // 2 + 1), np.complex64)
             for chunk in np.array_split(np.arange(len(yaws)), max(1, len(yaws) // 12)):
                 Q = np.stack([self._small_maps(float(yaws[k])) for k in chunk])
                 F[chunk] = sfft.rfft2(_real_channels(Q), s=shape, workers=1)
-            while len(self._spectra) >= _SPECTRA_KEPT:
-                self._spectra.pop(next(iter(self._spectra)))
-            self._spectra[key] = F
-        return self._spectra[key]
+            self._keep(self._spectra, key, F, _SPECTRA_KEPT)
+        return F
+
+    def _keep(self, cache: dict, key, value, limit: int | None = None) -> None:
+        """Store ``value`` in ``cache`` under the source's lock, first evicting the oldest
+        entries so that at most ``limit`` are kept (None: no limit): the matcher fills
+        one source's caches from several threads, and an unguarded eviction could pop
+        a key another thread has just popped. Two threads that miss the same key
+        compute the same value, and the later one is kept."""
+        with self._lock:
+            while limit is not None and len(cache) >= limit:
+                cache.pop(next(iter(cache)))
+            cache[key] = value
 
 
 def _real_channels(maps: np.ndarray) -> np.ndarray:

@@ -590,9 +590,13 @@ def _peaks(S: np.ndarray, yaws: np.ndarray) -> list[tuple[float, float, int, int
 def _add_peaks(
     g: _Grids, peaks, n: int, out: list[Hypothesis], shifts: list[np.ndarray], seen: bool
 ) -> None:
-    """Append to ``out`` (and their plane translations to ``shifts``) the poses of the
-    first ``n`` of ``peaks`` (:func:`_peaks`) at least ``min_yaw`` or ``min_shift``
-    from every hypothesis already there; ``seen``: they come from S_seen."""
+    """Append to ``out`` (and where each lays the source's centre to ``shifts``) the
+    poses of the first ``n`` of ``peaks`` (:func:`_peaks`) at least ``min_yaw`` or
+    ``min_shift`` from every hypothesis already there; ``seen``: they come from S_seen.
+    The shift compared is where the source's centre lands in the target's plane, not
+    the pose's translation: that one also moves with the yaw, by the source centre's
+    distance from its frame's origin times the angle (0.7 m for 5 degrees at 8 m), so
+    two turns of one peak would pass as distinct."""
     config = g.source.config
     src = g.source
     added = 0
@@ -604,10 +608,11 @@ def _add_peaks(
         kc = kc - g.shape[1] if kc > g.shape[1] - src.nq - 1 else kc
         c, s = math.cos(yaw), math.sin(yaw)
         R2 = np.array([[c, -s], [s, c]])
-        t2 = g.lo + src.radius + np.array([kr, kc]) * config.cell - R2 @ src.centre
+        centre = g.lo + src.radius + np.array([kr, kc]) * config.cell
+        t2 = centre - R2 @ src.centre
         if any(
             _yaw_gap(yaw, math.radians(h.yaw)) < math.radians(config.min_yaw)
-            and np.linalg.norm(t2 - t) < config.min_shift
+            and np.linalg.norm(centre - t) < config.min_shift
             for h, t in zip(out, shifts)
         ):
             continue
@@ -617,7 +622,7 @@ def _add_peaks(
         T[:3, :3] = src.B.T @ R3 @ src.B
         T[:3, 3] = src.B.T @ np.array([t2[0], t2[1], g.dz])
         out.append(Hypothesis(T, score, math.degrees(yaw), seen))
-        shifts.append(t2)
+        shifts.append(centre)
         added += 1
 
 

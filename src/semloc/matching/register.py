@@ -62,8 +62,9 @@ class RegisterConfig:
     (module doc; 0: none); min_seen: its floor of the query's share inside the target's
     footprint; seen_close: holes in the footprint up to twice this wide (metres) are
     closed; min_yaw / min_shift: two hypotheses differ by at least this yaw (degrees) or
-    shift (metres); wall_weight / object_weight / label_weight: weight of each channel in
-    the score; seed: of the class phases.
+    lay the source's centre at least this far apart (metres); wall_weight /
+    object_weight / label_weight: weight of each channel in the score; seed: of the
+    class phases.
 
     seen_hypotheses 1 and min_seen 0.2 were chosen on two partial-view development sets
     (docs/benchmarks.md, "Partial views: registration judged where the target saw")."""

@@ -9,7 +9,7 @@ TEST_JOBS ?= auto
 # process and every CLI child it starts would otherwise compile the package again
 PYTEST := PYTHONDONTWRITEBYTECODE= $(BIN)/python -m pytest -n $(TEST_JOBS) --dist loadfile
 
-.PHONY: install dev demo test test-fast fuzz lint bench clean
+.PHONY: install dev demo test test-fast fuzz lint bench docs clean
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -33,6 +33,10 @@ demo: install
 test: dev
 	$(BIN)/ruff check .
 	$(PYTEST)
+
+# the options reference, written from the commands (a test checks it is current)
+docs: install
+	$(BIN)/python -m semloc.cli.reference > docs/options.md
 
 test-fast: dev
 	$(BIN)/ruff check .

@@ -410,7 +410,8 @@ def labels(
         typer.Option(
             "--real",
             help="Instead, a scan folder segmented by a real model (semantics/ present, no "
-            "ground truth): cross-view agreement and label histogram of each variant.",
+            "ground truth): cross-view agreement and label histogram of each variant (default: "
+            "simulated scans with their ground truth).",
         ),
     ] = None,
     json_out: JsonDoc = False,

@@ -31,7 +31,9 @@ def register(app: typer.Typer) -> None:
     app.add_typer(db_app, name="db")
 
 
-DbArg = Annotated[Path, typer.Argument(help="The database file (SQLite, format semloc-db/1).")]
+DbArg = Annotated[
+    Path, typer.Argument(help="The database file (SQLite, format semloc-db/2; /1 is read only).")
+]
 JsonOpt = Annotated[
     bool, typer.Option("--json", help="Print one JSON document on stdout (off by default).")
 ]

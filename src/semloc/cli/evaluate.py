@@ -127,11 +127,17 @@ def evaluate(
     dataset: Annotated[Path, typer.Argument(help="Folder whose scan folders are evaluated.")],
     out: Annotated[
         Path | None,
-        typer.Option(help="Write evaluation.json, pr_curve.png and report.html here."),
+        typer.Option(
+            help="Write evaluation.json, pr_curve.png and report.html here (default: "
+            "nothing written)."
+        ),
     ] = None,
     config: Annotated[
         Path | None,
-        typer.Option(help="Match config JSON (from `semloc calibrate --out`) for 'default'."),
+        typer.Option(
+            help="Match config JSON (from `semloc calibrate --out`) for 'default' "
+            "(default: the built-in default tree)."
+        ),
     ] = None,
     workers: Annotated[
         int, typer.Option(min=1, help="Queries run at once (processes; 1: in this one).")
@@ -245,7 +251,10 @@ def calibrate_cmd(
         float, typer.Option(help="Inlier distance of the verification, metres.")
     ] = 0.1,
     out: Annotated[
-        Path | None, typer.Option(help="Write the calibrated match config to this JSON file.")
+        Path | None,
+        typer.Option(
+            help="Write the calibrated match config to this JSON file (default: nothing written)."
+        ),
     ] = None,
     json_out: Annotated[bool, typer.Option("--json", help="Print the report as JSON.")] = False,
 ) -> None:

@@ -35,9 +35,21 @@ def import_(
         float, typer.Option(help="Voxel size (m) for a cloud built from depth; 0 keeps all.")
     ] = 0.02,
     stride: Annotated[int, typer.Option(help="Keep every N-th frame.")] = 1,
-    intrinsics: Annotated[str | None, typer.Option(help="tum: fx,fy,cx,cy.")] = None,
-    cloud: Annotated[Path | None, typer.Option(help="tum/rtabmap: registered cloud .ply.")] = None,
-    poses: Annotated[Path | None, typer.Option(help="rtabmap: poses file.")] = None,
+    intrinsics: Annotated[
+        str | None,
+        typer.Option(help="tum: fx,fy,cx,cy (default: 525,525,319.5,239.5, TUM's ROS default)."),
+    ] = None,
+    cloud: Annotated[
+        Path | None,
+        typer.Option(
+            help="tum/rtabmap: registered cloud .ply (default: for rtabmap the folder's one "
+            ".ply; else, and for tum, back-projected from the depth images)."
+        ),
+    ] = None,
+    poses: Annotated[
+        Path | None,
+        typer.Option(help="rtabmap: poses file (default: the folder's one poses*.txt)."),
+    ] = None,
     calibration: Annotated[
         Path | None,
         typer.Option(
@@ -50,14 +62,14 @@ def import_(
         typer.Option(
             help="rtabmap: how the poses file was exported: auto (by values per line: 12 raw, "
             "8 or 9 ros), raw, kitti, ros (RGB-D SLAM in ROS frame, formats 10/11), "
-            "rgbdslam (RGB-D SLAM in motion-capture frame, format 1)."
+            "rgbdslam (RGB-D SLAM in motion-capture frame, format 1). Default: auto."
         ),
     ] = None,
     pose_frame: Annotated[
         str | None,
         typer.Option(
             help="rtabmap: frame the poses were exported in: camera (optical frame, "
-            "--poses_camera) or base (robot base frame, --poses)."
+            "--poses_camera) or base (robot base frame, --poses). Default: camera."
         ),
     ] = None,
     meta: Annotated[
@@ -93,7 +105,13 @@ def import_(
         float | None,
         typer.Option(help="rosbag: largest rgb-depth stamp difference (s) paired; default 0.02."),
     ] = None,
-    depth_scale: Annotated[float | None, typer.Option(help="Override the depth scale.")] = None,
+    depth_scale: Annotated[
+        float | None,
+        typer.Option(
+            help="Depth image units per metre (default: 5000 for tum, 1000 for scannet, "
+            "rtabmap, rtabmap-db and rosbag, 3RScan's depth_shift for 3rscan)."
+        ),
+    ] = None,
     link: Annotated[bool, typer.Option(help="Hard-link images instead of copying them.")] = False,
     json_: Annotated[bool, typer.Option("--json", help="Print a JSON summary.")] = False,
 ) -> None:

@@ -60,16 +60,21 @@ def segment(
     ] = None,
     fit: Annotated[
         str | None,
-        typer.Option(help="letterbox (keep aspect, pad; default) or stretch."),
+        typer.Option(
+            help="letterbox (keep aspect, pad) or stretch (default: the sidecar's, else letterbox)."
+        ),
     ] = None,
     scores: Annotated[
         str | None,
         typer.Option(
-            help="softmax (default for logits), paper (subtract the minimum, normalise) or "
-            "probs (outputs are probabilities)."
+            help="softmax, paper (subtract the minimum, normalise) or probs (outputs are "
+            "probabilities) (default: the sidecar's, else softmax for logits, probs for "
+            "probabilities)."
         ),
     ] = None,
-    temperature: Annotated[float | None, typer.Option(help="Softmax temperature (1).")] = None,
+    temperature: Annotated[
+        float | None, typer.Option(help="Softmax temperature (default: the sidecar's, else 1).")
+    ] = None,
     threads: Annotated[int, typer.Option(help="Runtime threads.")] = 2,
     seed: Annotated[int, typer.Option(help="Seed of the sim segmenter.")] = 0,
     overwrite: Annotated[

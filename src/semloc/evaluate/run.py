@@ -57,8 +57,12 @@ def truth_poses(scan_dirs: Sequence[Path]) -> list[np.ndarray | None]:
 def scan_facets(scan_dirs: Sequence[Path]) -> list[dict[str, str]]:
     """What each scan's conditions were, by facet, for the ``by_<facet>`` tables: from a
     simulated scan's ``sim`` block, ``lighting`` and ``viewpoint`` when recorded, and
-    ``twins``: ``aliased`` for the scans of a room that has a twin, else ``unique``.
-    Scans without a ``sim`` block have no facets."""
+    ``twins``: ``aliased`` for the scans of a room that has a twin, else ``unique``;
+    and, in a dataset of partial scans (``sim --partial``), ``shared_floor``: of the
+    floor a revisit saw, the most that another scan of its place saw too
+    (:func:`shared_floors`), binned ``0.0-0.3``, ``0.3-0.5``, ``0.5-1.0`` (``no other
+    scan`` for a new place). Scans
+    without a ``sim`` block have no facets."""
     from ..io.scan import read_scan_info
 
     infos = [read_scan_info(s) for s in scan_dirs]
@@ -74,6 +78,57 @@ def scan_facets(scan_dirs: Sequence[Path]) -> list[dict[str, str]]:
         aliased = bool(sim.get("twin")) or bool(sim.get("twin_of")) or place in twinned
         f["twins"] = "aliased" if aliased else "unique"
         out.append(f)
+    shares = shared_floors(infos, sims)
+    if any(s is not None for s in shares):
+        for f, share, sim in zip(out, shares, sims, strict=True):
+            if share is not None:
+                f["shared_floor"] = next(b for lo, b in _SHARED_BINS if share >= lo)
+            elif sim is not None:
+                f["shared_floor"] = "no other scan"
+    return out
+
+
+# the bins of the shared_floor facet, highest first: (least share, name)
+_SHARED_BINS = ((0.5, "0.5-1.0"), (0.3, "0.3-0.5"), (0.0, "0.0-0.3"))
+
+
+def shared_floors(infos: Sequence[Any], sims: Sequence[dict | None]) -> list[float | None]:
+    """For each simulated scan of a place scanned more than once, in a dataset where
+    some scan is partial: the largest share of the floor it saw that another scan of
+    its place saw too (:func:`semloc.sim.partial.shared_floor`; a scan without a cut
+    saw all of it), else None. infos: the scans' :class:`~semloc.io.scan.ScanInfo`;
+    sims: their ``sim`` blocks (None: not simulated)."""
+    from ..sim.partial import FloorCut, shared_floor
+
+    def cut(sim: dict | None) -> FloorCut | None:
+        block = sim.get("partial") if sim else None
+        if not isinstance(block, dict):
+            return None
+        try:
+            return FloorCut(float(block["angle"]), float(block["offset"]), float(block["share"]))
+        except (KeyError, TypeError, ValueError):
+            return None
+
+    cuts = [cut(s) for s in sims]
+    out: list[float | None] = [None] * len(infos)
+    if not any(c is not None for c in cuts):
+        return out
+    by_place: dict[str, list[int]] = {}
+    for i, info in enumerate(infos):
+        by_place.setdefault(info.place or info.name, []).append(i)
+    for rows in by_place.values():
+        for i in rows:
+            try:
+                size = [float(v) for v in sims[i]["room_size"][:2]]  # type: ignore[index]
+            except (KeyError, TypeError, ValueError, IndexError):
+                continue
+            others = [j for j in rows if j != i and sims[j] is not None]
+            if len(size) < 2 or not others:
+                continue
+            mine = cuts[i] or FloorCut(0.0, float("inf"), 1.0)
+            out[i] = max(
+                1.0 if cuts[j] is None else shared_floor(size, mine, cuts[j]) for j in others
+            )
     return out
 
 

@@ -71,6 +71,21 @@ def kept_share(size: np.ndarray, angle: float, offset: float) -> float:
     return _area(_clip(rect, n, offset)) / (w * ln)
 
 
+def shared_floor(size: np.ndarray, a: FloorCut, b: FloorCut) -> float:
+    """Share of the floor cut ``a`` keeps (of a room of ``size`` (2,) or (3,)) that cut
+    ``b`` keeps too: how much of what one partial scan saw of the floor the other saw
+    (1 for one cut; 0 for two halves on either side of one line; not symmetric when
+    the two keep different areas)."""
+    w, ln = float(size[0]), float(size[1])
+    rect = np.array([[0.0, 0.0], [w, 0.0], [w, ln], [0.0, ln]])
+    kept = _clip(rect, np.array([math.cos(a.angle), math.sin(a.angle)]), a.offset)
+    area = _area(kept)
+    if area <= 0:
+        return 0.0
+    both = _clip(kept, np.array([math.cos(b.angle), math.sin(b.angle)]), b.offset)
+    return _area(both) / area
+
+
 def floor_cut(size: np.ndarray, angle: float, share: float) -> FloorCut:
     """The cut at ``angle`` that keeps ``share`` (0..1) of the floor of a room of
     ``size`` (3,) or (2,): the offset by bisection (to 1e-9 of the share)."""

@@ -27,6 +27,12 @@ class ConfigError(InputError, ValueError):
     callers of the stage cores): the CLI prints its one line, naming the option."""
 
 
+class ExtentError(InputError, ValueError):
+    """Coordinates too far apart for the grid a stage puts them on (a cloud kilometres
+    wide at centimetre voxels, a depth scale that puts points at 1e12 m): a ValueError
+    too, for callers of the stage cores."""
+
+
 class FormatError(InputError):
     """A file is not in the format it claims to be (PLY, scan.json, place.json, ...)."""
 

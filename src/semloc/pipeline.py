@@ -256,10 +256,13 @@ def write_fused(fused: FusedScan, probs: np.ndarray | None = None) -> dict:
     when ``probs`` is not the fusion's, fused_probs_raw.npy (else a stale one is removed);
     every file atomically. Returns the summary of :func:`fuse_scan`."""
     from .fusion import labels_from_probs
-    from .io.atomic import atomic_open
+    from .io.atomic import atomic_open, check_writable
     from .io.ply import write_ply
 
     scan, cloud, counts = fused.scan, fused.cloud, fused.counts
+    # every output writable before the first is written: never one new and one old
+    names = ("fused_probs_raw.npy", "fused_probs.npy", "fused.ply")
+    check_writable(*(scan / n for n in names))
     probs = fused.probs if probs is None else probs
     labels, conf = labels_from_probs(probs, counts)
     colors = cloud.colors

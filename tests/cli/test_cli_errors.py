@@ -136,5 +136,13 @@ def test_calibrate_needs_a_revisited_place(tmp_path, capsys):
         write_scan_info(ScanInfo(path=folder, name=place.scan, place=place.scan))
         write_place(folder / "place.json", place)
     code, _, err = _run(capsys, "calibrate", tmp_path / "once")
-    assert code == 1 and "place scanned more than once" in err
+    assert code == 1 and "scanned more than once" in err
+    assert err.count("\n") == 1
+    # every scan of one place: no new place and no other place to learn from
+    for place in synthetic_places(3, seed=1):
+        folder = tmp_path / "same" / place.scan
+        write_scan_info(ScanInfo(path=folder, name=place.scan, place="same"))
+        write_place(folder / "place.json", place)
+    code, _, err = _run(capsys, "calibrate", tmp_path / "same")
+    assert code == 1 and "2 places or more" in err and "Traceback" not in err
     assert err.count("\n") == 1

@@ -114,6 +114,10 @@ def test_num_array_fast_and_slow_paths_agree():
     node = S.NumArray((3,), S.coord(), check=S.not_all_zero)
     assert S.problems([0, 0, 1], node) == []
     assert S.problems([0, 0, 0], node) == ["the document must not be all zero"]
+    assert S.problems([1e-300, 0, 0], node) == [
+        "the document must be a direction (a length of at least 1e-9)"
+    ]  # it would normalise to NaN
+    assert S.problems([1e-6, 0, 0], node) == []
     assert S.problems([0, 0], node) == ["the document must hold 3 items, found 2"]
     assert S.problems([0, 0, 2e6], node) == [
         "'[2]' must be a number in [-1e+06, 1e+06], found 2000000.0"

@@ -90,6 +90,27 @@ def test_bad_sim_json(tmp_path):
 
 
 @pytest.mark.parametrize(
+    ("visits", "revisits", "message"),
+    [
+        ([{"room": "a", "first": 0, "last": 3}], [{"room": "a", "visit": 99}], r"revisits\[0\]"),
+        ([{"room": "a", "first": 0, "last": 3}], [{"visit": -1}], r"revisits\[0\]"),
+        ([{"room": "a", "first": 0, "last": 3}], ["x"], r"revisits\[0\]"),
+        ([{"room": "a", "first": "0", "last": 3}], [], r"visits\[0\]"),
+        ([{"first": 0, "last": 3}], [], r"visits\[0\]"),
+    ],
+)
+def test_sim_json_visits_must_index_the_sequence(tmp_path, visits, revisits, message):
+    # an out-of-range revisit was an IndexError deep in the evaluation of a whole run
+    folder = _sequence(tmp_path / "s")
+    (folder / "sim.json").write_text(json.dumps(
+        {"format": "semloc-sim-sequence/1", "frame_room": ["a"] * 4, "visits": visits,
+         "revisits": revisits}
+    ))  # fmt: skip
+    with pytest.raises(FormatError, match=message):
+        read_sequence(folder)
+
+
+@pytest.mark.parametrize(
     ("make", "message"),
     [
         (lambda f: _sequence(f, stamps=[0.0, 0.2, 0.2, 0.4]), "strictly increasing"),
@@ -107,13 +128,36 @@ def test_loop_cli_bad_input_is_one_line(tmp_path, capsys, make, message):
 @pytest.mark.parametrize(
     ("option", "value"),
     [("--submap", "3,270"), ("--submap", "a,b,c"), ("--odometry-noise", "1,2,3"),
-     ("--kernel", "tukey"), ("--submap", "3,270,0")],
+     ("--kernel", "tukey"), ("--submap", "3,270,0"), ("--submap", "inf,inf,30"),
+     ("--submap", "nan,270,30"), ("--odometry-noise", "0,0,0,0"),
+     ("--odometry-noise", "inf,0,0,0"), ("--overlap", "1"), ("--exclude-seconds", "nan"),
+     ("--exclude-seconds", "inf"), ("--exclude-seconds", "-1")],
 )  # fmt: skip
 def test_loop_cli_bad_options_are_one_line(tmp_path, capsys, option, value):
     folder = _sequence(tmp_path / "s")
     code, out, err = _run(capsys, "loop", folder, option, value)
     assert code == 1 and out == ""
     assert err.count("\n") == 1 and "Traceback" not in err
+    assert option in err, err  # the message names the option
+    assert not (folder / "loop").exists()
+
+
+def test_loop_out_that_is_a_file_fails_before_the_work(tmp_path, capsys):
+    folder = _sequence(tmp_path / "s")
+    (tmp_path / "f").write_text("x")
+    code, out, err = _run(capsys, "loop", folder, "--out", tmp_path / "f")
+    assert code == 1 and err.count("\n") == 1 and "not a folder" in err and str(tmp_path / "f") in err
+
+
+def test_odometry_noise_needs_a_floor():
+    from semloc.loop.posegraph import OdometryNoise
+
+    with pytest.raises(InputError, match="t0 and r0"):
+        OdometryNoise(0.0, 0.1, 0.5, 2.0)  # a standstill step: zero variance
+    with pytest.raises(InputError, match="t0 and r0"):
+        OdometryNoise(float("inf"), 0.1, 0.5, 2.0)
+    info = OdometryNoise(0.01, 0.0, 1.0, 0.0).information(np.eye(4))  # hand-computed:
+    np.testing.assert_allclose(np.diag(info), [1 / np.radians(1.0) ** 2] * 3 + [1e4] * 3)
 
 
 def test_relocalise_without_database_is_one_line(tmp_path, capsys):

@@ -508,7 +508,13 @@ def test_align_clouds_screens_the_seen_hypotheses_when_the_others_fail(monkeypat
     assert r.covisible_overlap > 0.9 and calls == []
 
 
-_BAD_SEEN = [("seen_hypotheses", -1), ("min_seen", 0.0), ("min_seen", 1.5), ("seen_close", -0.1)]
+_BAD_SEEN = [
+    ("seen_hypotheses", -1),
+    ("min_seen", 0.0),
+    ("min_seen", 1.5),
+    ("seen_close", -0.1),
+    ("cell", 1e-6),
+]  # fmt: skip  (a tiny cell would ask for terabytes of maps)
 
 
 @pytest.mark.parametrize(("field", "value"), _BAD_SEEN)

@@ -103,6 +103,10 @@ def test_walls_options_are_checked():
         MatchConfig.from_json({"accept": {"walls": {"max_share": 1.5}}})
     with pytest.raises(InputError, match=r"accept\.walls\.cell"):
         MatchConfig.from_json({"accept": {"walls": {"cell": 0}}})
+    with pytest.raises(InputError, match=r"accept\.walls\.cell"):  # petabytes of grid
+        MatchConfig.from_json({"accept": {"walls": {"cell": 1e-7}}})
+    with pytest.raises(InputError, match=r"accept\.shared_voxel"):
+        MatchConfig.from_json({"accept": {"shared_voxel": 1e-7}})
     assert DEFAULT.accept.walls.on and not MatchConfig().accept.walls.on
 
 

@@ -64,7 +64,7 @@ def batch(
             "the same content are skipped either way.",
         ),
     ] = False,
-    seed: Annotated[int, typer.Option(help="Seed of the sim segmenter.")] = 0,
+    seed: Annotated[int, typer.Option(min=0, help="Seed of the sim segmenter.")] = 0,
     no_clouds: Annotated[
         bool,
         typer.Option(

@@ -62,7 +62,7 @@ def query(
             "row per query).",
         ),
     ] = 1,
-    seed: Annotated[int, typer.Option("--seed", help="Seed of the synthetic places.")] = 0,
+    seed: Annotated[int, typer.Option("--seed", min=0, help="Seed of the synthetic places.")] = 0,
     dense: Annotated[
         bool,
         typer.Option(
@@ -212,7 +212,7 @@ def describe(
         int, typer.Option("--points", min=1000, help="Points in the labelled cloud.")
     ] = 1_000_000,
     repeats: Annotated[int, typer.Option("--repeats", min=1, help="Timed runs (best kept).")] = 3,
-    seed: Annotated[int, typer.Option("--seed", help="Seed of the simulated room.")] = 0,
+    seed: Annotated[int, typer.Option("--seed", min=0, help="Seed of the simulated room.")] = 0,
     json_out: JsonDoc = False,
 ) -> None:
     """Describe a densely simulated room (objects, BoSW, BoSWP, BoSWD) against a
@@ -252,7 +252,7 @@ def fusion(
         int,
         typer.Option("--reference-frames", min=0, help="Frames also run through the reference."),
     ] = 3,
-    seed: Annotated[int, typer.Option("--seed", help="Seed of the synthetic scene.")] = 0,
+    seed: Annotated[int, typer.Option("--seed", min=0, help="Seed of the synthetic scene.")] = 0,
     engine: Annotated[
         str,
         typer.Option("--engine", help="auto (numba when installed: semloc[fast]), numpy or numba."),
@@ -276,7 +276,7 @@ def icp(
     repeats: Annotated[
         int, typer.Option("--repeats", min=1, help="Refinements, each from another start.")
     ] = 5,
-    seed: Annotated[int, typer.Option("--seed", help="Seed of the simulated room.")] = 0,
+    seed: Annotated[int, typer.Option("--seed", min=0, help="Seed of the simulated room.")] = 0,
     json_out: JsonDoc = False,
 ) -> None:
     """Refine the pose of a simulated revisit by ICP from a start a few degrees and
@@ -299,7 +299,7 @@ def register_cmd(
             help="Yaws also scored by the direct reference (its time is extrapolated).",
         ),
     ] = 2,
-    seed: Annotated[int, typer.Option("--seed", help="Seed of the simulated room.")] = 0,
+    seed: Annotated[int, typer.Option("--seed", min=0, help="Seed of the simulated room.")] = 0,
     partial: Annotated[
         int,
         typer.Option(
@@ -338,7 +338,7 @@ def render(
             help="Pixels per frame also run through the per-pixel reference (extrapolated).",
         ),
     ] = 400,
-    seed: Annotated[int, typer.Option("--seed", help="Seed of the simulated rooms.")] = 0,
+    seed: Annotated[int, typer.Option("--seed", min=0, help="Seed of the simulated rooms.")] = 0,
     json_out: JsonDoc = False,
 ) -> None:
     """Render simulated rooms at 640x480: frames/s of the renderer (and with lighting,
@@ -363,7 +363,7 @@ def crf(
             "memory grows with the square).",
         ),
     ] = 2000,
-    seed: Annotated[int, typer.Option("--seed", help="Seed of the room and the noise.")] = 0,
+    seed: Annotated[int, typer.Option("--seed", min=0, help="Seed of the room and the noise.")] = 0,
     json_out: JsonDoc = False,
 ) -> None:
     """The k-NN CRF (fuse --regularise crf) on a simulated room with synthetic fused
@@ -391,7 +391,9 @@ def labels(
     rooms: Annotated[int, typer.Option("--rooms", min=2, help="Rooms rendered.")] = 4,
     scans: Annotated[int, typer.Option("--scans", min=2, help="Scans per room.")] = 2,
     frames: Annotated[int, typer.Option("--frames", min=1, help="Frames per scan.")] = 30,
-    seed: Annotated[int, typer.Option("--seed", help="Seed of the rooms and segmenter.")] = 7,
+    seed: Annotated[
+        int, typer.Option("--seed", min=0, help="Seed of the rooms and segmenter.")
+    ] = 7,
     downstream: Annotated[
         bool,
         typer.Option(
@@ -466,7 +468,7 @@ def loop(
         typer.Option("--stored", min=0, help="Submaps in the store for the at-scale query."),
     ] = 10_000,
     queries: Annotated[int, typer.Option("--queries", min=1, help="At-scale queries timed.")] = 5,
-    seed: Annotated[int, typer.Option("--seed", help="Seed of the trajectory.")] = 0,
+    seed: Annotated[int, typer.Option("--seed", min=0, help="Seed of the trajectory.")] = 0,
     workers: Annotated[
         int, typer.Option("--workers", min=1, help="Processes rendering the trajectory.")
     ] = 2,
@@ -501,7 +503,7 @@ def batch(
         ),
     ] = 12,
     frames: Annotated[int, typer.Option("--frames", min=1, help="Frames per rendered scan.")] = 12,
-    seed: Annotated[int, typer.Option("--seed", help="Seed of the simulated scans.")] = 0,
+    seed: Annotated[int, typer.Option("--seed", min=0, help="Seed of the simulated scans.")] = 0,
     trim_memory: Annotated[
         bool,
         typer.Option(

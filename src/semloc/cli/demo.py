@@ -41,7 +41,7 @@ def demo(
         DEMO_SCANS
     ),
     frames: Annotated[int, typer.Option(help="RGB-D frames per rendered scan.")] = DEMO_FRAMES,
-    seed: Annotated[int, typer.Option(help="Seed of the simulation.")] = DEMO_SEED,
+    seed: Annotated[int, typer.Option(min=0, help="Seed of the simulation.")] = DEMO_SEED,
     render: Annotated[
         bool,
         typer.Option(
@@ -82,11 +82,17 @@ def demo(
     if loop:
         _loop_demo(out, seed, workers, json_out)
         return
+    from ..baselines.evaluate import parse_baselines
     from ..evaluate.run import write_outputs
+    from ..io.atomic import check_writable
     from ..io.scan import find_scans
     from ..sim.dataset import SimConfig, generate_dataset
     from .evaluate import leave_one_out, print_tables
 
+    # bad options and an unwritable --out fail before the minutes of work, not after
+    check_writable(out, folder=True)
+    if baselines != "auto":
+        parse_baselines(baselines)
     t0 = time.perf_counter()
     data = out / "dataset"
     n_rooms = rooms if rooms is not None else (DEMO_ROOMS if render else POINT_ROOMS)

@@ -181,6 +181,10 @@ def evaluate(
 
         require_dask()
     scans = dataset_scans(dataset)
+    if out is not None:  # before the queries, not after them
+        from ..io.atomic import check_writable
+
+        check_writable(out, folder=True)
     places, ev, summary = leave_one_out(scans, config, workers, baselines, scheduler)
     if "default" in ev.outcomes:  # why each wrong query of the default decision failed
         from ..evaluate.misses import classify_misses, shortlist_of
@@ -263,10 +267,12 @@ def calibrate_cmd(
     places accepted). This is how the defaults in semloc.matching.config were made."""
     from ..evaluate.calibration import calibrate_places
     from ..evaluate.run import dataset_scans, load_places
-    from ..io.atomic import write_json
+    from ..io.atomic import check_writable, write_json
     from ..matching.config import DEFAULT
 
     scans = dataset_scans(dataset)
+    if out is not None:
+        check_writable(out)
     with progress(len(scans), "describe") as (bar, task):
         places = load_places(scans, lambda i: bar.advance(task))
     with progress(len(scans), "calibrate") as (bar, task):

@@ -2,11 +2,14 @@
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 from typing import Annotated
 
 import typer
 
+from ..errors import InputError
+from ..io.atomic import check_writable
 from .common import err_console, print_json
 
 
@@ -135,6 +138,12 @@ def import_(
         return
     if out is None:
         raise typer.BadParameter("missing the scan folder to create", param_hint="OUT")
+    # the values scan.json may hold (docs/formats.md): a scan check would reject others
+    if depth_scale is not None and not (math.isfinite(depth_scale) and 0 < depth_scale <= 1e9):
+        raise InputError(f"--depth-scale must lie in (0, 1e9], found {depth_scale:g}")
+    if not (math.isfinite(voxel) and voxel >= 0):
+        raise InputError(f"--voxel must be a finite number >= 0, found {voxel:g}")
+    check_writable(out, folder=True)
     options = {
         "voxel": voxel,
         "stride": stride,

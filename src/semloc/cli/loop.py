@@ -3,6 +3,7 @@ SCAN`` (a scan or a short sequence against a database of a mapped building)."""
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 from typing import Annotated, Any
 
@@ -39,8 +40,10 @@ def _floats(text: str, n: int, option: str) -> list[float]:
         vals = [float(v) for v in text.split(",")]
     except ValueError:
         raise InputError(f"{option} must be {n} comma-separated numbers, found {text!r}") from None
-    if len(vals) != n or any(not v >= 0 for v in vals):
-        raise InputError(f"{option} must be {n} comma-separated numbers >= 0, found {text!r}")
+    if len(vals) != n or any(not (v >= 0 and math.isfinite(v)) for v in vals):
+        raise InputError(
+            f"{option} must be {n} comma-separated finite numbers >= 0, found {text!r}"
+        )
     return vals
 
 
@@ -99,7 +102,9 @@ def loop(
         ),
     ] = None,
     model: ModelOpt = "sim",
-    seed: Annotated[int, typer.Option("--seed", help="Seed of the simulated segmenter.")] = 0,
+    seed: Annotated[
+        int, typer.Option("--seed", min=0, help="Seed of the simulated segmenter.")
+    ] = 0,
     out: Annotated[
         Path | None,
         typer.Option("--out", help="Output folder (default: SEQUENCE/loop)."),
@@ -125,13 +130,21 @@ def loop(
     pip install 'semloc[loop]').
     """
     from ..loop.closer import GateConfig, LoopConfig
-    from ..loop.posegraph import GraphConfig, OdometryNoise
+    from ..loop.posegraph import KERNELS, GraphConfig, OdometryNoise
     from ..loop.recognise import LOOP_MATCH, RecogniseConfig
     from ..loop.run import run_sequence
     from ..loop.submaps import SubmapConfig
 
     dist, rot, frames = _floats(submap, 3, "--submap")
     t0, t1, r0, r1 = _floats(odometry, 4, "--odometry-noise")
+    if not (t0 > 0 and r0 > 0):  # a standstill step would have zero variance
+        raise InputError(f"--odometry-noise: T0 and R0 must be > 0, found {odometry!r}")
+    if not 0 <= overlap < 1:
+        raise InputError(f"--overlap must lie in [0, 1), found {overlap:g}")
+    if not (exclude >= 0 and math.isfinite(exclude)):
+        raise InputError(f"--exclude-seconds must be a finite number >= 0, found {exclude:g}")
+    if kernel not in KERNELS:
+        raise InputError(f"--kernel must be one of {', '.join(KERNELS)}, found {kernel!r}")
     if frames != int(frames) or frames < 1:
         raise InputError(f"--submap: FRAMES must be a whole number >= 1, found {frames:g}")
     sub = SubmapConfig(
@@ -146,6 +159,9 @@ def loop(
             match=LOOP_MATCH.updated({"accept": {"min_shared": min_shared}})
         ),
     )  # fmt: skip
+    from ..io.atomic import check_writable
+
+    check_writable(out if out is not None else sequence / "loop", folder=True)
     with progress(None, "loop") as (bar, task):
         doc = run_sequence(
             sequence,
@@ -195,7 +211,9 @@ def relocalise(
         typer.Argument(help="A scan folder, or a short sequence folder (fused into one submap)."),
     ],
     model: ModelOpt = "sim",
-    seed: Annotated[int, typer.Option("--seed", help="Seed of the simulated segmenter.")] = 0,
+    seed: Annotated[
+        int, typer.Option("--seed", min=0, help="Seed of the simulated segmenter.")
+    ] = 0,
     top_k: Annotated[int, typer.Option("--top-k", min=1, help="Candidates listed.")] = 5,
     threads: ThreadsOpt = None,
     json_out: JsonOpt = False,

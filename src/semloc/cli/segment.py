@@ -76,7 +76,7 @@ def segment(
         float | None, typer.Option(help="Softmax temperature (default: the sidecar's, else 1).")
     ] = None,
     threads: Annotated[int, typer.Option(help="Runtime threads.")] = 2,
-    seed: Annotated[int, typer.Option(help="Seed of the sim segmenter.")] = 0,
+    seed: Annotated[int, typer.Option(min=0, help="Seed of the sim segmenter.")] = 0,
     overwrite: Annotated[
         bool, typer.Option("--overwrite", help="Redo frames that already have a .npz.")
     ] = False,

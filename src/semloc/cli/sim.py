@@ -28,7 +28,7 @@ def sim(
         int, typer.Option("--scans", help="Scans per room (rooms scanned once get one).")
     ] = _D.scans,
     seed: Annotated[
-        int, typer.Option("--seed", help="Random seed; same seed, same bytes.")
+        int, typer.Option("--seed", min=0, help="Random seed; same seed, same bytes.")
     ] = _D.seed,
     twins: Annotated[
         float,
@@ -159,9 +159,11 @@ def sim(
     from the depth; its condition is the lighting (see docs/simulator.md).
     """
     from ..errors import InputError
+    from ..io.atomic import check_writable
     from ..sim.dataset import generate_dataset, manifest, plan_dataset
     from .common import err_console, print_json, progress
 
+    check_writable(out, folder=True)
     if trajectory:
         _trajectory(
             out,

@@ -58,19 +58,31 @@ class ScanRow:
         return ScanRow(self.place, blob, self.map_pose, self.content_hash)
 
 
+def is_rigid(T: Any) -> bool:
+    """Whether ``T`` is a (4, 4) rigid pose: finite, a rotation (orthonormal, det +1, not
+    a reflection), the last row 0 0 0 1, a translation within 1e6 m (the coordinates
+    scan files may hold, docs/formats.md)."""
+    return bool(
+        isinstance(T, np.ndarray) and T.shape == (4, 4) and np.isfinite(T).all()
+        and np.allclose(T[3], [0, 0, 0, 1])
+        and np.allclose(T[:3, :3] @ T[:3, :3].T, np.eye(3), atol=1e-6)
+        and np.linalg.det(T[:3, :3]) > 0 and np.abs(T[:3, 3]).max() <= 1e6
+    )  # fmt: skip
+
+
 def map_pose_of(value: Any, scan: str | os.PathLike[str]) -> np.ndarray:
-    """scan.json's ``map_pose`` as a rigid (4, 4) pose, or a FormatError naming it."""
+    """scan.json's ``map_pose`` as a rigid (4, 4) pose (:func:`is_rigid`), or a
+    FormatError naming it."""
     try:
         T = np.asarray(value, dtype=np.float64)
     except (TypeError, ValueError):
         T = None
-    rigid = (
-        T is not None and T.shape == (4, 4) and bool(np.isfinite(T).all())
-        and np.allclose(T[3], [0, 0, 0, 1]) and np.allclose(T[:3, :3] @ T[:3, :3].T, np.eye(3),
-                                                           atol=1e-6)
-    )  # fmt: skip
-    if not rigid:
-        raise FormatError("map_pose must be a rigid 4x4 pose", Path(scan) / "scan.json")
+    if not is_rigid(T):
+        raise FormatError(
+            "map_pose must be a rigid 4x4 pose (a rotation, not a reflection; a translation "
+            "within 1e6 m)",
+            Path(scan) / "scan.json",
+        )
     return T  # type: ignore[return-value]
 
 

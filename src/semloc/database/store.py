@@ -97,6 +97,7 @@ from .codec import (
     pack_arrays,
     unpack_arrays,
 )
+from .rows import is_rigid
 
 # the BoSW and BoSWP counts (csr, in that order) of the named scans, from the index
 _CountsOf = Callable[[Sequence[str]], tuple[sp.csr_matrix, sp.csr_matrix]]
@@ -560,7 +561,14 @@ class PlaceDatabase:
     def check(self) -> list[str]:
         """Every problem found, one line each: SQLite's integrity check, every damaged
         row (named by its scan, or its id when the scan name itself is damaged), and
-        statistics that disagree with the rows."""
+        statistics that disagree with the rows. A file SQLite itself cannot read through
+        is one problem, and the check stops there."""
+        try:
+            return self._check()
+        except sqlite3.Error as exc:  # a damaged page met while reading the rows
+            return [f"SQLite cannot read the file: {exc} (restore it from a copy)"]
+
+    def _check(self) -> list[str]:
         problems = [
             r[0] for r in self._execute("PRAGMA integrity_check").fetchall() if r[0] != "ok"
         ]
@@ -609,6 +617,13 @@ class PlaceDatabase:
                 problems.append(f"cloud of {scan!r}: damaged ({exc})")
             if scan not in names:
                 problems.append(f"cloud of {scan!r}: no such scan in the database")
+        if "map_poses" in self._tables():
+            for scan, blob in self._execute("SELECT scan, pose FROM map_poses").fetchall():
+                ok = isinstance(blob, bytes) and len(blob) == 128
+                if not ok or not is_rigid(np.frombuffer(blob, "<f8").reshape(4, 4)):
+                    problems.append(f"map pose of {scan!r}: damaged, not a rigid 4x4 pose")
+                if scan not in names:
+                    problems.append(f"map pose of {scan!r}: no such scan in the database")
         return problems
 
     # -- the in-memory index
@@ -848,7 +863,14 @@ class PlaceDatabase:
         row = self._execute("SELECT pose FROM map_poses WHERE scan = ?", (scan,)).fetchone()
         if row is None or not isinstance(row[0], bytes) or len(row[0]) != 128:
             return None
-        return np.frombuffer(row[0], "<f8").reshape(4, 4).astype(np.float64)
+        T = np.frombuffer(row[0], "<f8").reshape(4, 4).astype(np.float64)
+        if not is_rigid(T):
+            raise DatabaseError(
+                f"map pose of {scan!r}: damaged, not a rigid pose (semloc db check lists "
+                "every damaged row)",
+                self.path,
+            )
+        return T
 
     def content_hashes(self, scans: Sequence[str] | None = None) -> dict[str, str]:
         """{scan: content hash} of the given scans (all when None) that were added with
@@ -934,8 +956,8 @@ class PlaceDatabase:
         poses = []
         for s, T in (map_poses or {}).items():
             T = np.asarray(T, dtype=np.float64)
-            if s not in set(batch.scans) or T.shape != (4, 4) or not np.isfinite(T).all():
-                raise DatabaseError(f"map pose of {s!r}: not a finite 4x4 of an added scan",
+            if s not in set(batch.scans) or not is_rigid(T):
+                raise DatabaseError(f"map pose of {s!r}: not a rigid 4x4 pose of an added scan",
                                     self.path)  # fmt: skip
             poses.append((s, T.astype("<f8").tobytes()))
         digests = []

@@ -49,10 +49,10 @@ def calibrate_places(
         raise InputError(f"max_false_accept must lie in [0, 1], found {max_false_accept}")
     ids = np.array([p.place_id for p in places])
     per_place = Counter(ids.tolist())
-    if len(places) < 3 or max(per_place.values()) < 2:
+    if len(places) < 3 or max(per_place.values()) < 2 or len(per_place) < 2:
         raise InputError(
-            "calibration needs at least 3 scans and a place scanned more than once "
-            f"(found {len(places)} scans of {len(per_place)} places)"
+            "calibration needs at least 3 scans of 2 places or more, one of them scanned "
+            f"more than once (found {len(places)} scans of {len(per_place)} places)"
         )
     index = PlaceIndex.from_places(places)
     feats, same, all_scores = [], [], []

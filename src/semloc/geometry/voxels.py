@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..errors import InputError, check_shape
+from ..errors import ExtentError, check_shape
 from . import unique_values
 
 _PACK_BITS = 21
@@ -88,7 +88,10 @@ class VoxelGrid:
             self._chunks.append(self._reduce(keys, points, cols, ones))
             if labels is not None:
                 if keys.ndim == 2:
-                    raise InputError("label voting needs voxel indices within +-2^20")
+                    raise ExtentError(
+                        f"label voting needs voxel indices within +-2^20 voxels of "
+                        f"{self.voxel:g} m: the coordinates are too large for the voxel size"
+                    )
                 lab = np.asarray(labels, dtype=np.int64)
                 self._votes.append(self._reduce_votes(keys, lab, np.ones(len(lab), np.int64)))
         else:
@@ -150,7 +153,10 @@ def voxel_keys(points: np.ndarray, voxel: float) -> np.ndarray:
     (metres) each of ``points`` (M, 3) falls in, repeats kept."""
     keys = pack_keys(np.floor(np.asarray(points, np.float64) / voxel).astype(np.int64))
     if keys is None:
-        raise ValueError("voxel_keys: a point lies beyond 2^20 voxels of the origin")
+        raise ExtentError(
+            f"a point lies beyond 2^20 voxels of {voxel:g} m from the origin: the "
+            "coordinates are too large for the voxel size"
+        )
     return keys
 
 

@@ -10,6 +10,8 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import IO, Any
 
+from ..errors import InputError
+
 
 def _umask() -> int:
     mask = os.umask(0o022)
@@ -21,18 +23,28 @@ def _umask() -> int:
 def atomic_open(path: str | os.PathLike[str], mode: str = "w") -> Iterator[IO[Any]]:
     """Open a temporary file beside ``path``; on success rename it over ``path``.
 
-    On any exception the temporary file is removed and ``path`` is left as it was.
+    On any exception the temporary file is removed and ``path`` is left as it was. A
+    folder that cannot be made or written, or a ``path`` that is a folder, is an
+    :class:`~semloc.errors.InputError` naming ``path``.
     """
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    if path.is_dir():
+        raise InputError("is a folder, not a file that can be written", path)
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    except OSError as exc:
+        raise InputError(f"cannot be written: {exc.strerror or exc}", path) from None
     os.fchmod(fd, 0o666 & ~_umask())  # mkstemp makes 0600; give the file the usual mode
     try:
         with os.fdopen(fd, mode) as fh:
             yield fh
             fh.flush()
             os.fsync(fh.fileno())
-        os.replace(tmp, path)
+        try:
+            os.replace(tmp, path)
+        except OSError as exc:
+            raise InputError(f"cannot be written: {exc.strerror or exc}", path) from None
     except BaseException:
         with contextlib.suppress(FileNotFoundError):
             os.unlink(tmp)
@@ -44,3 +56,22 @@ def write_json(path: str | os.PathLike[str], doc: Any) -> None:
     with atomic_open(path, "w") as fh:
         json.dump(doc, fh, indent=1)
         fh.write("\n")
+
+
+def check_writable(*paths: str | os.PathLike[str], folder: bool = False) -> None:
+    """Fail early, before any work, when a file (``folder``: a folder) could not be
+    written at each of ``paths``: one is a folder where a file goes (a file where a
+    folder goes), or its nearest existing parent is not a writable folder. Nothing is
+    created. Raises :class:`~semloc.errors.InputError` naming the path."""
+    for p in map(Path, paths):
+        if folder and p.exists() and not p.is_dir():
+            raise InputError("is a file, not a folder to write into", p)
+        if not folder and p.is_dir():
+            raise InputError("is a folder, not a file that can be written", p)
+        parent = p if folder and p.exists() else p.parent
+        while not parent.exists():
+            parent = parent.parent
+        if not parent.is_dir():
+            raise InputError(f"cannot be written: {parent} is a file, not a folder", p)
+        if not os.access(parent, os.W_OK | os.X_OK):
+            raise InputError(f"cannot be written: {parent} is not writable", p)

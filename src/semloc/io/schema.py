@@ -418,4 +418,10 @@ def coord(hi: float = MAX_COORD) -> Num:
 
 
 def not_all_zero(a: np.ndarray) -> str | None:
-    return None if np.any(a != 0) else "must not be all zero"
+    """A direction: not all zero, and long enough to be made a unit vector (a length
+    that underflows, e.g. [1e-300, 0, 0], would normalise to NaN)."""
+    if not np.any(a != 0):
+        return "must not be all zero"
+    with np.errstate(all="ignore"):
+        n = float(np.sqrt(np.sum(np.square(a, dtype=np.float64))))
+    return None if n >= 1e-9 else "must be a direction (a length of at least 1e-9)"

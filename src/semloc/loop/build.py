@@ -121,6 +121,11 @@ def build_submap(
     poses = np.stack([np.asarray(f.pose, dtype=np.float64) for f in frames])
     rel = anchor_frame_poses(poses)
     points, colors = submap_cloud(frames, rel, intrinsics, cfg)
+    if len(points) == 0:
+        raise InputError(
+            f"submap {name}: the depth of its {len(frames)} frame(s) gives no point to fuse "
+            "(no valid depth; a longer submap, --submap, gathers more frames)"
+        )
     K = (intrinsics["fx"], intrinsics["fy"], intrinsics["cx"], intrinsics["cy"])
     width, height = int(intrinsics["width"]), int(intrinsics["height"])
     fuser = Fuser(points, K, width, height, N_CLASSES, cfg.fusion)

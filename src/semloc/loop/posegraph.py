@@ -20,6 +20,7 @@ whose whitened squared error exceeds ``reject_chi2`` is reported as rejected (an
 
 from __future__ import annotations
 
+import math
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -93,6 +94,15 @@ class OdometryNoise:
     t1: float = 0.05
     r0: float = 0.5
     r1: float = 2.0
+
+    def __post_init__(self) -> None:
+        values = (self.t0, self.t1, self.r0, self.r1)
+        if not all(math.isfinite(v) and v >= 0 for v in values) or not (
+            self.t0 > 0 and self.r0 > 0
+        ):
+            raise InputError(
+                f"odometry noise: t0 and r0 must be > 0, t1 and r1 >= 0, all finite, found {values}"
+            )
 
     def information(self, step: np.ndarray) -> np.ndarray:
         """(6, 6) information of the relative pose ``step`` (4, 4)."""

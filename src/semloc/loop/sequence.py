@@ -126,6 +126,18 @@ def _check_sim(doc: Any, n: int, path: Path) -> dict[str, Any]:
     for key in ("rooms", "visits", "revisits"):
         if not isinstance(doc.get(key, []), list):
             raise FormatError(f"field {key!r} must be a list", path)
+    visits = doc.get("visits", [])
+    for k, v in enumerate(visits):
+        ok = isinstance(v, dict) and isinstance(v.get("room"), str)
+        span = [v.get("first"), v.get("last")] if ok else []
+        if not ok or not all(isinstance(x, int) and not isinstance(x, bool) for x in span):
+            raise FormatError(f"visits[{k}] must hold a room id and whole first, last frames",
+                              path)  # fmt: skip
+    for k, r in enumerate(doc.get("revisits", [])):
+        vi = r.get("visit") if isinstance(r, dict) else None
+        if not isinstance(vi, int) or isinstance(vi, bool) or not 0 <= vi < len(visits):
+            raise FormatError(f"revisits[{k}].visit must index visits (0..{len(visits) - 1}), "
+                              f"found {vi!r}", path)  # fmt: skip
     return doc
 
 

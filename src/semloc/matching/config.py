@@ -268,7 +268,11 @@ class AcceptConfig:
         check(self.overlap_ratio >= 0, "accept.overlap_ratio must be >= 0")
         check(self.seen_ratio >= 0, "accept.seen_ratio must be >= 0")
         check(self.min_inliers >= 0, "accept.min_inliers must be >= 0")
-        check(self.shared_voxel > 0, "accept.shared_voxel must be > 0")
+        check(
+            self.shared_voxel >= 0.02,
+            f"accept.shared_voxel={self.shared_voxel!r} must be >= 0.02 (metres; a stored "
+            "cloud's voxels are 4 cm)",
+        )
         check(self.seen_close >= 0, "accept.seen_close must be >= 0")
 
 

@@ -83,7 +83,8 @@ class RegisterConfig:
     seed: int = 0
 
     def __post_init__(self) -> None:
-        check(self.cell > 0, "register.cell must be > 0")
+        # the maps of every yaw are kept: finer than 5 cm a room's would not fit in memory
+        check(self.cell >= 0.05, f"register.cell={self.cell!r} must be >= 0.05 (metres)")
         check(0 < self.yaw_step <= 180, "register.yaw_step must lie in (0, 180]")
         check(self.hypotheses >= 1, "register.hypotheses must be >= 1")
         check(self.seen_hypotheses >= 0, "register.seen_hypotheses must be >= 0")

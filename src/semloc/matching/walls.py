@@ -62,7 +62,9 @@ class WallsConfig:
     def __post_init__(self) -> None:
         share = self.max_share
         check(0 <= share <= 1, f"accept.walls.max_share={share!r} must lie in [0, 1]")
-        check(self.cell > 0, "accept.walls.cell must be > 0")
+        # finer than 2 cm is below a stored cloud's own spacing (4 cm voxels), and the
+        # grids grow with the inverse square
+        check(self.cell >= 0.02, f"accept.walls.cell={self.cell!r} must be >= 0.02 (metres)")
         check(self.margin >= 0 and self.close >= 0, "accept.walls margin and close must be >= 0")
         check(0 <= self.max_self <= 1, "accept.walls.max_self must lie in [0, 1]")
 

@@ -148,6 +148,10 @@ def resample(
     return np.ascontiguousarray(out, dtype=np.float32)
 
 
+#: the largest image side semloc reads or writes (docs/formats.md)
+MAX_SIDE = 16384
+
+
 def parse_size(text: str, what: str = "size") -> tuple[int, int]:
     """``"640x480"`` -> (640, 480); ValueError with a message otherwise."""
     parts = text.lower().replace("×", "x").split("x")
@@ -157,4 +161,6 @@ def parse_size(text: str, what: str = "size") -> tuple[int, int]:
         raise ConfigError(f"{what} must be WIDTHxHEIGHT, e.g. 640x480, found {text!r}") from None
     if w < 1 or h < 1:
         raise ConfigError(f"{what} must be positive, found {text!r}")
+    if w > MAX_SIDE or h > MAX_SIDE:  # a probability map that large would not fit in memory
+        raise ConfigError(f"{what} must be at most {MAX_SIDE}x{MAX_SIDE}, found {text!r}")
     return w, h

@@ -51,7 +51,7 @@ from typing import Any
 
 import numpy as np
 
-from ..errors import InputError
+from ..errors import ConfigError, InputError
 from ..geometry import kabsch
 from ..io.atomic import atomic_open, write_json
 from ..io.poses import write_tum
@@ -530,6 +530,11 @@ def plan_walk(config: SequenceConfig, building: Building) -> Walk:
         poses[f] = pose
     for v, visit in enumerate(visits):
         frames = np.flatnonzero(fbox == v)
+        if len(frames) == 0:
+            raise ConfigError(
+                f"fps {config.fps:g} at speed {config.speed:g} m/s takes no frame in the "
+                f"visit {v} (room {visit.room}): more frames per metre (fps / speed) are needed"
+            )
         visit.first, visit.last = int(frames[0]), int(frames[-1])
     return Walk(poses, stamps, fbox.astype(np.int64), room_of.astype(np.int64), visits)
 

@@ -1,0 +1,205 @@
+"""Outputs that cannot be written, and values that pass a type check but not the work
+they feed (a tiny cell, an underflowing direction, a huge map): one line, exit 1, before
+the work and with nothing half-written."""
+
+from __future__ import annotations
+
+import json
+import sqlite3
+
+import numpy as np
+import pytest
+
+from semloc.bench.synth import synthetic_places
+from semloc.cli.app import main
+from semloc.database import PlaceDatabase
+from semloc.errors import DatabaseError, ExtentError, InputError
+from semloc.geometry.voxels import voxel_keys
+from semloc.io.atomic import atomic_open, check_writable, write_json
+from semloc.io.place import write_place
+from semloc.io.scan import ScanInfo, write_scan_info
+
+
+def _one_line(capsys, *args, names=()):
+    code = main([str(a) for a in args])
+    out, err = capsys.readouterr()
+    assert code == 1, (args, out, err)
+    assert "Traceback" not in err and err.count("\n") == 1, err
+    for name in names:
+        assert str(name) in err, (name, err)
+    return err
+
+
+@pytest.fixture
+def places(tmp_path):
+    """Six scan folders of three places (scan.json and place.json only)."""
+    folders = []
+    for place in synthetic_places(6, seed=5):
+        folder = tmp_path / "ds" / place.scan
+        write_scan_info(ScanInfo(path=folder, name=place.scan, place=place.place))
+        write_place(folder / "place.json", place)
+        folders.append(folder)
+    return folders
+
+
+def test_atomic_open_names_a_path_it_cannot_write(tmp_path):
+    (tmp_path / "dir").mkdir()
+    with pytest.raises(InputError, match="is a folder") as err:
+        write_json(tmp_path / "dir", {})
+    assert str(tmp_path / "dir") in str(err.value)
+    (tmp_path / "file").write_text("x")
+    with pytest.raises(InputError, match="cannot be written"):
+        write_json(tmp_path / "file" / "a.json", {})  # a file where a folder goes
+    with pytest.raises(InputError, match="cannot be written"), atomic_open("/proc/semloc.json"):
+        pass
+    assert not list(tmp_path.glob(".*.tmp"))
+
+
+def test_check_writable_creates_nothing(tmp_path):
+    check_writable(tmp_path / "a" / "b" / "c.json")
+    check_writable(tmp_path / "new" / "folder", folder=True)
+    assert not (tmp_path / "a").exists() and not (tmp_path / "new").exists()
+    (tmp_path / "f").write_text("x")
+    with pytest.raises(InputError, match="not a folder"):
+        check_writable(tmp_path / "f", folder=True)
+    with pytest.raises(InputError, match="is a folder"):
+        check_writable(tmp_path)
+    with pytest.raises(InputError, match="is a file"):
+        check_writable(tmp_path / "f" / "x" / "y.json")
+
+
+def test_evaluate_and_calibrate_check_out_before_the_queries(tmp_path, places, capsys):
+    (tmp_path / "f").write_text("x")
+    _one_line(capsys, "evaluate", tmp_path / "ds", "--workers", "1", "--out", tmp_path / "f",
+              names=[tmp_path / "f"])  # fmt: skip
+    _one_line(capsys, "calibrate", tmp_path / "ds", "--out", tmp_path, names=[tmp_path])
+    _one_line(capsys, "calibrate", tmp_path / "ds", "--out", "/proc/semloc/c.json",
+              names=["/proc"])  # fmt: skip
+
+
+def test_sim_demo_and_import_outputs(tmp_path, capsys):
+    (tmp_path / "f").write_text("x")
+    _one_line(capsys, "sim", tmp_path / "f" / "o", "--rooms", "2", "--scans", "1",
+              names=["is a file"])  # fmt: skip
+    _one_line(capsys, "sim", "/proc/semloc-sim", "--rooms", "2", "--scans", "1",
+              names=["/proc"])  # fmt: skip
+    _one_line(capsys, "demo", "--out", tmp_path / "f", "--rooms", "1", "--no-render",
+              names=["not a folder"])  # fmt: skip
+    # an unknown baseline is refused before the dataset is simulated
+    _one_line(capsys, "demo", "--out", tmp_path / "d", "--baselines", "zz", names=["zz"])
+    assert not (tmp_path / "d").exists()
+
+
+def test_fuse_writes_no_output_when_one_cannot_be_written(tmp_path, capsys):
+    from tests.cli.test_option_errors import scan as make_scan
+
+    folder = make_scan.__wrapped__(tmp_path)
+    (folder / "fused.ply").mkdir()
+    _one_line(capsys, "fuse", folder, names=["fused.ply"])
+    assert not (folder / "fused_probs.npy").exists()  # not one output new and one missing
+
+
+@pytest.mark.parametrize(
+    ("args", "name"),
+    [
+        (["--depth-scale", "-1"], "--depth-scale"),
+        (["--depth-scale", "nan"], "--depth-scale"),
+        (["--depth-scale", "0"], "--depth-scale"),
+        (["--depth-scale", "1e12"], "--depth-scale"),
+        (["--voxel", "nan"], "--voxel"),
+    ],
+)
+def test_import_refuses_values_scan_json_cannot_hold(tmp_path, capsys, args, name):
+    (tmp_path / "src").mkdir()
+    _one_line(capsys, "import", "tum", tmp_path / "src", tmp_path / "out", *args, names=[name])
+    assert not (tmp_path / "out").exists()
+
+
+@pytest.mark.parametrize(
+    "args",
+    [
+        ["bench", "query", "--sizes", "3", "--queries", "1", "--seed", "-1"],
+        ["sim", "x", "--seed", "-1"],
+        ["segment", "x", "--model", "sim", "--output-size", "100000x100000"],
+        ["sim", "t", "--trajectory", "--rooms", "2", "--revisits", "1", "--twin-pairs", "0",
+         "--speed", "1", "--fps", "1e-6"],
+    ],
+)  # fmt: skip
+def test_values_that_would_crash_the_work(tmp_path, capsys, args, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    err = _one_line(capsys, *args)
+    assert any(k in err for k in ("--seed", "--output-size", "fps"))
+    assert not (tmp_path / "x").exists() and not (tmp_path / "t").exists()
+
+
+def test_config_cells_too_fine_for_memory(tmp_path, places, capsys):
+    db = tmp_path / "p.db"
+    assert main(["db", "add", str(db), *map(str, places[:4]), "--json"]) == 0
+    capsys.readouterr()
+    for doc, name in [({"align": {"register": {"cell": 1e-6}}}, "register.cell"),
+                      ({"accept": {"shared_voxel": 1e-7}}, "shared_voxel"),
+                      ({"accept": {"walls": {"cell": 1e-7}}}, "walls.cell")]:  # fmt: skip
+        (tmp_path / "c.json").write_text(json.dumps(doc))
+        _one_line(capsys, "db", "query", db, places[4], "--config", tmp_path / "c.json",
+                  names=[name])  # fmt: skip
+
+
+def test_voxel_keys_beyond_the_grid_is_a_known_error():
+    with pytest.raises(ExtentError, match="too large for the voxel size"):
+        voxel_keys(np.array([[0.0, 0.0, 0.0], [1e12, 0.0, 0.0]]), 0.2)
+    assert issubclass(ExtentError, ValueError)  # callers of the core catch ValueError
+
+
+def test_an_underflowing_up_is_refused(tmp_path, places, capsys):
+    folder = places[0]
+    doc = json.loads((folder / "scan.json").read_text())
+    doc["up"] = [1e-300, 0, 0]  # not all zero, but it normalises to NaN
+    (folder / "scan.json").write_text(json.dumps(doc))
+    code = main(["check", str(folder)])
+    out, err = capsys.readouterr()
+    assert code == 1 and "direction" in out + err
+
+
+def test_db_check_on_a_damaged_file_is_one_problem(tmp_path, places, capsys):
+    db = tmp_path / "p.db"
+    assert main(["db", "add", str(db), *map(str, places)]) == 0
+    capsys.readouterr()
+    data = bytearray(db.read_bytes())
+    assert len(data) > 8392
+    data[8192:8392] = bytes(b ^ 0x55 for b in data[8192:8392])
+    db.write_bytes(bytes(data))
+    code = main(["db", "check", str(db)])
+    out, err = capsys.readouterr()
+    assert code == 1 and "Traceback" not in err
+    assert "malformed" in out + err or "cannot read" in out + err
+
+
+def test_map_poses_must_be_rigid(tmp_path, capsys):
+    def scan_with(name, pose):
+        place = next(iter(synthetic_places(2, seed=3)))
+        folder = tmp_path / name / place.scan
+        write_scan_info(ScanInfo(path=folder, name=place.scan, place=place.place,
+                                 extra={"map_pose": pose.tolist()}))  # fmt: skip
+        write_place(folder / "place.json", place)
+        return folder
+
+    far = np.eye(4)
+    far[0, 3] = 1e300
+    for k, T in enumerate((np.diag([1.0, 1.0, -1.0, 1.0]), far)):  # a reflection; far away
+        folder = scan_with(f"bad{k}", T)
+        _one_line(capsys, "db", "add", tmp_path / "m.db", folder, names=["map_pose"])
+    if (tmp_path / "m.db").exists():  # no row lost, none half-added
+        with PlaceDatabase.open(tmp_path / "m.db") as bad_db:
+            assert bad_db.scans() == []
+    # a stored pose damaged afterwards: read as an error, and db check names it
+    folder = scan_with("good", np.eye(4))
+    db = tmp_path / "ok.db"
+    assert main(["db", "add", str(db), str(folder)]) == 0
+    capsys.readouterr()
+    with sqlite3.connect(db) as conn:
+        conn.execute("UPDATE map_poses SET pose = ?", (np.full(16, np.nan).tobytes(),))
+    assert main(["db", "check", str(db)]) == 1
+    out, err = capsys.readouterr()
+    assert "map pose of" in out + err
+    with PlaceDatabase.open(db) as opened, pytest.raises(DatabaseError, match="map pose of"):
+        opened.map_pose(folder.name)

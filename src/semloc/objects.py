@@ -24,7 +24,7 @@ from typing import Any
 
 import numpy as np
 
-from .errors import check_shape
+from .errors import ExtentError, check_shape
 from .types import Objects
 
 _SPACING_CELL = 0.25  # metres, cube side for the spacing estimate
@@ -136,6 +136,11 @@ def _voxel_components(points: np.ndarray, distance: float) -> np.ndarray:
     keys = np.floor(points / distance).astype(np.int64)
     keys -= keys.min(axis=0) - 1  # a margin of one voxel so neighbours stay in range
     dims = keys.max(axis=0) + 2
+    if int(dims[0]) * int(dims[1]) * int(dims[2]) >= 2**62:  # flat keys would overflow
+        raise ExtentError(
+            f"the points span more voxels of {distance:g} m than a 64-bit key holds: "
+            "the coordinates are too large for the cluster distance"
+        )
     flat = (keys[:, 0] * dims[1] + keys[:, 1]) * dims[2] + keys[:, 2]
     voxels, inverse = np.unique(flat, return_inverse=True)
     v = len(voxels)

@@ -203,3 +203,12 @@ def test_map_poses_must_be_rigid(tmp_path, capsys):
     assert "map pose of" in out + err
     with PlaceDatabase.open(db) as opened, pytest.raises(DatabaseError, match="map pose of"):
         opened.map_pose(folder.name)
+
+
+def test_clustering_far_flung_points_is_a_known_error():
+    from semloc.objects import _voxel_components
+
+    pts = np.array([[0.0, 0.0, 0.0], [1e15, 1e15, 1e15], [0.01, 0.0, 0.0]])
+    with pytest.raises(ExtentError, match="cluster distance"):
+        _voxel_components(pts, 0.05)  # the flat voxel keys would overflow int64
+    np.testing.assert_array_equal(_voxel_components(pts[[0, 2]], 0.05), [0, 0])

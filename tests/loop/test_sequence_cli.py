@@ -146,7 +146,9 @@ def test_loop_out_that_is_a_file_fails_before_the_work(tmp_path, capsys):
     folder = _sequence(tmp_path / "s")
     (tmp_path / "f").write_text("x")
     code, out, err = _run(capsys, "loop", folder, "--out", tmp_path / "f")
-    assert code == 1 and err.count("\n") == 1 and "not a folder" in err and str(tmp_path / "f") in err
+    assert (
+        code == 1 and err.count("\n") == 1 and "not a folder" in err and str(tmp_path / "f") in err
+    )
 
 
 def test_odometry_noise_needs_a_floor():
@@ -164,3 +166,18 @@ def test_relocalise_without_database_is_one_line(tmp_path, capsys):
     folder = _sequence(tmp_path / "s")
     code, _, err = _run(capsys, "relocalise", tmp_path / "none.db", folder, "--json")
     assert code == 1 and err.count("\n") == 1 and "none.db" in err
+
+
+@pytest.mark.parametrize("name", ["poses.txt", "groundtruth.txt"])
+def test_pose_times_must_be_the_frames_times(tmp_path, name):
+    folder = _sequence(tmp_path / "s")
+    if name == "groundtruth.txt":
+        (folder / name).write_text((folder / "poses.txt").read_text())
+        read_sequence(folder)  # the same times: fine
+    lines = (folder / name).read_text().splitlines(keepends=True)
+    data = [i for i, line in enumerate(lines) if line.strip() and not line.startswith("#")]
+    lines[data[1]], lines[data[2]] = lines[data[2]], lines[data[1]]  # two poses swapped
+    (folder / name).write_text("".join(lines))
+    with pytest.raises(FormatError, match=r"pose 2 is at time 0\.4") as err:
+        read_sequence(folder)
+    assert name in str(err.value)

@@ -71,6 +71,23 @@ def _tum_poses(path: Path, what: str) -> tuple[np.ndarray, np.ndarray]:
     return rows[:, 0], poses
 
 
+#: seconds two files' times of one frame may differ by (printing rounds them)
+TIME_TOLERANCE = 1e-4
+
+
+def _same_times(found: np.ndarray, stamps: np.ndarray, path: Path) -> None:
+    """The first column of a TUM file (``found``) must be timestamps.txt's ``stamps``,
+    line by line (so in order too): a FormatError naming the first line that differs."""
+    off = np.flatnonzero(np.abs(np.asarray(found) - np.asarray(stamps)) > TIME_TOLERANCE)
+    if len(off):
+        k = int(off[0])
+        raise FormatError(
+            f"pose {k + 1} is at time {found[k]:.6f}, but timestamps.txt has frame {k + 1} at "
+            f"{stamps[k]:.6f} (one pose per frame, in the frames' order)",
+            path,
+        )
+
+
 def read_timestamps(path: Path) -> np.ndarray:
     """(N,) seconds from a timestamps.txt (one number a line; ``#`` comments); strictly
     increasing, else FormatError naming the first line out of order."""
@@ -156,7 +173,7 @@ def read_sequence(path: str | os.PathLike[str]) -> Sequence:
     if intr is None or any(k not in intr for k in INTRINSIC_KEYS):
         raise FormatError(f"intrinsics missing (need {', '.join(INTRINSIC_KEYS)})",
                           path / "scan.json")  # fmt: skip
-    _, poses = _tum_poses(path / "poses.txt", "the odometry")
+    pose_stamps, poses = _tum_poses(path / "poses.txt", "the odometry")
     if len(poses) == 0:
         raise InputError("no poses (the odometry needs one per frame)", path / "poses.txt")
     frames = seq.get("frames")
@@ -169,15 +186,17 @@ def read_sequence(path: str | os.PathLike[str]) -> Sequence:
     if len(stamps) != len(poses):
         raise InputError(f"{len(stamps)} times for {len(poses)} poses in poses.txt",
                          path / "timestamps.txt")  # fmt: skip
+    _same_times(pose_stamps, stamps, path / "poses.txt")
     rgb = _frames(path / "rgb", len(poses), required=True)
     depth = _frames(path / "depth", len(poses), required=True)
     labels = _frames(path / "labels", len(poses), required=False)
     truth = None
     if (path / "groundtruth.txt").is_file():
-        _, truth = _tum_poses(path / "groundtruth.txt", "the true poses")
+        truth_stamps, truth = _tum_poses(path / "groundtruth.txt", "the true poses")
         if len(truth) != len(poses):
             raise InputError(f"{len(truth)} poses for {len(poses)} frames",
                              path / "groundtruth.txt")  # fmt: skip
+        _same_times(truth_stamps, stamps, path / "groundtruth.txt")
     sim = None
     sim_path = path / "sim.json"
     if sim_path.is_file():

@@ -146,6 +146,7 @@ def test_loop_out_that_is_a_file_fails_before_the_work(tmp_path, capsys):
     folder = _sequence(tmp_path / "s")
     (tmp_path / "f").write_text("x")
     code, out, err = _run(capsys, "loop", folder, "--out", tmp_path / "f")
+    assert out == ""
     assert (
         code == 1 and err.count("\n") == 1 and "not a folder" in err and str(tmp_path / "f") in err
     )

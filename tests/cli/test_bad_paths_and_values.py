@@ -212,3 +212,15 @@ def test_clustering_far_flung_points_is_a_known_error():
     with pytest.raises(ExtentError, match="cluster distance"):
         _voxel_components(pts, 0.05)  # the flat voxel keys would overflow int64
     np.testing.assert_array_equal(_voxel_components(pts[[0, 2]], 0.05), [0, 0])
+
+
+def test_two_folders_with_one_scan_name_are_refused(tmp_path, places, capsys):
+    import shutil
+
+    shutil.copytree(places[0], tmp_path / "ds" / "zz-copy")  # the same scan.json name
+    for cmd in (["evaluate", "--workers", "1"], ["compare"], ["calibrate"]):
+        _one_line(capsys, cmd[0], tmp_path / "ds", *cmd[1:], names=["zz-copy", places[0].name])
+
+
+def test_bench_sizes_must_not_be_empty(capsys):
+    _one_line(capsys, "bench", "query", "--sizes", "", names=["--sizes"])

@@ -86,7 +86,8 @@ def test_help_shows_defaults():
         (["--scans", "0"], "--scans must be at least 1, found 0"),
         (["--twins", "1.5"], "--twins must be a fraction in [0, 1], found 1.5"),
         (["--once", "-0.2"], "--once must be a fraction in [0, 1], found -0.2"),
-        (["--density", "0"], "--density must be a positive number"),
+        (["--density", "0"], "--density must be a number >= 10"),
+        (["--density", "1e-9"], "--density must be a number >= 10"),
     ],
 )
 def test_bad_values_exit_1_with_one_line(tmp_path, capsys, args, message):

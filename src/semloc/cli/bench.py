@@ -97,7 +97,7 @@ def query(
         from ..bench.dense import run_dense_bench
 
         doc = run_dense_bench(
-            _sizes(sizes or "1000,10000"),
+            _sizes("1000,10000" if sizes is None else sizes),
             queries or 20,
             rooms,
             seed,
@@ -108,7 +108,7 @@ def query(
     from ..bench.query import run_query_bench
 
     doc = run_query_bench(
-        _sizes(sizes or "10000,100000"),
+        _sizes("10000,100000" if sizes is None else sizes),
         queries or 200,
         seed,
         reference_queries=reference_queries,

@@ -216,8 +216,8 @@ def sim(
     for flag, value in (("--twins", twins), ("--once", once)):
         if not 0.0 <= value <= 1.0:
             problems.append(f"{flag} must be a fraction in [0, 1], found {value:g}")
-    if not density > 0 or density == float("inf"):
-        problems.append(f"--density must be a positive number of points per m², found {density:g}")
+    if not density >= 10 or density == float("inf"):
+        problems.append(f"--density must be a number >= 10 (points per m²), found {density:g}")
     if frames < 1:
         problems.append(f"--frames must be at least 1, found {frames}")
     if workers < 1:

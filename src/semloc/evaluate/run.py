@@ -23,8 +23,13 @@ def load_places(
 ) -> list[ScanDescription]:
     """The place of every scan folder (place.json, or described now)."""
     places = []
+    seen: dict[str, Path] = {}
     for i, s in enumerate(scan_dirs):
-        places.append(load_or_describe(s))
+        place = load_or_describe(s)
+        if place.scan in seen:  # a query would be compared with itself under another name
+            raise InputError(f"scan name {place.scan!r} is also the name of {seen[place.scan]}", s)
+        seen[place.scan] = Path(s)
+        places.append(place)
         if on_scan:
             on_scan(i)
     return places

@@ -173,8 +173,9 @@ class SimConfig:
         if self.label_noise + self.unknown_rate > 1.0:
             problems.append("label_noise + unknown_rate must not exceed 1")
         d = self.density
-        if not isinstance(d, int | float) or not math.isfinite(d) or not d > 0:
-            problems.append(f"density must be a positive number (points per m²), found {d!r}")
+        if not isinstance(d, int | float) or not math.isfinite(d) or not d >= 10:
+            # sparser, a room's objects get a handful of points, or none at all
+            problems.append(f"density must be a number >= 10 (points per m²), found {d!r}")
         span("density_range", 1e-6, 1.0)
         span("coverage_range", 1e-6, 1.0)
         span("noise_range", 0.0, 1.0)

@@ -83,3 +83,23 @@ def test_bench_and_sim_options(tmp_path, capsys):
     _one_line_error(capsys, ["bench", "query", "--sizes", "0"], "--sizes")
     _one_line_error(capsys, ["bench", "query", "--dense", "--sizes", "ten"], "--sizes")
     _one_line_error(capsys, ["sim", tmp_path / "s", "--partial", "0.7,0.2"], "--partial")
+
+
+def test_segment_refuses_a_frame_count_off_its_poses_and_labels_beyond_the_set(scan, capsys):
+    # the fixture's scan has one rgb image and one pose: a second pose, no second image
+    (scan / "poses.txt").write_text("0.0 0 0 0 0 0 0 1\n1.0 0 0 0 0 0 0 1\n")
+    (scan / "semantics" / "000000.npz").unlink()
+    err = _one_line_error(capsys, ["segment", scan, "--model", "sim"], "1 images for 2 poses")
+    assert "rgb" in err and not list((scan / "semantics").glob("*.npz"))
+    (scan / "poses.txt").write_text("0.0 0 0 0 0 0 0 1\n")
+    (scan / "labels").mkdir()
+    Image.fromarray(np.full((6, 8), 1500, np.uint16)).save(scan / "labels" / "000000.png")
+    _one_line_error(capsys, ["segment", scan, "--model", "sim"], "label 1500", "000000.png")
+    assert not list((scan / "semantics").glob("*.npz"))
+
+
+def test_sim_segmenter_parameters_must_be_finite(scan, tmp_path, capsys):
+    (scan / "semantics" / "000000.npz").unlink()
+    (tmp_path / "p.json").write_text('{"noise": NaN}')  # every probability would be NaN
+    _one_line_error(capsys, ["segment", scan, "--model", f"sim:{tmp_path / 'p.json'}"], "noise")
+    assert not list((scan / "semantics").glob("*.npz"))

@@ -55,6 +55,7 @@ def load_frame(
 ) -> Frame:
     """Read the images of one frame that a segmenter ``needs``; FormatError naming a file."""
     from ..io.images import read_index_image, read_rgb
+    from ..labels import N_CLASSES
 
     frame = Frame(scan=name, index=index, name=rgb_path.stem, place=place)
     if "rgb" in needs:
@@ -64,7 +65,13 @@ def load_frame(
             p = scan / kind / f"{rgb_path.stem}.png"
             if kind == "instances" and not p.is_file():
                 continue  # no instances: the sim makes no region confusions
-            setattr(frame, kind, read_index_image(p))
+            image = read_index_image(p)
+            if kind == "labels" and image.size and int(image.max()) > N_CLASSES:
+                raise FormatError(
+                    f"holds label {int(image.max())}, beyond the sunrgbd37 ids (0-{N_CLASSES})",
+                    p,
+                )
+            setattr(frame, kind, image)
     shapes = {a.shape[:2] for a in (frame.rgb, frame.labels, frame.instances) if a is not None}
     if len(shapes) > 1:
         raise FormatError(f"images of frame {rgb_path.stem} differ in size: {sorted(shapes)}", scan)
@@ -101,6 +108,12 @@ def segment_scan(
     if isinstance(model, str):
         parse_model_spec(model)
     files = frame_files(scan)
+    if (scan / "poses.txt").is_file():  # one image per pose: fuse pairs them by order
+        from ..io.poses import read_tum_poses
+
+        n_poses = len(read_tum_poses(scan / "poses.txt"))
+        if n_poses != len(files):
+            raise InputError(f"{len(files)} images for {n_poses} poses in poses.txt", scan / "rgb")
     sem = scan / "semantics"
     todo = [
         (i, f) for i, f in enumerate(files) if overwrite or not (sem / f"{f.stem}.npz").is_file()

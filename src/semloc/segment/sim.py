@@ -41,6 +41,7 @@ block-mean luminance (Pillow's box filter).
 
 from __future__ import annotations
 
+import math
 import zlib
 from dataclasses import dataclass, fields, replace
 from typing import Any
@@ -146,6 +147,12 @@ class SimSegConfig:
     temperature: float = 1.0
 
     def __post_init__(self) -> None:
+        for f in ("boundary_shift", "margin", "noise", "confidence", "dark_lum", "bright_lum",
+                  "dark_shift", "temperature", "region_rate", "region_rescan", "blob_rate",
+                  "dark_margin", "dark_blob"):  # fmt: skip
+            v = getattr(self, f)
+            if not (isinstance(v, int | float) and math.isfinite(v) and v >= 0):
+                raise ConfigError(f"{f} must be a finite number >= 0, found {v!r}")
         for f in ("region_rate", "region_rescan", "blob_rate", "dark_margin", "dark_blob"):
             v = getattr(self, f)
             if not 0 <= v <= 1:

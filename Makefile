@@ -36,7 +36,7 @@ test: dev
 
 # the options reference, written from the commands (a test checks it is current)
 docs: install
-	$(BIN)/python -m semloc.cli.reference > docs/options.md
+	$(BIN)/python -m semloc.cli.reference > docs/options.md.tmp && mv docs/options.md.tmp docs/options.md
 
 test-fast: dev
 	$(BIN)/ruff check .

@@ -22,8 +22,9 @@ def load_or_describe(scan_dir: str | os.PathLike[str], *, write: bool = True) ->
     newest = max((p.stat().st_mtime for p in sources if p.exists()), default=0.0)
     if place_path.exists() and place_path.stat().st_mtime >= newest:
         place = read_place(place_path)
-        # scan.json is the authority on the place id and condition
-        place.place, place.condition = info.place, info.condition
+        # scan.json is the authority on the scan's name, place id and condition (a copied
+        # folder renamed in its scan.json keeps the place.json of the original)
+        place.scan, place.place, place.condition = info.name, info.place, info.condition
         return place
     from .describe import describe_scan
 
@@ -111,6 +112,9 @@ def fuse_scan(
 
     if regularise not in (None, "none", "crf"):
         raise InputError(f"--regularise must be none or crf, found {regularise!r}")
+    from .io.atomic import check_writable
+
+    check_writable(*(Path(scan_dir) / n for n in FUSED_OUTPUTS))  # before the fusion
     fused = fuse_scan_arrays(scan_dir, config, use_depth=use_depth, on_frame=on_frame)
     probs, reg_doc = regularise_fused(
         fused, regularise == "crf", size_prior, crf_config=crf_config, size_config=size_config
@@ -251,6 +255,10 @@ def regularise_fused(
     return probs, doc
 
 
+#: the files ``fuse`` writes into a scan folder
+FUSED_OUTPUTS = ("fused_probs_raw.npy", "fused_probs.npy", "fused.ply")
+
+
 def write_fused(fused: FusedScan, probs: np.ndarray | None = None) -> dict:
     """Write fused.ply and fused_probs.npy from ``probs`` (default: the fusion's own) and,
     when ``probs`` is not the fusion's, fused_probs_raw.npy (else a stale one is removed);
@@ -261,8 +269,7 @@ def write_fused(fused: FusedScan, probs: np.ndarray | None = None) -> dict:
 
     scan, cloud, counts = fused.scan, fused.cloud, fused.counts
     # every output writable before the first is written: never one new and one old
-    names = ("fused_probs_raw.npy", "fused_probs.npy", "fused.ply")
-    check_writable(*(scan / n for n in names))
+    check_writable(*(scan / n for n in FUSED_OUTPUTS))
     probs = fused.probs if probs is None else probs
     labels, conf = labels_from_probs(probs, counts)
     colors = cloud.colors

@@ -52,6 +52,11 @@ def test_atomic_open_names_a_path_it_cannot_write(tmp_path):
         write_json(tmp_path / "file" / "a.json", {})  # a file where a folder goes
     with pytest.raises(InputError, match="cannot be written"), atomic_open("/proc/semloc.json"):
         pass
+    # the rename fails (the target became a folder while written): no temporary left
+    with pytest.raises(InputError, match="cannot be written"):
+        with atomic_open(tmp_path / "late.json") as fh:
+            fh.write("{}")
+            (tmp_path / "late.json").mkdir()
     assert not list(tmp_path.glob(".*.tmp"))
 
 
@@ -64,11 +69,25 @@ def test_check_writable_creates_nothing(tmp_path):
         check_writable(tmp_path / "f", folder=True)
     with pytest.raises(InputError, match="is a folder"):
         check_writable(tmp_path)
-    with pytest.raises(InputError, match="is a file"):
+    with pytest.raises(InputError, match="not a folder"):
         check_writable(tmp_path / "f" / "x" / "y.json")
+    with pytest.raises(InputError, match="cannot be written"):  # root may, /proc may not
+        check_writable("/proc/semloc/c.json")
+    (tmp_path / "link").symlink_to(tmp_path / "nowhere")
+    with pytest.raises(InputError, match="link to nothing"):
+        check_writable(tmp_path / "link", folder=True)
+    assert not list(tmp_path.glob("tmp*"))  # the probe files are gone
 
 
-def test_evaluate_and_calibrate_check_out_before_the_queries(tmp_path, places, capsys):
+def test_evaluate_and_calibrate_check_out_before_the_queries(tmp_path, places, capsys, monkeypatch):
+    import semloc.cli.evaluate as cli_evaluate
+    import semloc.evaluate.calibration as calibration
+
+    def work(*args, **kwargs):
+        raise AssertionError("the work ran before the output was checked")
+
+    monkeypatch.setattr(cli_evaluate, "leave_one_out", work)
+    monkeypatch.setattr(calibration, "calibrate_places", work)
     (tmp_path / "f").write_text("x")
     _one_line(capsys, "evaluate", tmp_path / "ds", "--workers", "1", "--out", tmp_path / "f",
               names=[tmp_path / "f"])  # fmt: skip
@@ -80,11 +99,12 @@ def test_evaluate_and_calibrate_check_out_before_the_queries(tmp_path, places, c
 def test_sim_demo_and_import_outputs(tmp_path, capsys):
     (tmp_path / "f").write_text("x")
     _one_line(capsys, "sim", tmp_path / "f" / "o", "--rooms", "2", "--scans", "1",
-              names=["is a file"])  # fmt: skip
+              names=["not a folder"])  # fmt: skip
     _one_line(capsys, "sim", "/proc/semloc-sim", "--rooms", "2", "--scans", "1",
               names=["/proc"])  # fmt: skip
     _one_line(capsys, "demo", "--out", tmp_path / "f", "--rooms", "1", "--no-render",
               names=["not a folder"])  # fmt: skip
+    _one_line(capsys, "demo", "--loop", "--out", tmp_path / "f", names=["not a folder"])
     # an unknown baseline is refused before the dataset is simulated
     _one_line(capsys, "demo", "--out", tmp_path / "d", "--baselines", "zz", names=["zz"])
     assert not (tmp_path / "d").exists()
@@ -224,3 +244,25 @@ def test_two_folders_with_one_scan_name_are_refused(tmp_path, places, capsys):
 
 def test_bench_sizes_must_not_be_empty(capsys):
     _one_line(capsys, "bench", "query", "--sizes", "", names=["--sizes"])
+
+
+def test_scan_json_names_the_row_not_a_stale_place_json(tmp_path, places, capsys):
+    doc = json.loads((places[0] / "scan.json").read_text())
+    old = doc["name"]
+    doc["name"] = "renamed"
+    (places[0] / "scan.json").write_text(json.dumps(doc))
+    (places[0] / "place.json").touch()  # still newer than scan.json: not described again
+    db = tmp_path / "n.db"
+    assert main(["db", "add", str(db), str(places[0])]) == 0
+    capsys.readouterr()
+    with PlaceDatabase.open(db) as opened:
+        assert opened.scans() == ["renamed"] and old != "renamed"
+
+
+@pytest.mark.parametrize(
+    ("option", "value"),
+    [("--verify-tol", "0"), ("--verify-tol", "nan"), ("--max-false-accept", "2"),
+     ("--verify-top", "-1")],
+)  # fmt: skip
+def test_calibrate_options_are_named(tmp_path, places, capsys, option, value):
+    _one_line(capsys, "calibrate", tmp_path / "ds", option, value, names=[option])

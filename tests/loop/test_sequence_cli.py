@@ -128,7 +128,7 @@ def test_loop_cli_bad_input_is_one_line(tmp_path, capsys, make, message):
 @pytest.mark.parametrize(
     ("option", "value"),
     [("--submap", "3,270"), ("--submap", "a,b,c"), ("--odometry-noise", "1,2,3"),
-     ("--kernel", "tukey"), ("--submap", "3,270,0"), ("--submap", "inf,inf,30"),
+     ("--kernel", "tukey"), ("--submap", "3,270,0"), ("--submap", "3,270,inf"),
      ("--submap", "nan,270,30"), ("--odometry-noise", "0,0,0,0"),
      ("--odometry-noise", "inf,0,0,0"), ("--overlap", "1"), ("--exclude-seconds", "nan"),
      ("--exclude-seconds", "inf"), ("--exclude-seconds", "-1")],

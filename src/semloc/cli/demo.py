@@ -79,20 +79,21 @@ def demo(
     accepted matches and the segmentation gain (single-frame vs fused mIoU). Writes
     OUT/dataset and OUT/report.html.
     """
-    if loop:
-        _loop_demo(out, seed, workers, json_out)
-        return
     from ..baselines.evaluate import parse_baselines
-    from ..evaluate.run import write_outputs
     from ..io.atomic import check_writable
-    from ..io.scan import find_scans
-    from ..sim.dataset import SimConfig, generate_dataset
-    from .evaluate import leave_one_out, print_tables
 
     # bad options and an unwritable --out fail before the minutes of work, not after
     check_writable(out, folder=True)
     if baselines != "auto":
         parse_baselines(baselines)
+    if loop:
+        _loop_demo(out, seed, workers, json_out)
+        return
+    from ..evaluate.run import write_outputs
+    from ..io.scan import find_scans
+    from ..sim.dataset import SimConfig, generate_dataset
+    from .evaluate import leave_one_out, print_tables
+
     t0 = time.perf_counter()
     data = out / "dataset"
     n_rooms = rooms if rooms is not None else (DEMO_ROOMS if render else POINT_ROOMS)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 from typing import Annotated, Any
 
@@ -265,11 +266,18 @@ def calibrate_cmd(
     """Fit the default decision on DATASET: logistic weights of the candidate features and
     the acceptance thresholds (most accurate with at most --max-false-accept of the new
     places accepted). This is how the defaults in semloc.matching.config were made."""
+    from ..errors import InputError
     from ..evaluate.calibration import calibrate_places
     from ..evaluate.run import dataset_scans, load_places
     from ..io.atomic import check_writable, write_json
     from ..matching.config import DEFAULT
 
+    if not 0.0 <= max_false_accept <= 1.0:
+        raise InputError(f"--max-false-accept must lie in [0, 1], found {max_false_accept:g}")
+    if not (verify_tol > 0 and math.isfinite(verify_tol)):
+        raise InputError(f"--verify-tol must be a finite number > 0, found {verify_tol:g}")
+    if verify_top < 0:
+        raise InputError(f"--verify-top must be >= 0, found {verify_top}")
     scans = dataset_scans(dataset)
     if out is not None:
         check_writable(out)

@@ -35,15 +35,16 @@ def register(app: typer.Typer) -> None:
     app.command("relocalise")(relocalise)
 
 
-def _floats(text: str, n: int, option: str) -> list[float]:
+def _floats(text: str, n: int, option: str, infinite: int = 0) -> list[float]:
+    """``n`` comma-separated numbers >= 0, finite but for the first ``infinite`` (inf:
+    no limit, e.g. ``--submap inf,inf,30`` cuts by frames alone)."""
     try:
         vals = [float(v) for v in text.split(",")]
     except ValueError:
         raise InputError(f"{option} must be {n} comma-separated numbers, found {text!r}") from None
-    if len(vals) != n or any(not (v >= 0 and math.isfinite(v)) for v in vals):
-        raise InputError(
-            f"{option} must be {n} comma-separated finite numbers >= 0, found {text!r}"
-        )
+    finite = [math.isfinite(v) or k < infinite for k, v in enumerate(vals)]
+    if len(vals) != n or any(not (v >= 0 and ok) for v, ok in zip(vals, finite)):
+        raise InputError(f"{option} must be {n} comma-separated numbers >= 0, found {text!r}")
     return vals
 
 
@@ -135,7 +136,7 @@ def loop(
     from ..loop.run import run_sequence
     from ..loop.submaps import SubmapConfig
 
-    dist, rot, frames = _floats(submap, 3, "--submap")
+    dist, rot, frames = _floats(submap, 3, "--submap", infinite=2)
     t0, t1, r0, r1 = _floats(odometry, 4, "--odometry-noise")
     if not (t0 > 0 and r0 > 0):  # a standstill step would have zero variance
         raise InputError(f"--odometry-noise: T0 and R0 must be > 0, found {odometry!r}")

@@ -65,7 +65,11 @@ def render(app: Any = None) -> str:
         usage = " ".join(cmd.collect_usage_pieces(sub_ctx))
         out.append(f"\n`{' '.join(path)} {usage}`\n")
         if getattr(cmd, "list_commands", None) is not None:
-            names = [n for n in cmd.list_commands(sub_ctx)]
+            names = [
+                n
+                for n in cmd.list_commands(sub_ctx)
+                if not getattr(cmd.get_command(sub_ctx, n), "hidden", False)
+            ]
             out.append("\nSubcommands: " + ", ".join(f"`{n}`" for n in names) + ".\n")
             continue
         rows = []

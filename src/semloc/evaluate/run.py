@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import os
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -86,10 +87,11 @@ def scan_facets(scan_dirs: Sequence[Path]) -> list[dict[str, str]]:
     shares = shared_floors(infos, sims)
     if any(s is not None for s in shares):
         for f, share, sim in zip(out, shares, sims, strict=True):
-            if share is not None:
+            if share is None:
+                if sim is not None:
+                    f["shared_floor"] = "no other scan"
+            elif math.isfinite(share):  # a damaged room_size gives none
                 f["shared_floor"] = next(b for lo, b in _SHARED_BINS if share >= lo)
-            elif sim is not None:
-                f["shared_floor"] = "no other scan"
     return out
 
 

@@ -28,16 +28,21 @@ def atomic_open(path: str | os.PathLike[str], mode: str = "w") -> Iterator[IO[An
     :class:`~semloc.errors.InputError` naming ``path``.
     """
     path = Path(path)
-    if path.is_dir():
-        raise InputError("is a folder, not a file that can be written", path)
     try:
+        if path.is_dir():
+            raise InputError("is a folder, not a file that can be written", path)
         path.parent.mkdir(parents=True, exist_ok=True)
         fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     except OSError as exc:
         raise InputError(f"cannot be written: {exc.strerror or exc}", path) from None
-    os.fchmod(fd, 0o666 & ~_umask())  # mkstemp makes 0600; give the file the usual mode
     try:
-        with os.fdopen(fd, mode) as fh:
+        try:
+            os.fchmod(fd, 0o666 & ~_umask())  # mkstemp makes 0600: the usual mode instead
+            fh = os.fdopen(fd, mode)
+        except BaseException:
+            os.close(fd)
+            raise
+        with fh:
             yield fh
             fh.flush()
             os.fsync(fh.fileno())
@@ -61,17 +66,28 @@ def write_json(path: str | os.PathLike[str], doc: Any) -> None:
 def check_writable(*paths: str | os.PathLike[str], folder: bool = False) -> None:
     """Fail early, before any work, when a file (``folder``: a folder) could not be
     written at each of ``paths``: one is a folder where a file goes (a file where a
-    folder goes), or its nearest existing parent is not a writable folder. Nothing is
-    created. Raises :class:`~semloc.errors.InputError` naming the path."""
+    folder goes, or a dangling link), or a file cannot be made in its nearest existing
+    parent (tried with a temporary file, removed at once: permission bits alone do not
+    tell, e.g. for root or on a read-only mount). Raises
+    :class:`~semloc.errors.InputError` naming the path."""
     for p in map(Path, paths):
-        if folder and p.exists() and not p.is_dir():
-            raise InputError("is a file, not a folder to write into", p)
-        if not folder and p.is_dir():
-            raise InputError("is a folder, not a file that can be written", p)
-        parent = p if folder and p.exists() else p.parent
-        while not parent.exists():
-            parent = parent.parent
-        if not parent.is_dir():
-            raise InputError(f"cannot be written: {parent} is a file, not a folder", p)
-        if not os.access(parent, os.W_OK | os.X_OK):
-            raise InputError(f"cannot be written: {parent} is not writable", p)
+        try:
+            _check_writable(p, folder)
+        except OSError as exc:  # a parent that cannot be searched, a full disk, ...
+            raise InputError(f"cannot be written: {exc.strerror or exc}", p) from None
+
+
+def _check_writable(p: Path, folder: bool) -> None:
+    if p.is_symlink() and not p.exists():
+        raise InputError("is a link to nothing", p)
+    if folder and p.exists() and not p.is_dir():
+        raise InputError("is a file, not a folder to write into", p)
+    if not folder and p.is_dir():
+        raise InputError("is a folder, not a file that can be written", p)
+    parent = p if folder and p.exists() else p.parent
+    while not parent.exists() and not parent.is_symlink():
+        parent = parent.parent
+    if not parent.is_dir():
+        raise InputError(f"cannot be written: {parent} is not a folder", p)
+    with tempfile.TemporaryFile(dir=parent):
+        pass

@@ -30,18 +30,6 @@ def _one_line(capsys, *args, names=()):
     return err
 
 
-@pytest.fixture
-def places(tmp_path):
-    """Six scan folders of three places (scan.json and place.json only)."""
-    folders = []
-    for place in synthetic_places(6, seed=5):
-        folder = tmp_path / "ds" / place.scan
-        write_scan_info(ScanInfo(path=folder, name=place.scan, place=place.place))
-        write_place(folder / "place.json", place)
-        folders.append(folder)
-    return folders
-
-
 def test_atomic_open_names_a_path_it_cannot_write(tmp_path):
     (tmp_path / "dir").mkdir()
     with pytest.raises(InputError, match="is a folder") as err:
@@ -79,7 +67,9 @@ def test_check_writable_creates_nothing(tmp_path):
     assert not list(tmp_path.glob("tmp*"))  # the probe files are gone
 
 
-def test_evaluate_and_calibrate_check_out_before_the_queries(tmp_path, places, capsys, monkeypatch):
+def test_evaluate_and_calibrate_check_out_before_the_queries(
+    tmp_path, place_scans, capsys, monkeypatch
+):
     import semloc.cli.evaluate as cli_evaluate
     import semloc.evaluate.calibration as calibration
 
@@ -152,15 +142,15 @@ def test_values_that_would_crash_the_work(tmp_path, capsys, args, monkeypatch):
     assert not (tmp_path / "x").exists() and not (tmp_path / "t").exists()
 
 
-def test_config_cells_too_fine_for_memory(tmp_path, places, capsys):
+def test_config_cells_too_fine_for_memory(tmp_path, place_scans, capsys):
     db = tmp_path / "p.db"
-    assert main(["db", "add", str(db), *map(str, places[:4]), "--json"]) == 0
+    assert main(["db", "add", str(db), *map(str, place_scans[:4]), "--json"]) == 0
     capsys.readouterr()
     for doc, name in [({"align": {"register": {"cell": 1e-6}}}, "register.cell"),
                       ({"accept": {"shared_voxel": 1e-7}}, "shared_voxel"),
                       ({"accept": {"walls": {"cell": 1e-7}}}, "walls.cell")]:  # fmt: skip
         (tmp_path / "c.json").write_text(json.dumps(doc))
-        _one_line(capsys, "db", "query", db, places[4], "--config", tmp_path / "c.json",
+        _one_line(capsys, "db", "query", db, place_scans[4], "--config", tmp_path / "c.json",
                   names=[name])  # fmt: skip
 
 
@@ -170,8 +160,8 @@ def test_voxel_keys_beyond_the_grid_is_a_known_error():
     assert issubclass(ExtentError, ValueError)  # callers of the core catch ValueError
 
 
-def test_an_underflowing_up_is_refused(tmp_path, places, capsys):
-    folder = places[0]
+def test_an_underflowing_up_is_refused(tmp_path, place_scans, capsys):
+    folder = place_scans[0]
     doc = json.loads((folder / "scan.json").read_text())
     doc["up"] = [1e-300, 0, 0]  # not all zero, but it normalises to NaN
     (folder / "scan.json").write_text(json.dumps(doc))
@@ -180,9 +170,9 @@ def test_an_underflowing_up_is_refused(tmp_path, places, capsys):
     assert code == 1 and "direction" in out + err
 
 
-def test_db_check_on_a_damaged_file_is_one_problem(tmp_path, places, capsys):
+def test_db_check_on_a_damaged_file_is_one_problem(tmp_path, place_scans, capsys):
     db = tmp_path / "p.db"
-    assert main(["db", "add", str(db), *map(str, places)]) == 0
+    assert main(["db", "add", str(db), *map(str, place_scans)]) == 0
     capsys.readouterr()
     data = bytearray(db.read_bytes())
     assert len(data) > 8392
@@ -234,26 +224,26 @@ def test_clustering_far_flung_points_is_a_known_error():
     np.testing.assert_array_equal(_voxel_components(pts[[0, 2]], 0.05), [0, 0])
 
 
-def test_two_folders_with_one_scan_name_are_refused(tmp_path, places, capsys):
+def test_two_folders_with_one_scan_name_are_refused(tmp_path, place_scans, capsys):
     import shutil
 
-    shutil.copytree(places[0], tmp_path / "ds" / "zz-copy")  # the same scan.json name
+    shutil.copytree(place_scans[0], tmp_path / "ds" / "zz-copy")  # the same scan.json name
     for cmd in (["evaluate", "--workers", "1"], ["compare"], ["calibrate"]):
-        _one_line(capsys, cmd[0], tmp_path / "ds", *cmd[1:], names=["zz-copy", places[0].name])
+        _one_line(capsys, cmd[0], tmp_path / "ds", *cmd[1:], names=["zz-copy", place_scans[0].name])
 
 
 def test_bench_sizes_must_not_be_empty(capsys):
     _one_line(capsys, "bench", "query", "--sizes", "", names=["--sizes"])
 
 
-def test_scan_json_names_the_row_not_a_stale_place_json(tmp_path, places, capsys):
-    doc = json.loads((places[0] / "scan.json").read_text())
+def test_scan_json_names_the_row_not_a_stale_place_json(tmp_path, place_scans, capsys):
+    doc = json.loads((place_scans[0] / "scan.json").read_text())
     old = doc["name"]
     doc["name"] = "renamed"
-    (places[0] / "scan.json").write_text(json.dumps(doc))
-    (places[0] / "place.json").touch()  # still newer than scan.json: not described again
+    (place_scans[0] / "scan.json").write_text(json.dumps(doc))
+    (place_scans[0] / "place.json").touch()  # still newer than scan.json: not described again
     db = tmp_path / "n.db"
-    assert main(["db", "add", str(db), str(places[0])]) == 0
+    assert main(["db", "add", str(db), str(place_scans[0])]) == 0
     capsys.readouterr()
     with PlaceDatabase.open(db) as opened:
         assert opened.scans() == ["renamed"] and old != "renamed"
@@ -264,5 +254,5 @@ def test_scan_json_names_the_row_not_a_stale_place_json(tmp_path, places, capsys
     [("--verify-tol", "0"), ("--verify-tol", "nan"), ("--max-false-accept", "2"),
      ("--verify-top", "-1")],
 )  # fmt: skip
-def test_calibrate_options_are_named(tmp_path, places, capsys, option, value):
+def test_calibrate_options_are_named(tmp_path, place_scans, capsys, option, value):
     _one_line(capsys, "calibrate", tmp_path / "ds", option, value, names=[option])

@@ -24,18 +24,6 @@ def _run(capsys, *args):
     return code, out, err
 
 
-@pytest.fixture
-def place_scans(tmp_path):
-    """Scan folders holding only scan.json and place.json (no cloud)."""
-    folders = []
-    for place in synthetic_places(6, seed=5):
-        folder = tmp_path / "ds" / place.scan
-        write_scan_info(ScanInfo(path=folder, name=place.scan, place=place.place))
-        write_place(folder / "place.json", place)
-        folders.append(folder)
-    return folders
-
-
 def _labelled_scan(folder, labels):
     write_scan_info(ScanInfo(path=folder, name=folder.name))
     pts = np.random.default_rng(0).random((len(labels), 3))

@@ -169,6 +169,7 @@ def test_failing_scan_is_listed_and_the_others_are_added(tmp_path, cluster, scan
     assert "cloud.ply" in doc["failures"][0]["error"]
     assert "\n" not in doc["failures"][0]["error"]
     assert f"failed: {bad}" in err and "Traceback" not in err
+    assert f"{bad}: {bad}" not in err  # the scan is named once
     assert doc["in_database"] == 3 and doc["workers"] == 2
     with PlaceDatabase.open(db) as database:
         assert sorted(database.scans()) == sorted(s.name for s in scans[:3])

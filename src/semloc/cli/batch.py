@@ -115,6 +115,9 @@ def batch(
             f"{rate}; {doc['in_database']} in the database"
         )
     for f in doc["failures"]:
-        err_console.print(f"failed: {f['scan']}: {f['error']}", markup=False, soft_wrap=True)
+        # a known error names its file already: the scan is not said twice
+        named = f["error"].startswith((f"{f['scan']}:", f"{f['scan']}/"))
+        said = f["error"] if named else f"{f['scan']}: {f['error']}"
+        err_console.print(f"failed: {said}", markup=False, soft_wrap=True)
     if doc["failed"]:
         raise typer.Exit(1)

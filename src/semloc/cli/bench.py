@@ -440,6 +440,10 @@ def labels(
             raise InputError(f"{real}: no semantics/*.npz (run semloc segment first)")
         _print_doc(run_real(real, variants=chosen, report=report), json_out)
         return
+    if data is not None:  # before any progress line: a file, not a folder, is one error
+        from ..io.atomic import check_writable
+
+        check_writable(data, folder=True)
     doc = run(
         data,
         rooms=rooms,

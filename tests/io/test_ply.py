@@ -240,3 +240,18 @@ def test_write_replaces_existing(tmp_path):
     write_ply(path, np.zeros((5, 3)))
     assert len(read_ply(path)) == 5
     assert sorted(p.name for p in tmp_path.iterdir()) == ["cloud.ply"]
+
+
+def test_a_header_declaring_fewer_vertices_than_the_body_holds(tmp_path):
+
+    path = tmp_path / "c.ply"
+    pts = np.random.default_rng(0).random((50, 3))
+    write_ply(path, pts, None, {"label": np.ones(50, np.uint8)})
+    body = path.read_bytes()
+    assert len(read_ply(path).points) == 50
+    path.write_bytes(body + b"\n")  # a newline of padding some writers add: fine
+    assert len(read_ply(path).points) == 50
+    path.write_bytes(body.replace(b"element vertex 50", b"element vertex 10"))
+    with pytest.raises(FormatError, match="after the elements the header declares") as err:
+        read_ply(path)
+    assert str(path) in str(err.value)

@@ -56,8 +56,19 @@ def read_ply(path: PathLike, *, require: tuple[str, ...] = ()) -> Cloud:
         with open(path, "rb") as fh, np.errstate(all="ignore"), warnings.catch_warnings():
             warnings.simplefilter("ignore", RuntimeWarning)
             ply = PlyData.read(fh)
+            # a binary body longer than its header says: a wrong vertex count, whose
+            # points would be read as garbage or silently dropped (a newline or two of
+            # padding some writers add is allowed)
+            extra = path.stat().st_size - fh.tell() if not ply.text else 0
+        if extra > 16:
+            raise FormatError(
+                f"{extra} bytes after the elements the header declares (a wrong element count?)",
+                path,
+            )
         vertex = ply["vertex"]
         data = vertex.data
+    except FormatError:
+        raise
     except KeyError:
         raise FormatError("PLY file has no 'vertex' element", path) from None
     except Exception as exc:  # plyfile raises many types on malformed input

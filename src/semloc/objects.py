@@ -19,12 +19,13 @@ gap lies between ``distance`` and ``2 sqrt(3) distance``.
 
 from __future__ import annotations
 
+import math
 from dataclasses import asdict, dataclass
 from typing import Any
 
 import numpy as np
 
-from .errors import ExtentError, check_shape
+from .errors import ConfigError, ExtentError, check_shape
 from .types import Objects
 
 _SPACING_CELL = 0.25  # metres, cube side for the spacing estimate
@@ -49,6 +50,15 @@ class ObjectConfig:
     min_points_floor: int = 10
     method: str = "voxel"
     spacing_sample: int = 20000
+
+    def __post_init__(self) -> None:
+        d = self.distance
+        if d is not None and not (isinstance(d, int | float) and math.isfinite(d) and d > 0):
+            raise ConfigError(f"--distance (the cluster link distance) must be a finite "
+                              f"number of metres > 0, found {d!r}")  # fmt: skip
+        m = self.min_points
+        if m is not None and (not isinstance(m, int) or isinstance(m, bool) or m < 1):
+            raise ConfigError(f"--min-points must be a whole number >= 1, found {m!r}")
 
     def to_json(self) -> dict[str, Any]:
         return asdict(self)

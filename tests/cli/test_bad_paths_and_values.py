@@ -256,3 +256,39 @@ def test_scan_json_names_the_row_not_a_stale_place_json(tmp_path, place_scans, c
 )  # fmt: skip
 def test_calibrate_options_are_named(tmp_path, place_scans, capsys, option, value):
     _one_line(capsys, "calibrate", tmp_path / "ds", option, value, names=[option])
+
+
+def test_json_documents_are_standard_json(tmp_path, capsys):
+    from semloc.cli.common import print_json
+
+    doc = {"rmse": float("nan"), "a": [1.0, float("inf"), np.float32("nan")], "n": np.arange(2.0)}
+    print_json(doc)
+    text = capsys.readouterr().out
+    assert "NaN" not in text and "Infinity" not in text
+    assert json.loads(text) == {"rmse": None, "a": [1.0, None, None], "n": [0.0, 1.0]}
+    write_json(tmp_path / "d.json", doc)
+    assert json.loads((tmp_path / "d.json").read_text())["rmse"] is None
+
+
+@pytest.mark.parametrize("value", ["inf", "nan", "0", "-1"])
+def test_describe_distance_is_checked(tmp_path, capsys, value):
+    folder = tmp_path / "s"
+    pts = np.random.default_rng(0).random((200, 3))
+    write_scan_info(ScanInfo(path=folder, name="s"))
+    from semloc.io.ply import write_ply
+
+    write_ply(folder / "cloud.ply", pts, None, {"label": np.full(200, 5, np.uint8)})
+    _one_line(capsys, "describe", folder, "--distance", value, names=["--distance"])
+    assert not (folder / "place.json").exists()
+
+
+def test_grids_and_neighbour_tables_too_large_for_memory():
+    from semloc.matching.register import RegisterConfig
+    from semloc.regularise.crf import CrfConfig, check_config
+
+    with pytest.raises(InputError, match="yaw_step"):
+        RegisterConfig(yaw_step=1e-9)  # 360e9 turned maps
+    with pytest.raises(InputError, match="crf k"):
+        check_config(CrfConfig(k=100000))  # an N x 100000 neighbour table
+    check_config(CrfConfig(k=256))
+    RegisterConfig(yaw_step=0.5)

@@ -174,3 +174,25 @@ def test_bad_importer_or_option_is_one_line(argv, capsys):
     assert main(argv) == 1
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith("semloc: error: ")
+
+
+def test_absurd_intrinsics_are_refused_before_the_scan_is_written(tmp_path, capsys):
+    src = make_tum(tmp_path)
+    out = tmp_path / "out"
+    rc, _, err = _run(["import", "tum", str(src), str(out), "--intrinsics", "1e30,1e30,1e30,1e30"],
+                      capsys)  # fmt: skip
+    assert rc == 1 and len(err.strip().splitlines()) == 1, err
+    assert "invalid scan.json" in err and "fx" in err and str(src) in err
+    assert not out.exists() and list(tmp_path.glob(".out*")) == []
+
+
+def test_a_failed_import_holds_back_its_warnings(tmp_path, capsys):
+    import logging
+
+    from semloc.importers.base import _HeldWarnings
+
+    held = _HeldWarnings()
+    with held:
+        logging.getLogger("semloc.importers.tum").warning("a warning of a failed import")
+    out = capsys.readouterr()
+    assert "a warning" not in out.err and len(held.records) == 1  # held, not printed

@@ -72,6 +72,19 @@ def test_trajectory_errors():
     assert 0.03 < e["ate"] < 0.1
 
 
+def test_trajectory_errors_of_a_straight_line():
+    # positions on a line fix no rotation (evo's Umeyama raises): the centroids are met
+    pytest.importorskip("evo")
+    truth = np.stack([rigid(np.eye(3), np.array([0.1 * i, 0.0, 0.0])) for i in range(8)])
+    est = truth.copy()
+    est[:, :3, 3] += [2.0, 1.0, 0.0]  # shifted: aligned away
+    est[3, 1, 3] += 0.8  # one pose off by 0.8 m: 0.7 m from the centroid-aligned truth
+    e = trajectory_errors(est, truth, np.arange(8.0))
+    want = np.sqrt((0.7**2 + 7 * 0.1**2) / 8)  # hand-computed RMSE after the shift
+    assert e["ate"] == pytest.approx(want, abs=1e-9)
+    assert np.isfinite(trajectory_errors(truth[:1], truth[:1], np.zeros(1))["ate"])
+
+
 def test_world_voxels_and_covisibility_by_hand():
     from semloc.loop.evaluate import covisibility, world_voxels
 

@@ -24,8 +24,12 @@ ThreadsOpt = Annotated[
 
 
 def print_json(doc: Any) -> None:
-    """Print exactly one JSON document on stdout."""
-    sys.stdout.write(json.dumps(doc, indent=1, default=_default) + "\n")
+    """Print exactly one JSON document on stdout: standard JSON, so a number that is not
+    finite (an unmeasured value) prints as null, never as NaN or Infinity."""
+    from ..io.atomic import finite_json
+
+    text = json.dumps(finite_json(doc), indent=1, default=_default, allow_nan=False)
+    sys.stdout.write(text + "\n")
     sys.stdout.flush()
 
 

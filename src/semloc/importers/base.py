@@ -99,18 +99,36 @@ class Importer:
         try:
             with held:
                 summary = self.build(src, tmp, name=out.name, **opts)
+            _check_result(tmp, src)
             if out.exists():
                 out.rmdir()
             os.replace(tmp, out)
         except BaseException:
             shutil.rmtree(tmp, ignore_errors=True)
             raise
-        held.release()
+        held.pass_on()
         summary.out = out
         return summary
 
     def build(self, src: Path, tmp: Path, *, name: str, **options: Any) -> ImportSummary:
         raise NotImplementedError
+
+
+def _check_result(tmp: Path, src: Path) -> None:
+    """The imported scan.json and poses.txt must hold what ``semloc check`` accepts (the
+    source's intrinsics, depth scale or poses may be absurd): a FormatError naming the
+    source otherwise, and nothing is written."""
+    from ..io.poses import read_tum_poses
+    from ..io.scan import _load_json, _meta_problems
+
+    problems = _meta_problems(_load_json(tmp / "scan.json"))
+    if problems:
+        raise FormatError(f"the import would write an invalid scan.json: {problems[0]}", src)
+    if (tmp / "poses.txt").is_file():
+        try:
+            read_tum_poses(tmp / "poses.txt")
+        except FormatError as exc:
+            raise FormatError(f"the import would write invalid poses: {exc.message}", src) from None
 
 
 class _HeldWarnings(logging.Handler):
@@ -135,7 +153,10 @@ class _HeldWarnings(logging.Handler):
         self.logger.removeHandler(self)
         self.logger.propagate = self._propagate
 
-    def release(self) -> None:
+    def pass_on(self) -> None:
+        """Hand the held records to the logger's parent (not ``release``: that name is
+        ``logging.Handler``'s lock release, which ``handle`` calls after every record,
+        and overriding it passed each warning on at once)."""
         for record in self.records:
             if self.logger.parent is not None:
                 self.logger.parent.handle(record)

@@ -56,10 +56,29 @@ def atomic_open(path: str | os.PathLike[str], mode: str = "w") -> Iterator[IO[An
         raise
 
 
+def finite_json(o: Any) -> Any:
+    """``o`` with every non-finite float (numpy's too) replaced by None: standard JSON
+    has no NaN or Infinity, and a reader in another language would refuse them."""
+    import math
+
+    import numpy as np
+
+    if isinstance(o, float | np.floating):
+        return float(o) if math.isfinite(o) else None
+    if isinstance(o, dict):
+        return {k: finite_json(v) for k, v in o.items()}
+    if isinstance(o, list | tuple):
+        return [finite_json(v) for v in o]
+    if isinstance(o, np.ndarray) and o.dtype.kind == "f":
+        return finite_json(o.tolist())
+    return o
+
+
 def write_json(path: str | os.PathLike[str], doc: Any) -> None:
-    """Write ``doc`` as JSON to ``path`` atomically."""
+    """Write ``doc`` as standard JSON to ``path`` atomically (a non-finite number as
+    null, :func:`finite_json`)."""
     with atomic_open(path, "w") as fh:
-        json.dump(doc, fh, indent=1)
+        json.dump(finite_json(doc), fh, indent=1, allow_nan=False)
         fh.write("\n")
 
 

@@ -205,12 +205,19 @@ def _evo():
 
 
 def aligned(estimate: np.ndarray, truth: np.ndarray, stamps: np.ndarray) -> np.ndarray:
-    """(N, 4, 4) estimate rigidly aligned to the truth (evo's Umeyama, no scale)."""
+    """(N, 4, 4) estimate rigidly aligned to the truth (evo's Umeyama, no scale). A
+    trajectory whose positions span no plane (one frame, standing still, a straight
+    line) fixes no rotation: it is only moved so that its centroid meets the truth's."""
     _, Traj = _evo()
     est = Traj(poses_se3=list(estimate), timestamps=np.asarray(stamps, float))
     ref = Traj(poses_se3=list(truth), timestamps=np.asarray(stamps, float))
     est = copy.deepcopy(est)
-    est.align(ref, correct_scale=False)
+    try:
+        est.align(ref, correct_scale=False)
+    except Exception:  # evo's GeometryException: degenerate covariance
+        out = np.array(estimate, dtype=np.float64, copy=True)
+        out[:, :3, 3] += np.asarray(truth)[:, :3, 3].mean(axis=0) - out[:, :3, 3].mean(axis=0)
+        return out
     return np.stack(est.poses_se3)
 
 

@@ -85,7 +85,8 @@ class RegisterConfig:
     def __post_init__(self) -> None:
         # the maps of every yaw are kept: finer than 5 cm a room's would not fit in memory
         check(self.cell >= 0.05, f"register.cell={self.cell!r} must be >= 0.05 (metres)")
-        check(0 < self.yaw_step <= 180, "register.yaw_step must lie in (0, 180]")
+        # every yaw's maps are kept: finer than half a degree they outgrow memory
+        check(0.5 <= self.yaw_step <= 180, "register.yaw_step must lie in [0.5, 180] (degrees)")
         check(self.hypotheses >= 1, "register.hypotheses must be >= 1")
         check(self.seen_hypotheses >= 0, "register.seen_hypotheses must be >= 0")
         check(0 < self.min_seen <= 1, "register.min_seen must lie in (0, 1]")

@@ -121,10 +121,15 @@ class CrfConfig:
         return asdict(self)
 
 
+#: the most neighbours the CRF links a point to
+MAX_K = 256
+
+
 def check_config(cfg: CrfConfig) -> None:
     """:class:`InputError` naming the first bad field (one line)."""
-    if not isinstance(cfg.k, int) or isinstance(cfg.k, bool) or cfg.k < 1:
-        raise InputError(f"crf k must be an integer >= 1, found {cfg.k!r}")
+    if not isinstance(cfg.k, int) or isinstance(cfg.k, bool) or not 1 <= cfg.k <= MAX_K:
+        # a neighbour table of N x k: beyond a few hundred it outgrows memory
+        raise InputError(f"crf k must be an integer in 1..{MAX_K}, found {cfg.k!r}")
     it = cfg.iterations
     if not isinstance(it, int) or isinstance(it, bool) or it < 0:
         raise InputError(f"crf iterations must be an integer >= 0, found {it!r}")

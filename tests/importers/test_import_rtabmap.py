@@ -190,3 +190,14 @@ def test_matrix_to_quat_half_turns_and_batches():
     q = matrix_to_quat(Rs)
     np.testing.assert_allclose(np.abs(q), np.eye(4)[[0, 1, 2, 3]], atol=1e-12)
     np.testing.assert_allclose(quat_to_matrix(q), Rs, atol=1e-12)
+
+
+def test_a_node_id_too_large_for_an_integer(tmp_path):
+    from semloc.errors import FormatError
+    from semloc.importers.rtabmap import read_pose_file
+
+    p = tmp_path / "poses.txt"
+    p.write_text("0.0 0 0 0 0 0 0 1 7\n1.0 0 0 0 0 0 0 1 1e30\n")
+    with pytest.raises(FormatError, match="line 2: node id") as err:
+        read_pose_file(p)
+    assert str(p) in str(err.value)

@@ -199,3 +199,14 @@ def test_uncompress_hand_made():
     np.testing.assert_array_equal(uncompress_data(blob, Path("x"), "a"), [m])
     with pytest.raises(FormatError, match="bytes for a"):
         uncompress_data(zlib.compress(b"12") + struct.pack("<iii", 1, 6, 4), Path("x"), "a")
+
+
+def test_a_link_whose_node_id_is_not_an_integer(tmp_path, capsys):
+    db = tmp_path / "l.db"
+    build(db)
+    con = sqlite3.connect(db)
+    con.execute("UPDATE Link SET from_id = 'abc'")
+    con.commit()
+    rc, out, cap = _import(tmp_path, capsys, db, "--links")
+    assert rc == 1 and len(cap.err.strip().splitlines()) == 1, cap.err
+    assert "Link" in cap.err and "integers" in cap.err and not out.exists()

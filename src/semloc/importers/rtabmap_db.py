@@ -271,6 +271,8 @@ def parse_calibration(
         v = floats[k : k + per]
         intr = {"fx": v[0], "fy": v[1], "cx": v[2], "cy": v[3]}
         if per == 18:
+            if not all(np.isfinite(v[4:6])) or not all(1 <= x <= 100000 for x in v[4:6]):
+                raise FormatError(f"{what}: image size {v[4]} x {v[5]} is not 1..100000", path)
             intr["width"], intr["height"] = int(v[4]), int(v[5])
         cams.append((intr, _local(v[per - 12 :].reshape(3, 4), path, what)))
     return "mono", cams
@@ -395,6 +397,8 @@ class RtabmapDatabase:
             "SELECT from_id, to_id, type, transform FROM Link ORDER BY from_id, to_id"
         ):
             what = f"Link {a}->{b} transform"
+            if not all(isinstance(v, int) and not isinstance(v, bool) for v in (a, b)):
+                raise FormatError(f"Link {a!r}->{b!r}: node ids must be integers", self.path)
             T = transform_from_blob(_bytes(blob, self.path, what), self.path, what)
             kind = LINK_TYPES[t] if isinstance(t, int) and 0 <= t < len(LINK_TYPES) else str(t)
             out.append(

@@ -20,6 +20,7 @@ gap lies between ``distance`` and ``2 sqrt(3) distance``.
 from __future__ import annotations
 
 import math
+import numbers
 from dataclasses import asdict, dataclass
 from typing import Any
 
@@ -53,11 +54,13 @@ class ObjectConfig:
 
     def __post_init__(self) -> None:
         d = self.distance
-        if d is not None and not (isinstance(d, int | float) and math.isfinite(d) and d > 0):
+        real = isinstance(d, numbers.Real) and not isinstance(d, bool)
+        if d is not None and not (real and math.isfinite(d) and d > 0):
             raise ConfigError(f"--distance (the cluster link distance) must be a finite "
                               f"number of metres > 0, found {d!r}")  # fmt: skip
         m = self.min_points
-        if m is not None and (not isinstance(m, int) or isinstance(m, bool) or m < 1):
+        whole = isinstance(m, numbers.Integral) and not isinstance(m, bool)
+        if m is not None and (not whole or m < 1):
             raise ConfigError(f"--min-points must be a whole number >= 1, found {m!r}")
 
     def to_json(self) -> dict[str, Any]:

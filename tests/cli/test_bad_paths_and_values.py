@@ -292,3 +292,26 @@ def test_grids_and_neighbour_tables_too_large_for_memory():
         check_config(CrfConfig(k=100000))  # an N x 100000 neighbour table
     check_config(CrfConfig(k=256))
     RegisterConfig(yaw_step=0.5)
+
+
+def test_a_query_whose_alignment_finds_no_pairs_prints_and_is_valid_json(tmp_path, capsys):
+    from semloc.io.ply import write_ply
+
+    rng = np.random.default_rng(0)
+    for name, label in (("a", 5), ("b", 7)):
+        folder = tmp_path / name
+        write_scan_info(ScanInfo(path=folder, name=name, place=name, extra={"up": [0, 0, 1]}))
+        write_ply(folder / "cloud.ply", rng.random((400, 3)) * 3, None,
+                  {"label": np.full(400, label, np.uint8)})  # fmt: skip
+    db = tmp_path / "q.db"
+    assert main(["db", "add", str(db), str(tmp_path / "a")]) == 0
+    capsys.readouterr()
+    texts = []
+    for extra in ([], ["--json"]):
+        code = main(["db", "query", str(db), str(tmp_path / "b"), *extra])
+        out, err = capsys.readouterr()
+        assert code == 0 and "Traceback" not in err, err
+        texts.append(out)
+    # no label in common: the ICP pairs nothing, its rmse is NaN
+    assert json.loads(texts[1])["refinement"]["rmse"] is None  # null, valid JSON
+    assert "rmse n/a" in " ".join(texts[0].split())

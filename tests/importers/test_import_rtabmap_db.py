@@ -188,6 +188,13 @@ def test_calibration_versions_parse_the_same_camera():
         np.testing.assert_allclose(got_L, L, atol=1e-6)
     with pytest.raises(FormatError, match="floats"):
         parse_calibration(b"\x00" * 40, (0, 17, 0), path, "node 1")
+    # 0 x 0 is an unknown size (filled from the image later); NaN is damage
+    unknown = float_calibration_blob({**INTR, "width": 0, "height": 0}, L, True)
+    _, cams = parse_calibration(unknown, (0, 17, 0), path, "node 1")
+    assert (cams[0][0]["width"], cams[0][0]["height"]) == (0, 0)
+    with pytest.raises(FormatError, match="image size"):
+        bad = float_calibration_blob({**INTR, "width": float("nan"), "height": 480}, L, True)
+        parse_calibration(bad, (0, 17, 0), path, "node 1")
 
 
 def test_uncompress_hand_made():

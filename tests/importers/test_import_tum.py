@@ -186,13 +186,16 @@ def test_absurd_intrinsics_are_refused_before_the_scan_is_written(tmp_path, caps
     assert not out.exists() and list(tmp_path.glob(".out*")) == []
 
 
-def test_a_failed_import_holds_back_its_warnings(tmp_path, capsys):
+def test_a_failed_import_holds_back_its_warnings(tmp_path, caplog):
     import logging
 
     from semloc.importers.base import _HeldWarnings
 
+    caplog.set_level(logging.DEBUG)
     held = _HeldWarnings()
     with held:
         logging.getLogger("semloc.importers.tum").warning("a warning of a failed import")
-    out = capsys.readouterr()
-    assert "a warning" not in out.err and len(held.records) == 1  # held, not printed
+    # held, not passed on (the old release() override handed each record on at once)
+    assert len(held.records) == 1 and not caplog.records
+    held.pass_on()  # a successful import passes them on
+    assert [r.getMessage() for r in caplog.records] == ["a warning of a failed import"]

@@ -220,7 +220,9 @@ def print_query(doc: dict[str, Any]) -> None:
     if r:
         obj = r.get("object_overlap")
         share = f"{obj:.0%} of object points" if obj is not None else f"{r['overlap']:.0%}"
-        numbers += f"; ICP overlap {share}, rmse {100 * r['rmse']:.1f} cm"
+        rmse = r.get("rmse")
+        cm = f"{100 * rmse:.1f} cm" if rmse is not None and np.isfinite(rmse) else "n/a (no pairs)"
+        numbers += f"; ICP overlap {share}, rmse {cm}"
     if doc["accepted"]:
         console.print(f"match: {doc['match']} (scan {doc['match_scan']}); {numbers}")
         if doc.get("pose") is not None:

@@ -271,8 +271,10 @@ def parse_calibration(
         v = floats[k : k + per]
         intr = {"fx": v[0], "fy": v[1], "cx": v[2], "cy": v[3]}
         if per == 18:
-            if not all(np.isfinite(v[4:6])) or not all(1 <= x <= 100000 for x in v[4:6]):
-                raise FormatError(f"{what}: image size {v[4]} x {v[5]} is not 1..100000", path)
+            # 0 x 0: the size is unknown (filled from the decoded image below)
+            if not all(np.isfinite(v[4:6])) or not all(x == 0 or 1 <= x <= 100000 for x in v[4:6]):
+                raise FormatError(f"{what}: image size {v[4]} x {v[5]} is not 0 or 1..100000",
+                                  path)  # fmt: skip
             intr["width"], intr["height"] = int(v[4]), int(v[5])
         cams.append((intr, _local(v[per - 12 :].reshape(3, 4), path, what)))
     return "mono", cams

@@ -75,7 +75,7 @@ def query_document(match: Any) -> dict[str, Any]:
             "shared": _round_or_none(decision.shared),
             "seen_shared": _round_or_none(decision.seen_shared),
             "walls": _round_or_none(decision.walls),
-            "rmse": _round_or_none(r.rmse, 6),  # NaN (no pairs): null, valid JSON
+            "rmse": float(r.rmse),  # NaN when no pairs: print_json writes null
             "iterations": int(r.iterations),
             "converged": bool(r.converged),
         }

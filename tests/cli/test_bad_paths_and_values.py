@@ -315,3 +315,9 @@ def test_a_query_whose_alignment_finds_no_pairs_prints_and_is_valid_json(tmp_pat
     # no label in common: the ICP pairs nothing, its rmse is NaN
     assert json.loads(texts[1])["refinement"]["rmse"] is None  # null, valid JSON
     assert "rmse n/a" in " ".join(texts[0].split())
+
+
+def test_a_database_under_a_file_says_so(tmp_path, place_scans, capsys):
+    (tmp_path / "afile").write_text("x")
+    err = _one_line(capsys, "db", "add", tmp_path / "afile" / "x.db", place_scans[0])
+    assert "is a file, not a folder" in err and "does not exist" not in err

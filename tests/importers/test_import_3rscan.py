@@ -57,11 +57,18 @@ def _pose(k: int) -> np.ndarray:
 
 
 def write_mesh(
-    path: Path, n: int = 30, *, props=("objectId", "globalId", "NYU40", "Eigen13", "RIO27")
+    path: Path,
+    n: int = 30,
+    *,
+    props=("objectId", "globalId", "NYU40", "Eigen13", "RIO27"),
+    object_ids=None,
 ):
-    """A tiny ascii mesh PLY with the v2 annotated mesh's vertex properties and faces."""
+    """A tiny ascii mesh PLY with the v2 annotated mesh's vertex properties and faces
+    (object_ids: (n,) float ids instead of the whole ones)."""
     rng = np.random.default_rng(1)
     types = {"objectId": "u2", "globalId": "u2", "NYU40": "u1", "Eigen13": "u1", "RIO27": "u1"}
+    if object_ids is not None:
+        types["objectId"] = "f4"
     dt = [("x", "f4"), ("y", "f4"), ("z", "f4"), ("red", "u1"), ("green", "u1"), ("blue", "u1")]
     dt += [(p, types[p]) for p in props]
     v = np.empty(n, dtype=dt)
@@ -72,7 +79,8 @@ def write_mesh(
         v[c] = rng.integers(0, 256, n)
     labels = rng.integers(0, 41, n)
     for p in props:
-        v[p] = {"NYU40": labels, "objectId": np.arange(n) % 5 + 1}.get(p, np.arange(n) % 3)
+        ids = np.arange(n) % 5 + 1 if object_ids is None else object_ids
+        v[p] = {"NYU40": labels, "objectId": ids}.get(p, np.arange(n) % 3)
     faces = np.array([([0, 1, 2],), ([1, 2, 3],)], dtype=[("vertex_indices", "i4", (3,))])
     PlyData(
         [PlyElement.describe(v, "vertex"), PlyElement.describe(faces, "face")], text=True
@@ -258,6 +266,18 @@ def test_missing_label_property(tmp_path, capsys):
     assert rc == 1
     _one_line_error(cap, "labels.instances.annotated.v2.ply")
     assert "NYU40" in cap.err
+
+
+@pytest.mark.parametrize("bad", [float("nan"), 1e20, 2.5, -1.0])
+def test_object_ids_must_be_whole_instance_ids(tmp_path, capsys, bad):
+    src, _ = make_scan(tmp_path)
+    ids = np.arange(30, dtype=np.float64) % 5 + 1
+    ids[3] = bad  # a float property: NaN, huge or fractional ids were cast to garbage
+    write_mesh(src / "labels.instances.annotated.v2.ply", object_ids=ids)
+    rc, cap = _run(["import", "3rscan", str(src), str(tmp_path / "o")], capsys)
+    assert rc == 1
+    _one_line_error(cap, "labels.instances.annotated.v2.ply")
+    assert "objectId" in cap.err and not (tmp_path / "o").exists()
 
 
 def test_depth_size_disagrees_with_info(tmp_path, capsys):

@@ -211,7 +211,8 @@ class PlaceDatabase:
         if not exists and not create:
             raise DatabaseError("no such database (semloc db add creates one)", path)
         if not exists and not path.parent.is_dir():
-            raise DatabaseError(f"cannot create: folder {path.parent} does not exist", path)
+            what = "is a file, not a folder" if path.parent.exists() else "does not exist"
+            raise DatabaseError(f"cannot create: {path.parent} {what}", path)
         empty = exists and path.stat().st_size == 0
         if empty and not create:
             raise DatabaseError("empty file, not a semloc database", path)

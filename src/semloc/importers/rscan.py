@@ -192,10 +192,13 @@ class RScanImporter(Importer):
             len(labels) and (labels.min() < 0 or labels.max() > n)
         ):
             raise FormatError(f"'NYU40' must hold nyu40 ids 0..{n}", mesh_path)
-        props = {
-            "label": labels.astype(np.int32),
-            "instance": np.asarray(mesh.properties["objectId"]).astype(np.int32),
-        }
+        ids = np.asarray(mesh.properties["objectId"])
+        whole = np.issubdtype(ids.dtype, np.integer) or bool(
+            np.isfinite(ids).all() and (ids == np.round(ids)).all()
+        )
+        if not whole or (len(ids) and (ids.min() < 0 or ids.max() > np.iinfo(np.int32).max)):
+            raise FormatError("'objectId' must hold whole instance ids 0..2^31-1", mesh_path)
+        props = {"label": labels.astype(np.int32), "instance": ids.astype(np.int32)}
         seq = src / "sequence"
         if not seq.is_dir() and (src / "sequence.zip").is_file():
             raise FormatError(

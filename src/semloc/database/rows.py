@@ -18,6 +18,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import FormatError
+from ..io.poses import check_pose
 from ..types import ScanDescription
 
 HASH_FORMAT = "semloc-content/1"
@@ -59,15 +60,16 @@ class ScanRow:
 
 
 def is_rigid(T: Any) -> bool:
-    """Whether ``T`` is a (4, 4) rigid pose: finite, a rotation (orthonormal, det +1, not
-    a reflection), the last row 0 0 0 1, a translation within 1e6 m (the coordinates
-    scan files may hold, docs/formats.md)."""
-    return bool(
-        isinstance(T, np.ndarray) and T.shape == (4, 4) and np.isfinite(T).all()
-        and np.allclose(T[3], [0, 0, 0, 1])
-        and np.allclose(T[:3, :3] @ T[:3, :3].T, np.eye(3), atol=1e-6)
-        and np.linalg.det(T[:3, :3]) > 0 and np.abs(T[:3, 3]).max() <= 1e6
-    )  # fmt: skip
+    """Whether ``T`` is a (4, 4) rigid pose as :func:`semloc.io.poses.check_pose` has it
+    (finite, a rotation with det +1, the last row 0 0 0 1, a translation within 1e6 m),
+    orthonormal to 1e-5 (a stored map pose is written by semloc, not typed in)."""
+    if not (isinstance(T, np.ndarray) and T.shape == (4, 4)):
+        return False
+    try:
+        check_pose(T, Path("map_pose"), tol=1e-5)
+    except FormatError:
+        return False
+    return True
 
 
 def map_pose_of(value: Any, scan: str | os.PathLike[str]) -> np.ndarray:

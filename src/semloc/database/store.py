@@ -99,6 +99,15 @@ from .codec import (
 )
 from .rows import is_rigid
 
+
+def _pose_of(blob: Any) -> np.ndarray | None:
+    """A map_poses blob (16 little-endian float64) as a (4, 4) pose, None when it is not
+    one (the wrong type or length)."""
+    if not isinstance(blob, bytes) or len(blob) != 128:
+        return None
+    return np.frombuffer(blob, "<f8").reshape(4, 4).astype(np.float64)
+
+
 # the BoSW and BoSWP counts (csr, in that order) of the named scans, from the index
 _CountsOf = Callable[[Sequence[str]], tuple[sp.csr_matrix, sp.csr_matrix]]
 
@@ -620,8 +629,7 @@ class PlaceDatabase:
                 problems.append(f"cloud of {scan!r}: no such scan in the database")
         if "map_poses" in self._tables():
             for scan, blob in self._execute("SELECT scan, pose FROM map_poses").fetchall():
-                ok = isinstance(blob, bytes) and len(blob) == 128
-                if not ok or not is_rigid(np.frombuffer(blob, "<f8").reshape(4, 4)):
+                if not is_rigid(_pose_of(blob)):
                     problems.append(f"map pose of {scan!r}: damaged, not a rigid 4x4 pose")
                 if scan not in names:
                     problems.append(f"map pose of {scan!r}: no such scan in the database")
@@ -862,9 +870,9 @@ class PlaceDatabase:
         if "map_poses" not in self._tables():
             return None
         row = self._execute("SELECT pose FROM map_poses WHERE scan = ?", (scan,)).fetchone()
-        if row is None or not isinstance(row[0], bytes) or len(row[0]) != 128:
+        T = None if row is None else _pose_of(row[0])
+        if T is None:
             return None
-        T = np.frombuffer(row[0], "<f8").reshape(4, 4).astype(np.float64)
         if not is_rigid(T):
             raise DatabaseError(
                 f"map pose of {scan!r}: damaged, not a rigid pose (semloc db check lists "

@@ -67,8 +67,7 @@ def scan_facets(scan_dirs: Sequence[Path]) -> list[dict[str, str]]:
     and, in a dataset of partial scans (``sim --partial``), ``shared_floor``: of the
     floor a revisit saw, the most that another scan of its place saw too
     (:func:`shared_floors`), binned ``0.0-0.3``, ``0.3-0.5``, ``0.5-1.0`` (``no other
-    scan`` for a new place). Scans
-    without a ``sim`` block have no facets."""
+    scan`` for a new place). Scans without a ``sim`` block have no facets."""
     from ..io.scan import read_scan_info
 
     infos = [read_scan_info(s) for s in scan_dirs]

@@ -122,11 +122,8 @@ def read_pose_file(path: Path) -> tuple[str, np.ndarray, np.ndarray, np.ndarray 
             T[:3, 3] = vals[1:4]
             stamps.append(vals[0])
             if len(vals) == 9:
-                if not (math.isfinite(vals[8]) and abs(vals[8]) < 2**63):
-                    raise FormatError(
-                        f"line {lineno}: node id {parts[8]!r} is not an integer", path
-                    )
-                if vals[8] != int(vals[8]):
+                whole = math.isfinite(vals[8]) and abs(vals[8]) < 2**63
+                if not whole or vals[8] != int(vals[8]):
                     raise FormatError(
                         f"line {lineno}: node id {parts[8]!r} is not an integer", path
                     )
